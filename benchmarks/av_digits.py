@@ -1,0 +1,50 @@
+"""The ``av-digits`` benchmark: the embedded default, real data that works on a fresh machine.
+
+Handwritten digit images (MNIST) and spoken digits (FSDD) are two domains over the classes
+0-9. The subset is vendored in ``data/av_digits`` as an ordinary manifest folder, so the default
+goes through the same loader and checks as a user's data; ``tools/vendor_av_digits.py`` made it
+and ``data/av_digits/LICENSE.md`` holds the licences and attribution.
+"""
+
+from __future__ import annotations
+
+from importlib.resources import files
+from pathlib import Path
+
+from clfusion.benchmark import Source
+from clfusion.data import load_manifest, registered_modalities
+from clfusion.hookspecs import hookimpl
+
+
+def data_dir() -> Path:
+    """The vendored manifest folder (a real directory: the package is installed unzipped)."""
+    resource = files("clfusion_benchmarks") / "data" / "av_digits"
+    if isinstance(resource, Path):
+        return resource
+    return Path(__file__).resolve().parent / "data" / "av_digits"
+
+
+class AvDigitsBenchmark:
+    """MNIST images (domain ``vision``) then FSDD recordings (domain ``audio``), digits 0-9."""
+
+    name = "av-digits"
+    description = (
+        "real MNIST digit images then FSDD spoken digits (vendored, 0-9); pre-training samples "
+        "are disjoint from the stream's but cover the same digit classes"
+    )
+    needs_data = False
+
+    def build(self, data: Path | None, seed: int) -> Source:
+        """Load the vendored folder; ``data`` and ``seed`` are unused (the splits are fixed in
+        the manifest so every run sees the same stream samples)."""
+        # registered_modalities() imports the plugin registry only now, never at module import:
+        # this module is itself loaded by that registry.
+        source = load_manifest(data_dir(), registered_modalities(), name=self.name)
+        source.pretrain_overlaps_stream_classes = True
+        source.description = self.description
+        return source
+
+
+@hookimpl
+def clfusion_benchmarks() -> list[AvDigitsBenchmark]:
+    return [AvDigitsBenchmark()]

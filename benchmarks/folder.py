@@ -1,0 +1,39 @@
+"""The ``folder`` benchmark: bring your own data with ``--data PATH``.
+
+``PATH`` is a folder with ``manifest.csv`` or a single ``.npz`` file (layouts in
+``docs/data.md``); all checking happens in :mod:`clfusion.data` so the CLI's ``check`` command
+and a run report the same errors.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from clfusion.benchmark import Source
+from clfusion.data import load_folder, registered_modalities
+from clfusion.errors import DataError
+from clfusion.hookspecs import hookimpl
+
+
+class FolderBenchmark:
+    """Reads the user's data; the splits and domains are whatever the manifest declares."""
+
+    name = "folder"
+    description = "your own data: --data DIR with manifest.csv, or --data FILE.npz (features)"
+    needs_data = True
+
+    def build(self, data: Path | None, seed: int) -> Source:
+        """Load ``data``; the seed is unused because the declaration is taken as written (the
+        runner divides empty splits with its own seed)."""
+        if data is None:
+            raise DataError(
+                "benchmark 'folder' needs --data PATH (a folder with manifest.csv or a .npz file)"
+            )
+        # registered_modalities() imports the plugin registry only now, never at module import:
+        # this module is itself loaded by that registry.
+        return load_folder(Path(data), registered_modalities())
+
+
+@hookimpl
+def clfusion_benchmarks() -> list[FolderBenchmark]:
+    return [FolderBenchmark()]

@@ -1,0 +1,200 @@
+"""Pre-training, caching and use of a modality's frozen feature extractor.
+
+clfusion pre-trains each extractor itself, on the pre-training rows of the benchmark (disjoint
+from the stream's samples), then freezes it; no weights are ever downloaded. The trained blocks
+are cached as safetensors (which loads without executing code) under a key made of everything
+that determines them, so a second run, another seed or another strategy reuses them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clfusion.errors import UsageError
+
+CACHE_FORMAT = 1
+#: a block whose flattened output is larger is average-pooled down to at most this many values
+#: ("standardised to a fixed dimension", as the paper does before concatenating layers)
+MAX_BLOCK_DIM = 512
+
+
+def cache_root() -> Path:
+    """``$CLFUSION_CACHE`` or ``~/.cache/clfusion``."""
+    env = os.environ.get("CLFUSION_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "clfusion"
+
+
+def fingerprint(X: np.ndarray, y: np.ndarray) -> str:
+    h = hashlib.sha256()
+    for arr in (np.ascontiguousarray(X, dtype=np.float32), np.ascontiguousarray(y, dtype=np.int64)):
+        h.update(str(arr.shape).encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
+
+
+def _pool_to_budget(h: Any) -> Any:
+    """Flatten one block's output, average-pooling its spatial axes first if it is too large."""
+    import torch.nn.functional as F
+
+    if h.dim() > 2 and h[0].numel() > MAX_BLOCK_DIM:
+        channels = h.shape[1]
+        spatial = h.dim() - 2
+        side = max(1, int((MAX_BLOCK_DIM / channels) ** (1.0 / spatial)))
+        pool = F.adaptive_avg_pool2d if spatial == 2 else F.adaptive_avg_pool1d
+        h = pool(h, (side, side) if spatial == 2 else side)
+    return h.flatten(1)
+
+
+@dataclass
+class Extractor:
+    """Frozen blocks of a pre-trained network (``None`` for an identity extractor)."""
+
+    modality: str
+    blocks: Any | None
+    key: str = ""
+    pretrain_accuracy: float | None = None
+    pretrain_seconds: float = 0.0
+    from_cache: bool = False
+
+    @property
+    def n_blocks(self) -> int:
+        return 0 if self.blocks is None else len(self.blocks)
+
+    def features(self, X: np.ndarray, layers: int, batch_size: int = 256) -> np.ndarray:
+        """Concatenated flattened outputs of the last ``layers`` blocks (intra-layer feature
+        representation), earliest block first, so that the last-k features of any smaller k are
+        the tail of this array."""
+        if self.blocks is None:
+            return np.asarray(X, dtype=np.float32).reshape(len(X), -1)
+        if not 1 <= layers <= self.n_blocks:
+            raise UsageError(
+                f"{self.modality} extractor has {self.n_blocks} layers, "
+                f"cannot take the last {layers}"
+            )
+        import torch
+
+        out = []
+        self.blocks.eval()
+        with torch.no_grad():
+            for start in range(0, len(X), batch_size):
+                h = torch.from_numpy(np.ascontiguousarray(X[start : start + batch_size]))
+                parts = []
+                for i, block in enumerate(self.blocks):
+                    h = block(h)
+                    if i >= self.n_blocks - layers:
+                        parts.append(_pool_to_budget(h))
+                out.append(torch.cat(parts, dim=1).numpy())
+        return np.concatenate(out).astype(np.float32)
+
+
+def _cache_key(
+    modality: Any, input_shape: tuple[int, ...], n_classes: int, seed: int, data: str
+) -> str:
+    import torch
+
+    blob = json.dumps(
+        {
+            "format": CACHE_FORMAT,
+            "modality": modality.name,
+            "config": modality.config(),
+            "input_shape": list(input_shape),
+            "n_classes": n_classes,
+            "seed": seed,
+            "data": data,
+            "torch": torch.__version__.split("+")[0],
+        },
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+def pretrain(
+    modality: Any,
+    X: np.ndarray,
+    y: np.ndarray,
+    seed: int = 0,
+    *,
+    progress: bool = True,
+    cache: Path | None = None,
+) -> Extractor:
+    """Pre-train (or load from the cache) the modality's extractor on ``X, y``.
+
+    Deterministic on CPU for a given seed: weights, shuffling and dropout all draw from
+    generators seeded here.
+    """
+    import torch
+    from safetensors.torch import load_file, save_file
+
+    n_classes = int(y.max()) + 1 if len(y) else 0
+    torch.manual_seed(seed)
+    built = modality.build_network(tuple(X.shape[1:]), max(n_classes, 1))
+    if built is None:
+        return Extractor(modality.name, None)
+    if len(np.unique(y)) < 2:
+        raise UsageError(f"{modality.name}: pre-training needs at least two classes of data")
+    blocks, head = built
+    key = _cache_key(modality, tuple(X.shape[1:]), n_classes, seed, fingerprint(X, y))
+    path = (cache or cache_root()) / "extractors" / f"{modality.name}-{key}.safetensors"
+    if path.is_file():
+        try:
+            blocks.load_state_dict(load_file(str(path)))
+            blocks.eval()
+            return Extractor(modality.name, blocks, key, from_cache=True)
+        except Exception:  # a damaged cache file is re-trained over, never trusted
+            pass
+    start = time.perf_counter()
+    acc = _train(modality, blocks, head, X, y, seed, progress)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    save_file({k: v.contiguous() for k, v in blocks.state_dict().items()}, str(tmp))
+    tmp.replace(path)
+    blocks.eval()
+    return Extractor(modality.name, blocks, key, acc, time.perf_counter() - start)
+
+
+def _train(
+    modality: Any, blocks: Any, head: Any, X: np.ndarray, y: np.ndarray, seed: int, progress: bool
+) -> float:
+    import torch
+    from torch import nn
+    from tqdm.auto import tqdm
+
+    cfg = modality.config()
+    epochs, batch_size, lr = int(cfg["epochs"]), int(cfg["batch_size"]), float(cfg["lr"])
+    model = nn.Sequential(*blocks, head)
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    loss_fn = nn.CrossEntropyLoss()
+    Xt = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32))
+    yt = torch.from_numpy(np.asarray(y, dtype=np.int64))
+    gen = torch.Generator().manual_seed(seed)
+    acc = 0.0
+    bar = tqdm(range(epochs), desc=f"pre-train {modality.name}", disable=not progress, leave=False)
+    for _ in bar:
+        model.train()
+        order = torch.randperm(len(Xt), generator=gen)
+        correct = 0
+        total_loss = 0.0
+        for start in range(0, len(Xt), batch_size):
+            idx = order[start : start + batch_size]
+            if len(idx) < 2:  # batch norm cannot train on a single sample
+                continue
+            logits = model(Xt[idx])
+            loss = loss_fn(logits, yt[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total_loss += loss.item() * len(idx)
+            correct += int((logits.argmax(1) == yt[idx]).sum())
+        acc = 100.0 * correct / len(Xt)
+        bar.set_postfix(loss=f"{total_loss / len(Xt):.3f}", acc=f"{acc:.1f}%")
+    model.eval()
+    return acc

@@ -1,0 +1,76 @@
+"""What a modality plugin provides: decoding, fixed-shape preparation and an extractor network.
+
+The core owns pre-training, caching and feature extraction (:mod:`clfusion.extractor`), so a
+modality only says how its data looks and which network suits it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from torch import nn
+
+
+@runtime_checkable
+class Modality(Protocol):
+    """A sensor kind. Instances are returned by the ``clfusion_modalities`` hook.
+
+    Attributes:
+        name: registry name, also the manifest's ``modality`` value.
+        description: one line for ``clfusion list``.
+        extensions: file endings (lower case, with dot) this modality can load.
+    """
+
+    name: str
+    description: str
+    extensions: tuple[str, ...]
+
+    def load(self, path: Path) -> np.ndarray:
+        """Decode one file into an array of any shape; raise ``DataError`` naming the file."""
+
+    def prepare(
+        self, raws: Sequence[np.ndarray], state: dict[str, np.ndarray] | None
+    ) -> np.ndarray:
+        """Turn decoded samples into one float32 batch of fixed shape ``(N, *input_shape)``.
+
+        ``state`` is what :meth:`fit_prepare` learned on pre-training data (``None`` for
+        modalities that need none), so test data never shapes the preprocessing.
+        """
+
+    def fit_prepare(self, raws: Sequence[np.ndarray]) -> dict[str, np.ndarray] | None:
+        """Learn preprocessing statistics from pre-training samples only (or return ``None``)."""
+
+    def build_network(
+        self, input_shape: tuple[int, ...], n_classes: int
+    ) -> tuple[nn.ModuleList, nn.Module] | None:
+        """Return ``(blocks, head)`` to pre-train, or ``None`` for an identity extractor.
+
+        ``blocks`` run in order; the features of a sample are the flattened outputs of the
+        last ``k`` blocks. ``head`` maps the last block's flattened output to class logits and is
+        dropped after pre-training.
+        """
+
+    def config(self) -> dict[str, Any]:
+        """Everything besides data and seed that determines the pre-trained weights
+        (architecture, preprocessing, optimiser settings); part of the weight cache key."""
+
+
+class ModalityBase:
+    """Defaults for the optional parts of :class:`Modality`."""
+
+    name = ""
+    description = ""
+    extensions: tuple[str, ...] = ()
+    #: optimiser settings for pre-training; the core reads them through :meth:`config`.
+    epochs = 10
+    batch_size = 64
+    lr = 1e-3
+
+    def fit_prepare(self, raws: Sequence[np.ndarray]) -> dict[str, np.ndarray] | None:
+        return None
+
+    def config(self) -> dict[str, Any]:
+        return {"epochs": self.epochs, "batch_size": self.batch_size, "lr": self.lr}

@@ -1,0 +1,212 @@
+"""Gaussian class prototypes as FeCAM (Goswami et al., NeurIPS 2023) builds them.
+
+Shared by the strategies that model each class as N(mu, Sigma) over frozen features and
+classify by the smallest Mahalanobis distance. Two shrinkage variants live here side by side:
+:func:`shrink_published` is the formula of the official FeCAM code, which can produce an
+indefinite matrix on degenerate data; :func:`shrink_definite` is the variant that cannot.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def tukey(x: np.ndarray, beta: float) -> np.ndarray:
+    """Tukey's ladder of powers, which makes skewed (ReLU) features more Gaussian.
+
+    FeCAM applies ``x ** beta`` to non-negative features (``log x`` for beta = 0). The sign is
+    kept so that extractors with signed outputs (LeakyReLU) map monotonically; on non-negative
+    input this is exactly the published transform.
+    """
+    if beta == 0:
+        return np.log(np.maximum(x, 1e-12))
+    return np.sign(x) * np.abs(x) ** beta
+
+
+def l2_normalize(x: np.ndarray) -> np.ndarray:
+    """Rows scaled to unit length (zero rows stay zero), as FeCAM compares directions."""
+    norm = np.linalg.norm(x, axis=-1, keepdims=True)
+    return x / np.maximum(norm, 1e-12)
+
+
+class RunningMoments:
+    """Count, mean and scatter matrix of a stream of rows, merged batch by batch.
+
+    Uses Chan et al.'s pairwise update, so the result equals the two-pass mean and covariance
+    of all rows seen, whatever the batch sizes and order, without keeping any row.
+    """
+
+    __slots__ = ("n", "mean", "m2")
+
+    def __init__(self, dim: int) -> None:
+        self.n = 0
+        self.mean = np.zeros(dim)
+        self.m2 = np.zeros((dim, dim))
+
+    def update(self, X: np.ndarray) -> None:
+        nb = X.shape[0]
+        if nb == 0:
+            return
+        mean_b = X.mean(axis=0)
+        centred = X - mean_b
+        m2_b = centred.T @ centred
+        n = self.n + nb
+        delta = mean_b - self.mean
+        self.m2 += m2_b + np.outer(delta, delta) * (self.n * nb / n)
+        self.mean = self.mean + delta * (nb / n)
+        self.n = n
+
+    def covariance(self) -> np.ndarray:
+        """Unbiased sample covariance (as ``np.cov``); zeros for a single row."""
+        if self.n < 2:
+            return np.zeros_like(self.m2)
+        return self.m2 / (self.n - 1)
+
+
+def sample_covariance(X: np.ndarray) -> np.ndarray:
+    """``np.cov`` of rows, defined as zeros for a single row (np.cov would give NaN)."""
+    if X.shape[0] < 2:
+        return np.zeros((X.shape[1], X.shape[1]))
+    return np.cov(X, rowvar=False)
+
+
+def _diag_offdiag(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    d = cov.shape[0]
+    iden = np.eye(d)
+    return iden, 1.0 - iden
+
+
+def shrink_published(cov: np.ndarray, gamma1: float = 1.0, gamma2: float = 1.0) -> np.ndarray:
+    """FeCAM's shrinkage as the official code applies it.
+
+    ``cov + gamma1 * V1 * I + gamma2 * V2 * (1 - I)`` with V1 the mean of the diagonal and V2
+    the mean of the *non-zero* off-diagonal entries. With negative or masked-out correlations
+    (constant features, fewer samples than dimensions) the result can be indefinite.
+    """
+    iden, off = _diag_offdiag(cov)
+    v1 = float(np.mean(np.diag(cov)))
+    offdiag = cov * off
+    mask = offdiag != 0.0
+    v2 = float(offdiag[mask].mean()) if mask.any() else 0.0
+    return cov + gamma1 * v1 * iden + gamma2 * v2 * off
+
+
+def shrink_definite(
+    cov: np.ndarray, gamma1: float = 1.0, gamma2: float = 1.0, floor: float = 1e-4
+) -> np.ndarray:
+    """FeCAM's shrinkage made safe for degenerate data: the result is always positive definite.
+
+    V2 is the mean of *all* off-diagonal entries (not only the non-zero ones, which a dead
+    sensor channel would bias); then the eigenvalues are clipped from below at
+    ``floor * max(V1, 1e-8)``. On well-conditioned data the clip does nothing and the result
+    equals :func:`shrink_published` wherever no covariance entry is exactly zero.
+    """
+    iden, off = _diag_offdiag(cov)
+    d = cov.shape[0]
+    v1 = float(np.mean(np.diag(cov)))
+    v2 = float((cov * off).sum() / (d * d - d)) if d > 1 else 0.0
+    shrunk = cov + gamma1 * v1 * iden + gamma2 * v2 * off
+    lowest = floor * max(v1, 1e-8)
+    vals, vecs = np.linalg.eigh((shrunk + shrunk.T) / 2)
+    if vals[0] >= lowest:
+        return shrunk
+    return (vecs * np.maximum(vals, lowest)) @ vecs.T
+
+
+def normalize_cov(cov: np.ndarray) -> np.ndarray:
+    """Correlation normalisation ``cov / (sd sd^T)``, so that classes with larger feature
+    variance do not get systematically smaller distances. A zero variance (a class whose
+    every feature is constant) is taken as 1 rather than divided by."""
+    sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    sd = np.where(sd > 0, sd, 1.0)
+    return cov / np.outer(sd, sd)
+
+
+def definite_inverse(cov: np.ndarray) -> np.ndarray:
+    """Inverse of a symmetric positive-definite matrix through its eigen-decomposition."""
+    vals, vecs = np.linalg.eigh((cov + cov.T) / 2)
+    return (vecs / vals) @ vecs.T
+
+
+def mahalanobis(X: np.ndarray, means: np.ndarray, inverses: np.ndarray) -> np.ndarray:
+    """Squared Mahalanobis distances ``(n_samples, n_classes)`` as FeCAM scores them: sample
+    and class mean are L2-normalised first, then ``(x - mu)^T Sigma^-1 (x - mu)``."""
+    xn = l2_normalize(X)
+    mn = l2_normalize(means)
+    diff = xn[None, :, :] - mn[:, None, :]  # (C, n, d)
+    left = np.matmul(diff, inverses)  # (C, n, d)
+    return np.einsum("cnd,cnd->nc", left, diff)
+
+
+def state_key(domain: str, cls: int, field: str) -> str:
+    """Name of one prototype array in a saved model (domain names are quoted)."""
+    from urllib.parse import quote
+
+    return f"proto|{quote(domain, safe='')}|{cls}|{field}"
+
+
+def parse_state_key(key: str) -> tuple[str, int, str]:
+    from urllib.parse import unquote
+
+    _, domain, cls, field = key.split("|")
+    return unquote(domain), int(cls), field
+
+
+class PrototypeScorer:
+    """What prediction needs: per domain and class an L2-compared mean and an inverse
+    covariance, stacked once per domain so scoring a batch is one batched product."""
+
+    def __init__(self) -> None:
+        self.means: dict[str, dict[int, np.ndarray]] = {}
+        self.inverses: dict[str, dict[int, np.ndarray]] = {}
+        self._stacked: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def set(self, domain: str, cls: int, mean: np.ndarray, inverse: np.ndarray) -> None:
+        self.means.setdefault(domain, {})[cls] = mean
+        self.inverses.setdefault(domain, {})[cls] = inverse
+        self._stacked.pop(domain, None)
+
+    def classes(self) -> np.ndarray:
+        seen = {c for table in self.means.values() for c in table}
+        return np.array(sorted(seen), dtype=np.int64)
+
+    def dim(self, domain: str) -> int | None:
+        table = self.means.get(domain)
+        return next(iter(table.values())).shape[0] if table else None
+
+    def distances(self, X: np.ndarray, domain: str) -> tuple[np.ndarray, np.ndarray]:
+        """Mahalanobis distances to the domain's classes, and those classes."""
+        if domain not in self._stacked:
+            cls = np.array(sorted(self.means[domain]), dtype=np.int64)
+            means = np.stack([self.means[domain][c] for c in cls])
+            invs = np.stack([self.inverses[domain][c] for c in cls])
+            self._stacked[domain] = (cls, means, invs)
+        cls, means, invs = self._stacked[domain]
+        return mahalanobis(X, means, invs), cls
+
+    def scores(self, X: np.ndarray, domain: str, beta: float) -> np.ndarray:
+        """Negative distances over :meth:`classes`; ``-inf`` where ``domain`` lacks a class."""
+        from clfusion.errors import UsageError
+
+        if domain not in self.means:
+            known = ", ".join(sorted(self.means)) or "none"
+            raise UsageError(f"domain {domain!r} has not been learned (learned: {known})")
+        all_cls = self.classes()
+        dist, cls = self.distances(tukey(X, beta), domain)
+        out = np.full((X.shape[0], all_cls.size), -np.inf)
+        out[:, np.searchsorted(all_cls, cls)] = -dist
+        return out
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out: dict[str, np.ndarray] = {}
+        for domain, table in self.means.items():
+            for cls, mean in table.items():
+                out[state_key(domain, cls, "mean")] = mean
+                out[state_key(domain, cls, "inverse")] = self.inverses[domain][cls]
+        return out
+
+    def load(self, arrays: dict[str, np.ndarray]) -> None:
+        for key, value in arrays.items():
+            domain, cls, field = parse_state_key(key)
+            if field == "mean":
+                self.set(domain, cls, value, arrays[state_key(domain, cls, "inverse")])

@@ -1,0 +1,301 @@
+"""Runs a strategy over a benchmark's stream and measures it.
+
+Preparation (decode, split, pre-train, extract) happens once per benchmark and is shared by
+every seed and strategy; each seed then replays the stream: learn an experience batch by batch,
+evaluate every domain seen so far, call the lifecycle hooks.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clfusion import metrics, plugins
+from clfusion.benchmark import Source
+from clfusion.errors import ClfusionError, DataError
+from clfusion.extractor import Extractor, pretrain
+from clfusion.stream import (
+    DomainFeatures,
+    assign_splits,
+    avalanche_benchmark,
+    experience_plan,
+)
+
+
+@dataclass
+class Prepared:
+    """Frozen features of every domain, per number of intra-layer blocks ``k``."""
+
+    source: Source
+    features: dict[int, list[DomainFeatures]]
+    extractors: dict[str, Extractor]
+    notes: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def n_classes(self) -> int:
+        return len(self.source.classes)
+
+    def domains(self, layers: int) -> list[DomainFeatures]:
+        return self.features[layers]
+
+
+def _load_raw(modality: Any, item: Any, origin: str) -> np.ndarray:
+    if isinstance(item, np.ndarray):
+        return item
+    try:
+        return modality.load(Path(item))
+    except ClfusionError as exc:
+        raise DataError(f"{origin}: {exc}") from None
+    except Exception as exc:  # a decoder's own exception still names the row
+        raise DataError(f"{origin}: cannot read {item}: {exc}") from None
+
+
+def prepare(
+    source: Source,
+    layers: set[int],
+    *,
+    pretrain_seed: int = 0,
+    progress: bool = True,
+    cache: Path | None = None,
+) -> Prepared:
+    """Decode, split, pre-train each domain's extractor and extract features for each ``k``."""
+    from tqdm.auto import tqdm
+
+    start = time.perf_counter()
+    feats: dict[int, list[DomainFeatures]] = {k: [] for k in layers}
+    extractors: dict[str, Extractor] = {}
+    notes: list[str] = []
+    for dom in source.domains:
+        modality = plugins.lookup("modalities", dom.modality)
+        raws = [
+            _load_raw(modality, item, origin)
+            for item, origin in tqdm(
+                list(zip(dom.items, dom.origins, strict=True)),
+                desc=f"load {dom.name}",
+                disable=not progress,
+                leave=False,
+            )
+        ]
+        splits, split_notes = assign_splits(dom.labels, dom.groups, dom.splits)
+        notes += [f"{dom.name}: {n}" for n in split_notes]
+        pre = np.flatnonzero(splits == "pretrain")
+        state = modality.fit_prepare([raws[i] for i in pre]) if len(pre) else None
+        try:
+            X_all = modality.prepare(raws, state)
+        except ClfusionError as exc:
+            raise DataError(f"domain {dom.name!r}: {exc}") from None
+        pre_labels = dom.labels[pre]
+        remap = {c: i for i, c in enumerate(np.unique(pre_labels))}
+        if modality.build_network(tuple(X_all.shape[1:]), 2) is not None and len(remap) < 2:
+            raise DataError(
+                f"domain {dom.name!r}: pre-training needs rows of at least two classes "
+                "(mark rows split=pretrain, or leave splits empty to let clfusion carve them)"
+            )
+        extractor = pretrain(
+            modality,
+            X_all[pre],
+            np.array([remap[c] for c in pre_labels], dtype=np.int64),
+            pretrain_seed,
+            progress=progress,
+            cache=cache,
+        )
+        extractors[dom.name] = extractor
+        if extractor.blocks is not None:
+            how = (
+                "loaded from cache"
+                if extractor.from_cache
+                else (
+                    f"pre-trained in {extractor.pretrain_seconds:.1f} s, "
+                    f"train accuracy {extractor.pretrain_accuracy:.1f}%"
+                )
+            )
+            notes.append(
+                f"{dom.name}: {modality.name} extractor on {len(pre)} pretrain rows, {how}"
+            )
+        for k in sorted(layers):
+            kk = k if extractor.blocks is not None else 1
+            X = {}
+            y = {}
+            groups = {}
+            for split in ("train", "test", "unlabeled"):
+                idx = np.flatnonzero(splits == split)
+                X[split] = (
+                    extractor.features(X_all[idx], kk) if len(idx) else np.zeros((0, 0), np.float32)
+                )
+                y[split] = dom.labels[idx]
+                groups[split] = dom.groups[idx]
+            if not len(y["train"]) or not len(y["test"]):
+                raise DataError(f"domain {dom.name!r} has no train or no test rows")
+            feats[k].append(DomainFeatures(dom.name, X, y, groups, np.unique(y["train"])))
+    return Prepared(source, feats, extractors, notes, time.perf_counter() - start)
+
+
+def _fused(strategy: Any, domains: list[DomainFeatures], n_classes: int, seed: int) -> float:
+    """Accuracy when every observation is seen by all domains and the per-domain class scores
+    (normalised to [0, 1]) are averaged. Test samples that share a group across all domains are
+    one observation; otherwise each class's test samples are paired across domains by the
+    seed (the shorter side cycled)."""
+    if len(domains) < 2:
+        return float("nan")
+    rng = np.random.default_rng(seed + 7919)
+    classes = strategy.classes_
+    scores = [
+        metrics.normalise_scores(strategy.decision_function(d.X["test"], d.name)) for d in domains
+    ]
+    fused_rows, truth = [], []
+    shared = set.intersection(*[set(d.groups["test"][d.groups["test"] != ""]) for d in domains])
+    if shared:
+        for g in sorted(shared):
+            parts = [
+                s[d.groups["test"] == g].mean(axis=0) for s, d in zip(scores, domains, strict=True)
+            ]
+            labels = [d.y["test"][d.groups["test"] == g][0] for d in domains]
+            fused_rows.append(np.mean(parts, axis=0))
+            truth.append(labels[0])
+    else:
+        for c in range(n_classes):
+            idx = [rng.permutation(np.flatnonzero(d.y["test"] == c)) for d in domains]
+            if any(len(i) == 0 for i in idx):
+                continue
+            n = max(len(i) for i in idx)
+            for r in range(n):
+                fused_rows.append(
+                    np.mean([s[i[r % len(i)]] for s, i in zip(scores, idx, strict=True)], axis=0)
+                )
+                truth.append(c)
+    if not truth:
+        return float("nan")
+    pred = classes[np.argmax(np.stack(fused_rows), axis=1)]
+    return metrics.accuracy(np.array(truth), pred)
+
+
+def run_seed(
+    strategy: Any,
+    prepared: Prepared,
+    seed: int,
+    *,
+    n_experiences: int = 5,
+    batch_size: int = 32,
+    run_info: dict | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Replay the stream once for ``seed`` and return that seed's measurements."""
+    from tqdm.auto import tqdm
+
+    hook = plugins.get_plugin_manager().hook
+    domains = prepared.domains(int(getattr(strategy, "layers", 1)))
+    by_name = {d.name: d for d in domains}
+    plan = experience_plan(domains, prepared.n_classes, n_experiences, seed)
+    scenario = avalanche_benchmark(domains, plan)
+    run = dict(run_info or {}, seed=seed)
+    rng = np.random.default_rng(seed)
+    matrix = np.full((len(plan), len(plan)), np.nan)
+    a_t: dict[str, list[float]] = {d.name: [] for d in domains}
+    start = time.perf_counter()
+    bar = tqdm(
+        zip(scenario.train_stream, plan, strict=True),
+        total=len(plan),
+        desc=f"{run.get('strategy')} seed {seed}",
+        disable=not progress,
+        leave=False,
+    )
+    for exp, info in bar:
+        exp_info = {
+            "index": info.index,
+            "domain": info.domain,
+            "domain_index": info.domain_index,
+            "classes": info.classes,
+        }
+        hook.clfusion_before_experience(run=run, experience=exp_info)
+        X, y = (t.numpy() for t in _tensors(exp.dataset))
+        order = rng.permutation(len(y))
+        for b in range(0, len(order), batch_size):
+            idx = order[b : b + batch_size]
+            strategy.partial_fit(X[idx], y[idx], info.domain)
+        strategy.end_experience(info.domain)
+        # evaluate every domain learned so far
+        seen = plan[: info.index + 1]
+        for dom_name in dict.fromkeys(e.domain for e in seen):
+            dom = by_name[dom_name]
+            dom_exps = [e for e in seen if e.domain == dom_name]
+            known = [c for e in dom_exps for c in e.classes]
+            mask = np.isin(dom.y["test"], known)
+            y_true = dom.y["test"][mask]
+            y_pred = strategy.predict(dom.X["test"][mask], dom_name)
+            hook.clfusion_after_predict_batch(
+                run=run, experience=exp_info, domain=dom_name, y_true=y_true, y_pred=y_pred
+            )
+            for e in dom_exps:
+                sel = np.isin(y_true, e.classes)
+                matrix[info.index, e.index] = metrics.accuracy(y_true[sel], y_pred[sel])
+            if dom_name == info.domain:
+                a_t[dom_name].append(metrics.accuracy(y_true, y_pred))
+        hook.clfusion_after_experience(
+            run=run,
+            experience=exp_info,
+            metrics={
+                "a_t": a_t[info.domain][-1],
+                "accuracy_row": matrix[info.index, : info.index + 1].tolist(),
+            },
+        )
+    seconds = time.perf_counter() - start
+    final = {
+        d.name: metrics.accuracy(d.y["test"], strategy.predict(d.X["test"], d.name))
+        for d in domains
+    }
+    A_T = {name: float(np.mean(v)) for name, v in a_t.items()}
+    forg = metrics.forgetting(matrix)
+    result = {
+        "seed": seed,
+        "plan": [vars(e) for e in plan],
+        "a_t": a_t,
+        "A_T": A_T,
+        "A_D": float(np.mean(list(A_T.values()))),
+        "matrix": np.where(np.isnan(matrix), None, matrix).tolist(),
+        "forgetting": float(np.mean(forg)) if len(forg) else 0.0,
+        "final": final,
+        "fused": _fused(strategy, domains, prepared.n_classes, seed),
+        "memory_bytes": int(strategy.memory_bytes()),
+        "seconds": seconds,
+    }
+    hook.clfusion_after_run(run=run, results=result)
+    return result
+
+
+def _tensors(dataset: Any):
+    """Features and targets of an Avalanche experience dataset, as two tensors."""
+    import torch
+
+    xs, ys = zip(*[(dataset[i][0], dataset[i][1]) for i in range(len(dataset))], strict=True)
+    return torch.stack(xs), torch.as_tensor(ys)
+
+
+def summarise(
+    strategy_name: str, benchmark: str, params: dict, per_seed: list[dict], prepared: Prepared
+) -> dict:
+    """Aggregate per-seed results into results.json's shape (mean and std over seeds)."""
+    domains = list(per_seed[0]["A_T"])
+    return {
+        "strategy": strategy_name,
+        "params": params,
+        "benchmark": benchmark,
+        "seeds": [r["seed"] for r in per_seed],
+        "classes": prepared.source.classes,
+        "domains": domains,
+        "A_D": metrics.mean_std([r["A_D"] for r in per_seed]),
+        "A_T": {d: metrics.mean_std([r["A_T"][d] for r in per_seed]) for d in domains},
+        "a_t": {d: [r["a_t"][d] for r in per_seed] for d in domains},
+        "final": {d: metrics.mean_std([r["final"][d] for r in per_seed]) for d in domains},
+        "fused": metrics.mean_std([r["fused"] for r in per_seed]),
+        "forgetting": metrics.mean_std([r["forgetting"] for r in per_seed]),
+        "memory_bytes": int(max(r["memory_bytes"] for r in per_seed)),
+        "seconds": metrics.mean_std([r["seconds"] for r in per_seed]),
+        "prepare_seconds": prepared.seconds,
+        "per_seed": per_seed,
+        "notes": prepared.notes,
+    }

@@ -1,0 +1,211 @@
+"""Audio clips: any rate and channel count, as 1 s log-mel spectrograms for a small CNN.
+
+Everything is brought to one fixed sample rate (8 kHz, enough for speech and the rate of the
+spoken-digit data) when a file is loaded, so the spectrogram settings mean the same thing for
+every file. The CNN keeps its last two blocks small (adaptive average pooling) because the
+core keeps a covariance matrix over the concatenated features of the last blocks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import librosa
+import numpy as np
+import soundfile as sf
+import torch
+from torch import nn
+
+from clfusion.errors import DataError
+from clfusion.hookspecs import hookimpl
+from clfusion.modality import ModalityBase
+
+#: output channels of the four Conv2d -> BatchNorm2d -> ReLU blocks.
+CHANNELS: tuple[int, ...] = (16, 32, 64, 128)
+#: spatial size (mels, frames) block 3 is average-pooled to: 64 x 2 x 2 = 256 features.
+POOL3: tuple[int, int] = (2, 2)
+#: hidden width of the pre-training head.
+HEAD_HIDDEN = 128
+
+
+class AudioModality(ModalityBase):
+    """Sound files (WAV, FLAC, OGG) classified by a 4-block CNN on log-mel spectrograms.
+
+    ``load`` returns a mono float32 waveform at :attr:`sample_rate`. ``prepare`` fixes every
+    clip to :attr:`duration` seconds: a shorter clip is zero-padded equally on both sides and a
+    longer one keeps its centre, so a short utterance sits mid-window whatever its length. The
+    log-mel image of each clip is then standardised on its own (zero mean, unit variance),
+    which removes recording-level differences between microphones and speakers without any
+    statistics learned from the data.
+    """
+
+    name = "audio"
+    description = "sound (wav/flac/ogg, any rate, mono/stereo) -> 8 kHz 1 s log-mel CNN"
+    extensions = (".wav", ".flac", ".ogg")
+    sample_rate = 8000
+    duration = 1.0
+    n_fft = 512
+    hop_length = 256
+    n_mels = 40
+    #: log-mel floor relative to each clip's loudest bin, in dB.
+    top_db = 80.0
+    # ~300 clips of (1, 40, 32): about 0.15 s an epoch on 2 CPU cores, 5-9 s in all; smaller
+    # batches generalised better than 32 on spoken digits (held-out accuracy ~0.87-0.89).
+    epochs = 40
+    batch_size = 16
+    lr = 1e-3
+
+    @property
+    def n_samples(self) -> int:
+        """Length in samples every clip is padded or trimmed to."""
+        return int(round(self.duration * self.sample_rate))
+
+    @property
+    def n_frames(self) -> int:
+        """Spectrogram frames per clip (centred STFT frames)."""
+        return 1 + self.n_samples // self.hop_length
+
+    def load(self, path: Path) -> np.ndarray:
+        """Decode one file to a 1-D float32 waveform at :attr:`sample_rate`.
+
+        Channels are averaged to mono; other rates are resampled with ``librosa.resample``
+        (soxr, high quality) so every later step sees one rate.
+        """
+        path = Path(path)
+        try:
+            data, rate = sf.read(str(path), dtype="float32", always_2d=True)
+        except Exception as exc:  # soundfile raises several types for unreadable input
+            reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise DataError(f"cannot read audio {path}: {reason}") from exc
+        if data.shape[0] == 0:
+            raise DataError(f"cannot read audio {path}: no samples")
+        wave = data.mean(axis=1, dtype=np.float32)
+        if not np.all(np.isfinite(wave)):
+            raise DataError(f"cannot read audio {path}: contains NaN or infinite samples")
+        if rate != self.sample_rate:
+            wave = librosa.resample(
+                wave, orig_sr=rate, target_sr=self.sample_rate, res_type="soxr_hq"
+            )
+        return np.ascontiguousarray(wave, dtype=np.float32)
+
+    def _fix_length(self, wave: np.ndarray) -> np.ndarray:
+        """Centre-pad with zeros or centre-trim ``wave`` to :attr:`n_samples`."""
+        n = self.n_samples
+        if len(wave) >= n:
+            start = (len(wave) - n) // 2
+            return wave[start : start + n]
+        before = (n - len(wave)) // 2
+        return np.pad(wave, (before, n - len(wave) - before))
+
+    def _spectrogram(self, wave: np.ndarray) -> np.ndarray:
+        """Standardised log-mel spectrogram ``(n_mels, n_frames)`` of one fixed-length clip.
+
+        Computed one clip at a time: librosa's batched STFT can differ from a single clip's in
+        the last bit, and a sample's features must not depend on the batch it came in.
+        """
+        power = librosa.feature.melspectrogram(
+            y=wave,
+            sr=self.sample_rate,
+            n_fft=self.n_fft,
+            hop_length=self.hop_length,
+            n_mels=self.n_mels,
+            fmin=0.0,
+            fmax=self.sample_rate / 2,
+            power=2.0,
+            center=True,
+            pad_mode="constant",
+        )
+        # dB relative to the clip's own peak, floored top_db below it
+        db = 10.0 * np.log10(np.maximum(power, 1e-10))
+        db = np.maximum(db, db.max() - self.top_db)
+        std = db.std()
+        return ((db - db.mean()) / max(float(std), 1e-6)).astype(np.float32)  # silence: zeros
+
+    def prepare(
+        self, raws: Sequence[np.ndarray], state: dict[str, np.ndarray] | None
+    ) -> np.ndarray:
+        """Return float32 ``(N, 1, n_mels, n_frames)`` standardised log-mel spectrograms."""
+        waves = np.empty((len(raws), self.n_samples), dtype=np.float32)
+        for i, raw in enumerate(raws):
+            if not isinstance(raw, np.ndarray) or raw.ndim != 1:
+                shape = getattr(raw, "shape", type(raw).__name__)
+                raise DataError(f"audio sample {i}: expected a 1-D waveform, got {shape}")
+            if raw.size == 0:
+                raise DataError(f"audio sample {i}: waveform is empty")
+            if not np.issubdtype(raw.dtype, np.floating) or not np.all(np.isfinite(raw)):
+                raise DataError(f"audio sample {i}: waveform must be finite floats")
+            waves[i] = self._fix_length(raw.astype(np.float32, copy=False))
+        if len(raws) == 0:
+            return np.empty((0, 1, self.n_mels, self.n_frames), dtype=np.float32)
+        return np.stack([self._spectrogram(wave) for wave in waves])[:, None]
+
+    def build_network(
+        self, input_shape: tuple[int, ...], n_classes: int
+    ) -> tuple[nn.ModuleList, nn.Module]:
+        """Four Conv2d -> BatchNorm2d -> ReLU blocks, then a small MLP head.
+
+        Blocks 1-2 max-pool by 2; block 3 average-pools to ``POOL3`` (256 values) and block 4
+        averages globally (128 values), so the last two blocks give 384 features whatever the
+        clip length. Every block ends in ReLU (or pooling of it): features are nonnegative.
+        """
+        if len(input_shape) != 3:
+            raise ValueError(f"audio network needs (1, mels, frames) input, got {input_shape}")
+        c1, c2, c3, c4 = CHANNELS
+        blocks = nn.ModuleList(
+            [
+                _conv_block(input_shape[0], c1, nn.MaxPool2d(2)),
+                _conv_block(c1, c2, nn.MaxPool2d(2)),
+                _conv_block(c2, c3, nn.AdaptiveAvgPool2d(POOL3)),
+                _conv_block(c3, c4, nn.AdaptiveAvgPool2d(1)),
+            ]
+        )
+        with torch.no_grad():
+            blocks.eval()
+            x = torch.zeros((2, *input_shape))
+            for block in blocks:
+                x = block(x)
+            blocks.train()
+        head = nn.Sequential(
+            nn.Flatten(),
+            nn.Linear(int(x[0].numel()), HEAD_HIDDEN),
+            nn.ReLU(inplace=True),
+            nn.Linear(HEAD_HIDDEN, n_classes),
+        )
+        return blocks, head
+
+    def config(self) -> dict[str, Any]:
+        """Preprocessing, architecture and optimiser settings: the weight cache key."""
+        return {
+            **super().config(),
+            "sample_rate": self.sample_rate,
+            "resample": "soxr_hq",
+            "duration": self.duration,
+            "fix_length": "centre",
+            "n_fft": self.n_fft,
+            "hop_length": self.hop_length,
+            "n_mels": self.n_mels,
+            "mel_range": [0.0, self.sample_rate / 2],
+            "top_db": self.top_db,
+            "normalise": "per-sample",
+            "channels": list(CHANNELS),
+            "pool3": list(POOL3),
+            "head_hidden": HEAD_HIDDEN,
+        }
+
+
+def _conv_block(in_ch: int, out_ch: int, pool: nn.Module) -> nn.Sequential:
+    """3x3 Conv2d -> BatchNorm2d -> ReLU -> ``pool``: one feature-extracting block."""
+    return nn.Sequential(
+        nn.Conv2d(in_ch, out_ch, kernel_size=3, padding=1),
+        nn.BatchNorm2d(out_ch),
+        nn.ReLU(inplace=True),
+        pool,
+    )
+
+
+@hookimpl
+def clfusion_modalities() -> list[Any]:
+    """Register the audio modality."""
+    return [AudioModality()]

@@ -1,0 +1,208 @@
+"""Images: any size, bit depth and channel count, as 3-channel 32x32 RGB for the paper's CNN.
+
+The extractor is the paper's Table 1 "domain 1" stack (five Conv2d -> BatchNorm2d -> ReLU
+blocks, then a Flatten / 2000 / 1000 / classes MLP head used only for pre-training). Every block
+ends in a ReLU, so the intra-layer features the core takes from the last blocks are nonnegative,
+which FeCAM's square-root (Tukey) transform requires.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+
+from clfusion.errors import DataError
+from clfusion.hookspecs import hookimpl
+from clfusion.modality import ModalityBase
+
+#: (out_channels, kernel, stride, padding) of each block, as in the paper's Table 1 (domain 1).
+CONV_LAYERS: tuple[tuple[int, int, int, int], ...] = (
+    (16, 3, 1, 1),
+    (32, 3, 2, 1),
+    (64, 3, 2, 1),
+    (64, 3, 3, 0),
+    (128, 2, 2, 0),
+)
+#: hidden widths of the pre-training head (Table 1: Linear 2000, Linear 1000, Linear classes).
+HEAD_HIDDEN: tuple[int, ...] = (2000, 1000)
+
+
+def _to_rgb_unit(image: np.ndarray, where: str) -> np.ndarray:
+    """Return ``image`` as float32 ``(H, W, 3)`` RGB in [0, 1].
+
+    8- and 16-bit images are scaled by their dtype's maximum (what image files hold); other
+    integer types are refused rather than guessed at. Float images must already lie in [0, 1],
+    because guessing their scale per image would make two images of one scene prepare
+    differently. Gray is replicated to three channels and an alpha channel is dropped (what the
+    file stores under it is kept), matching what common image libraries do when asked for RGB.
+    """
+    if not isinstance(image, np.ndarray):
+        raise DataError(f"{where}: expected an image array, got {type(image).__name__}")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim == 2:
+        image = np.repeat(image[:, :, None], 3, axis=2)
+    elif image.ndim == 3 and image.shape[2] in (3, 4):
+        image = image[:, :, :3]
+    else:
+        raise DataError(
+            f"{where}: expected an (H, W), (H, W, 1), (H, W, 3) or (H, W, 4) image, "
+            f"got shape {image.shape}"
+        )
+    if image.shape[0] == 0 or image.shape[1] == 0:
+        raise DataError(f"{where}: image is empty (shape {image.shape})")
+    if image.dtype == np.bool_:
+        return image.astype(np.float32)
+    if image.dtype in (np.uint8, np.uint16):
+        return image.astype(np.float32) / np.float32(np.iinfo(image.dtype).max)
+    if np.issubdtype(image.dtype, np.integer):
+        # an int64 array of 0..255 values scaled by its dtype maximum would silently be black
+        raise DataError(
+            f"{where}: integer images must be uint8 or uint16 (got {image.dtype}); "
+            "convert them, or pass floats in [0, 1]"
+        )
+    if np.issubdtype(image.dtype, np.floating):
+        out = image.astype(np.float32)
+        if not np.all(np.isfinite(out)):
+            raise DataError(f"{where}: image contains NaN or infinite values")
+        if out.min() < 0.0 or out.max() > 1.0:
+            raise DataError(
+                f"{where}: float image values must lie in [0, 1], "
+                f"got [{out.min():.4g}, {out.max():.4g}]"
+            )
+        return out
+    raise DataError(f"{where}: unsupported pixel type {image.dtype}")
+
+
+class VisionModality(ModalityBase):
+    """Still images (PNG, JPEG, BMP) classified by the paper's domain-1 CNN.
+
+    ``load`` returns the decoded pixels in RGB order with their original dtype and size (BGR
+    from OpenCV is reordered there), so arrays handed to :meth:`prepare` directly follow the same
+    convention. ``prepare`` resizes with ``INTER_AREA`` (averaging, no aliasing when shrinking)
+    to ``size`` x ``size``: the Table 1 strides reduce 32x32 to 128x1x1.
+    """
+
+    name = "vision"
+    description = "images (png/jpg/bmp, any size, gray/RGB/RGBA, 8/16-bit) -> 32x32 RGB CNN"
+    extensions = (".png", ".jpg", ".jpeg", ".bmp")
+    #: side of the square network input; the Table 1 strides need at least 26 pixels.
+    size = 32
+    # ~1000 32x32 images: about 0.5 s an epoch on 2 CPU cores (6-7 s in all); held-out MNIST
+    # accuracy plateaus at ~0.92 after 4-5 epochs, the rest steadies BatchNorm statistics.
+    epochs = 12
+    batch_size = 64
+    lr = 1e-3
+
+    def load(self, path: Path) -> np.ndarray:
+        """Decode one image file into an RGB (or gray) array of its own size and dtype.
+
+        The bytes are read with numpy and decoded with ``cv2.imdecode`` rather than
+        ``cv2.imread`` so that paths OpenCV cannot open (non-ASCII names on some platforms)
+        still work and a failure can be told apart from a missing file.
+        """
+        path = Path(path)
+        try:
+            data = np.fromfile(path, dtype=np.uint8)
+        except OSError as exc:
+            reason = exc.strerror or type(exc).__name__
+            raise DataError(f"cannot read image {path}: {reason}") from exc
+        if data.size == 0:
+            raise DataError(f"cannot read image {path}: file is empty")
+        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+        if image is None or image.size == 0:
+            raise DataError(f"cannot read image {path}: not an image OpenCV can decode")
+        if image.ndim == 3 and image.shape[2] == 3:
+            image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+        elif image.ndim == 3 and image.shape[2] == 4:
+            image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA)
+        elif not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 1)):
+            raise DataError(f"cannot read image {path}: unsupported layout {image.shape}")
+        return image
+
+    def prepare(
+        self, raws: Sequence[np.ndarray], state: dict[str, np.ndarray] | None
+    ) -> np.ndarray:
+        """Return float32 ``(N, 3, size, size)`` in [0, 1]; ``state`` is unused (no statistics)."""
+        out = np.empty((len(raws), 3, self.size, self.size), dtype=np.float32)
+        for i, raw in enumerate(raws):
+            image = _to_rgb_unit(raw, f"vision sample {i}")
+            if image.shape[:2] != (self.size, self.size):
+                image = cv2.resize(image, (self.size, self.size), interpolation=cv2.INTER_AREA)
+            out[i] = np.clip(image, 0.0, 1.0).transpose(2, 0, 1)
+        return out
+
+    def build_network(
+        self, input_shape: tuple[int, ...], n_classes: int
+    ) -> tuple[nn.ModuleList, nn.Module]:
+        """Build the Table 1 domain-1 blocks and head for ``input_shape`` = ``(C, H, W)``.
+
+        The head's input width is found by a dry run, so another ``size`` still gives a
+        consistent network (or a clear error when the strides would shrink it to nothing).
+        """
+        if len(input_shape) != 3:
+            raise ValueError(f"vision network needs (C, H, W) input, got {input_shape}")
+        blocks = nn.ModuleList()
+        in_ch = input_shape[0]
+        for out_ch, kernel, stride, padding in CONV_LAYERS:
+            blocks.append(
+                nn.Sequential(
+                    nn.Conv2d(in_ch, out_ch, kernel_size=kernel, stride=stride, padding=padding),
+                    nn.BatchNorm2d(out_ch),
+                    nn.ReLU(inplace=True),
+                )
+            )
+            in_ch = out_ch
+        flat = _flat_output_size(blocks, input_shape)
+        layers: list[nn.Module] = [nn.Flatten()]
+        width = flat
+        for hidden in HEAD_HIDDEN:
+            layers += [nn.Linear(width, hidden), nn.ReLU(inplace=True)]
+            width = hidden
+        layers.append(nn.Linear(width, n_classes))
+        return blocks, nn.Sequential(*layers)
+
+    def config(self) -> dict[str, Any]:
+        """Architecture, input geometry and optimiser settings: the weight cache key."""
+        return {
+            **super().config(),
+            "size": self.size,
+            "channels": 3,
+            "interpolation": "area",
+            "conv_layers": [list(layer) for layer in CONV_LAYERS],
+            "head_hidden": list(HEAD_HIDDEN),
+        }
+
+
+def _flat_output_size(blocks: nn.ModuleList, input_shape: tuple[int, ...]) -> int:
+    """Flattened size of the last block's output for one sample of ``input_shape``.
+
+    Uses a 2-sample zero batch in eval mode so BatchNorm statistics are left untouched and no
+    random numbers are drawn (the caller's seeded initialisation stays reproducible).
+    """
+    was_training = blocks.training
+    blocks.eval()
+    try:
+        with torch.no_grad():
+            x = torch.zeros((2, *input_shape))
+            for block in blocks:
+                x = block(x)
+    except RuntimeError as exc:
+        raise ValueError(f"input {input_shape} is too small for the vision network") from exc
+    finally:
+        blocks.train(was_training)
+    if x.numel() == 0:
+        raise ValueError(f"input {input_shape} is too small for the vision network")
+    return int(x[0].numel())
+
+
+@hookimpl
+def clfusion_modalities() -> list[Any]:
+    """Register the vision modality."""
+    return [VisionModality()]

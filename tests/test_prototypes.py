@@ -1,0 +1,213 @@
+"""FeCAM's transforms against hand-computed cases, and exFeCAM's update modes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from clfusion_strategies.exfecam import ExFeCAM
+from clfusion_strategies.fecam import FeCAM
+
+from clfusion.prototypes import (
+    RunningMoments,
+    mahalanobis,
+    normalize_cov,
+    shrink_definite,
+    shrink_published,
+    tukey,
+)
+
+
+def test_tukey_square_root_and_log():
+    x = np.array([[0.0, 1.0, 4.0, 9.0]])
+    assert np.allclose(tukey(x, 0.5), [[0.0, 1.0, 2.0, 3.0]])
+    assert np.allclose(tukey(np.array([np.e]), 0.0), [1.0])
+    # sign kept for signed (LeakyReLU) features
+    assert np.allclose(tukey(np.array([-4.0]), 0.5), [-2.0])
+
+
+def test_shrink_published_hand_computed():
+    cov = np.array([[2.0, 0.5, 0.0], [0.5, 4.0, 1.5], [0.0, 1.5, 6.0]])
+    # V1 = mean diag = 4; V2 = mean of non-zero off-diagonals = (0.5+0.5+1.5+1.5)/4 = 1
+    expected = np.array([[6.0, 1.5, 1.0], [1.5, 8.0, 2.5], [1.0, 2.5, 10.0]])
+    assert np.allclose(shrink_published(cov), expected)
+    # gamma weights scale the two terms
+    assert np.allclose(shrink_published(cov, 0.5, 0.0), cov + 2.0 * np.eye(3))
+
+
+def test_normalize_cov_is_correlation():
+    cov = np.array([[4.0, 2.0], [2.0, 9.0]])
+    assert np.allclose(normalize_cov(cov), [[1.0, 2.0 / 6.0], [2.0 / 6.0, 1.0]])
+
+
+def test_mahalanobis_hand_computed():
+    # identity inverse: squared euclidean distance between L2-normalised vectors
+    X = np.array([[3.0, 4.0]])
+    means = np.array([[1.0, 0.0]])
+    d = mahalanobis(X, means, np.eye(2)[None])
+    assert np.allclose(d, [[(0.6 - 1.0) ** 2 + 0.8**2]])
+
+
+def test_running_moments_equal_two_pass_any_batching():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(101, 7)) * rng.uniform(0.1, 10, size=7) + 50
+    for sizes in ([101], [1] * 101, [3, 50, 1, 47]):
+        m = RunningMoments(7)
+        start = 0
+        for s in sizes:
+            m.update(X[start : start + s])
+            start += s
+        assert m.n == 101
+        np.testing.assert_allclose(m.mean, X.mean(0), rtol=1e-10)
+        np.testing.assert_allclose(m.covariance(), np.cov(X, rowvar=False), rtol=1e-9)
+
+
+def _blobs(n_per_class=60, dim=12, classes=4, seed=0):
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(0.0, 3.0, size=(classes, dim))
+    X = np.concatenate(
+        [np.abs(c + rng.normal(scale=0.7, size=(n_per_class, dim))) for c in centres]
+    )
+    y = np.repeat(np.arange(classes), n_per_class)
+    return X, y
+
+
+def test_exact_mode_equals_offline_fecam_for_any_batches():
+    X, y = _blobs()
+    offline = FeCAM(layers=2)
+    offline.partial_fit(X, y, "d")
+    offline.end_experience("d")
+    rng = np.random.default_rng(1)
+    for batch in (1, 7, 64, len(X)):
+        order = rng.permutation(len(X))
+        online = ExFeCAM(mode="exact")
+        for start in range(0, len(X), batch):
+            idx = order[start : start + batch]
+            online.partial_fit(X[idx], y[idx], "d")
+        online.end_experience("d")
+        for cls in range(4):
+            np.testing.assert_allclose(
+                online.scorer_.means["d"][cls], offline.scorer_.means["d"][cls], rtol=1e-6
+            )
+            np.testing.assert_allclose(
+                online.scorer_.inverses["d"][cls],
+                offline.scorer_.inverses["d"][cls],
+                rtol=1e-6,
+                atol=1e-8,
+            )
+        np.testing.assert_allclose(
+            online.decision_function(X, "d"), offline.decision_function(X, "d"), rtol=1e-6
+        )
+
+
+def test_paper_mode_averages_old_and_batch_prototype():
+    X, y = _blobs(classes=1, n_per_class=40)
+    model = ExFeCAM(mode="paper")
+    model.partial_fit(X[:10], y[:10], "d")
+    first_mean, first_cov = model.prototype("d", 0)
+    np.testing.assert_allclose(first_mean, tukey(X[:10], 0.5).mean(0))
+    model.partial_fit(X[10:40], y[10:40], "d")
+    mean, cov = model.prototype("d", 0)
+    batch = tukey(X[10:40], 0.5)
+    batch_cov = model._process(np.cov(batch, rowvar=False))
+    np.testing.assert_allclose(mean, (first_mean + batch.mean(0)) / 2)
+    np.testing.assert_allclose(cov, (first_cov + batch_cov) / 2)
+    # not the pooled mean: the later, larger batch does not get more weight than the first
+    assert not np.allclose(mean, tukey(X[:40], 0.5).mean(0))
+
+
+def _degenerate(seed=0):
+    """Event-sensor-like data: most channels dead (constant zero) in every class, a few
+    correlated active ones, fewer samples per class than dimensions, one class with one
+    sample. The dead channels pull FeCAM's diagonal mean down while its off-diagonal mean,
+    taken over non-zero entries only, stays high: the published shrinkage goes indefinite."""
+    rng = np.random.default_rng(seed)
+    dim, classes = 40, 5
+    Xs, ys = [], []
+    for c in range(classes):
+        n = 1 if c == 4 else 8
+        x = np.zeros((n, dim))
+        active = np.arange(c * 6, c * 6 + 6)
+        # the active taxels of a class fire together: strongly correlated channels
+        level = rng.uniform(0.5, 3.0, size=(n, 1))
+        x[:, active] = level + rng.normal(scale=0.05, size=(n, 6))
+        Xs.append(x)
+        ys.append(np.full(n, c))
+    return np.concatenate(Xs), np.concatenate(ys)
+
+
+def test_degenerate_data_exfecam_stays_definite_and_accurate():
+    X, y = _degenerate()
+    model = ExFeCAM()
+    model.partial_fit(X, y, "tactile")
+    model.end_experience("tactile")
+    for cls in range(5):
+        _, cov = model.prototype("tactile", cls)
+        assert np.linalg.eigvalsh(cov).min() > 0
+    dist = -model.decision_function(X, "tactile")
+    assert dist.min() >= -1e-9  # a squared distance is never negative
+    Xt, yt = _degenerate(seed=1)
+    assert (model.predict(Xt, "tactile") == yt).mean() >= 0.9
+
+
+def test_degenerate_data_published_shrinkage_is_indefinite():
+    """The faithful baseline shows the failure the issue describes, without crashing."""
+    X, y = _degenerate()
+    cov = np.cov(tukey(X[y == 0], 0.5), rowvar=False)
+    assert np.linalg.eigvalsh(shrink_published(cov)).min() < 0
+    assert np.linalg.eigvalsh(shrink_definite(cov)).min() > 0
+    model = FeCAM()
+    model.partial_fit(X, y, "tactile")
+    model.end_experience("tactile")
+    scores = model.decision_function(X, "tactile")
+    assert np.all(np.isfinite(scores))
+    assert (-scores).min() < 0  # negative "distances" appear
+
+
+def test_save_load_roundtrip(tmp_path):
+    from clfusion.strategy import load_strategy
+
+    X, y = _blobs()
+    for cls, params in ((ExFeCAM, {"mode": "exact"}), (ExFeCAM, {"mode": "paper"}), (FeCAM, {})):
+        model = cls(**params)
+        model.partial_fit(X, y, "a/b")
+        model.end_experience("a/b")
+        path = tmp_path / f"{cls.name}.safetensors"
+        model.save(path)
+        back = load_strategy(path, {"exfecam": ExFeCAM, "fecam": FeCAM})
+        assert back.get_params() == model.get_params()
+        np.testing.assert_allclose(
+            back.decision_function(X, "a/b"), model.decision_function(X, "a/b")
+        )
+        assert back.memory_bytes() == model.memory_bytes()
+
+
+def test_exfecam_keeps_state_online_after_reload(tmp_path):
+    from clfusion.strategy import load_strategy
+
+    X, y = _blobs()
+    model = ExFeCAM()
+    model.partial_fit(X[:100], y[:100], "d")
+    model.save(tmp_path / "m.safetensors")
+    back = load_strategy(tmp_path / "m.safetensors", {"exfecam": ExFeCAM})
+    back.partial_fit(X[100:], y[100:], "d")
+    full = ExFeCAM().partial_fit(X, y, "d")
+    np.testing.assert_allclose(
+        back.decision_function(X, "d"), full.decision_function(X, "d"), rtol=1e-6
+    )
+
+
+def test_input_validation_messages():
+    from clfusion.errors import DataError, UsageError
+
+    model = ExFeCAM()
+    with pytest.raises(DataError, match="2-D"):
+        model.partial_fit(np.zeros(3), np.zeros(3, dtype=int), "d")
+    with pytest.raises(DataError, match="NaN"):
+        model.partial_fit(np.full((2, 2), np.nan), np.zeros(2, dtype=int), "d")
+    model.partial_fit(np.ones((3, 4)), np.array([0, 0, 1]), "d")
+    with pytest.raises(DataError, match="4"):
+        model.partial_fit(np.ones((3, 5)), np.array([0, 0, 1]), "d")
+    with pytest.raises(UsageError, match="not been learned"):
+        model.decision_function(np.ones((1, 4)), "other")
+    with pytest.raises(UsageError, match="mode"):
+        ExFeCAM(mode="fast")
