@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib
 import sys
+import warnings
 from types import ModuleType
 
 _SCHEMAS = (
@@ -42,4 +43,9 @@ def import_avalanche() -> ModuleType:
     """Return the ``avalanche`` package, making torchvision importable first if needed."""
     if "avalanche" not in sys.modules:
         _ensure_torchvision()
-    return importlib.import_module("avalanche")
+    with warnings.catch_warnings():
+        # Avalanche imports optional solver and JAX packages that warn about themselves at
+        # import; none of it concerns clfusion's users.
+        warnings.filterwarnings("ignore", message="no QP solver found")
+        warnings.filterwarnings("ignore", message="JAXopt is no longer maintained")
+        return importlib.import_module("avalanche")

@@ -170,6 +170,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("clfusion: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into head: not an error worth a traceback
+        sys.stderr.close()
+        return 1
 
 
 if __name__ == "__main__":

@@ -107,10 +107,12 @@ def shrink_definite(
     v2 = float((cov * off).sum() / (d * d - d)) if d > 1 else 0.0
     shrunk = cov + gamma1 * v1 * iden + gamma2 * v2 * off
     lowest = floor * max(v1, 1e-8)
-    vals, vecs = np.linalg.eigh((shrunk + shrunk.T) / 2)
-    if vals[0] >= lowest:
+    try:  # a Cholesky factorisation is the cheap proof that no eigenvalue is below the floor
+        np.linalg.cholesky(shrunk - lowest * iden)
         return shrunk
-    return (vecs * np.maximum(vals, lowest)) @ vecs.T
+    except np.linalg.LinAlgError:
+        vals, vecs = np.linalg.eigh((shrunk + shrunk.T) / 2)
+        return (vecs * np.maximum(vals, lowest)) @ vecs.T
 
 
 def normalize_cov(cov: np.ndarray) -> np.ndarray:

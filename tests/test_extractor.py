@@ -1,0 +1,76 @@
+"""Pre-training is deterministic, cached by what determines it, and intra-layer features
+concatenate the last k blocks."""
+
+from __future__ import annotations
+
+import gzip
+from pathlib import Path
+
+import numpy as np
+import pytest
+from clfusion_modalities.vision import VisionModality
+
+from clfusion import extractor
+from clfusion.errors import UsageError
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+pytestmark = pytest.mark.skipif(not SHARED.is_dir(), reason="../shared/data is not here")
+
+
+class _Quick(VisionModality):
+    """The real vision network and preprocessing, one short epoch."""
+
+    epochs = 1
+
+
+@pytest.fixture(scope="module")
+def digits() -> tuple[np.ndarray, np.ndarray]:
+    rows = []
+    with gzip.open(SHARED / "mnist5k" / "mnist_5k.csv.gz", "rt") as fh:
+        for i, line in enumerate(fh):
+            if i % 40 == 0:  # the file is ordered by class: spread the picks
+                rows.append([int(v) for v in line.split(",")])
+    arr = np.array(rows)
+    images = [img.reshape(28, 28).astype(np.uint8) for img in arr[:, :784]]
+    X = _Quick().prepare(images, None)
+    return X, arr[:, 784] % 3  # three classes are enough to train on
+
+
+def test_pretraining_is_deterministic_and_cached(tmp_path, digits):
+    X, y = digits
+    a = extractor.pretrain(_Quick(), X, y, seed=3, progress=False, cache=tmp_path / "a")
+    b = extractor.pretrain(_Quick(), X, y, seed=3, progress=False, cache=tmp_path / "b")
+    assert not a.from_cache and not b.from_cache
+    np.testing.assert_array_equal(a.features(X, 2), b.features(X, 2))
+    again = extractor.pretrain(_Quick(), X, y, seed=3, progress=False, cache=tmp_path / "a")
+    assert again.from_cache
+    np.testing.assert_array_equal(again.features(X, 2), a.features(X, 2))
+    # another seed or other data is another cache entry
+    other = extractor.pretrain(_Quick(), X, y, seed=4, progress=False, cache=tmp_path / "a")
+    assert not other.from_cache
+    assert len(list((tmp_path / "a" / "extractors").glob("*.safetensors"))) == 2
+
+
+def test_damaged_cache_file_is_retrained(tmp_path, digits):
+    X, y = digits
+    first = extractor.pretrain(_Quick(), X, y, seed=0, progress=False, cache=tmp_path)
+    (path,) = (tmp_path / "extractors").glob("*.safetensors")
+    path.write_bytes(b"garbage")
+    second = extractor.pretrain(_Quick(), X, y, seed=0, progress=False, cache=tmp_path)
+    assert not second.from_cache
+    np.testing.assert_array_equal(first.features(X, 1), second.features(X, 1))
+
+
+def test_last_k_features_are_tails_and_bounded(tmp_path, digits):
+    X, y = digits
+    ext = extractor.pretrain(_Quick(), X, y, seed=0, progress=False, cache=tmp_path)
+    f1, f2, f3 = (ext.features(X[:8], k) for k in (1, 2, 3))
+    assert f1.shape[1] == 128  # the last Conv2D block: 128 x 1 x 1
+    assert f2.shape[1] == 128 + 256  # plus 64 x 2 x 2
+    np.testing.assert_array_equal(f2[:, -128:], f1)
+    np.testing.assert_array_equal(f3[:, -f2.shape[1] :], f2)
+    # block 3 (64 x 8 x 8 = 4096 values) is pooled to the budget
+    assert f3.shape[1] - f2.shape[1] <= extractor.MAX_BLOCK_DIM
+    assert (f3 >= 0).all()
+    with pytest.raises(UsageError, match="cannot take the last 6"):
+        ext.features(X[:2], 6)
