@@ -22,11 +22,13 @@ class Modality(Protocol):
         name: registry name, also the manifest's ``modality`` value.
         description: one line for ``clfusion list``.
         extensions: file endings (lower case, with dot) this modality can load.
+        trainable: whether :meth:`build_network` returns a network to pre-train.
     """
 
     name: str
     description: str
     extensions: tuple[str, ...]
+    trainable: bool
 
     def load(self, path: Path) -> np.ndarray:
         """Decode one file into an array of any shape; raise ``DataError`` naming the file."""
@@ -68,6 +70,8 @@ class ModalityBase:
     epochs = 10
     batch_size = 64
     lr = 1e-3
+    #: False for identity extractors: no pre-training rows are carved for them
+    trainable = True
 
     def fit_prepare(self, raws: Sequence[np.ndarray]) -> dict[str, np.ndarray] | None:
         return None

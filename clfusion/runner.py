@@ -81,7 +81,10 @@ def prepare(
                 leave=False,
             )
         ]
-        splits, split_notes = assign_splits(dom.labels, dom.groups, dom.splits)
+        trainable = bool(getattr(modality, "trainable", True))
+        splits, split_notes = assign_splits(
+            dom.labels, dom.groups, dom.splits, needs_pretrain=trainable
+        )
         notes += [f"{dom.name}: {n}" for n in split_notes]
         pre = np.flatnonzero(splits == "pretrain")
         state = modality.fit_prepare([raws[i] for i in pre]) if len(pre) else None
@@ -91,7 +94,7 @@ def prepare(
             raise DataError(f"domain {dom.name!r}: {exc}") from None
         pre_labels = dom.labels[pre]
         remap = {c: i for i, c in enumerate(np.unique(pre_labels))}
-        if modality.build_network(tuple(X_all.shape[1:]), 2) is not None and len(remap) < 2:
+        if trainable and len(remap) < 2:
             raise DataError(
                 f"domain {dom.name!r}: pre-training needs rows of at least two classes "
                 "(mark rows split=pretrain, or leave splits empty to let clfusion carve them)"

@@ -52,13 +52,19 @@ def _carve(labels: np.ndarray, groups: np.ndarray, fraction: float, seed: int) -
 
 
 def assign_splits(
-    labels: np.ndarray, groups: np.ndarray, splits: np.ndarray, seed: int = SPLIT_SEED
+    labels: np.ndarray,
+    groups: np.ndarray,
+    splits: np.ndarray,
+    seed: int = SPLIT_SEED,
+    *,
+    needs_pretrain: bool = True,
 ) -> tuple[np.ndarray, list[str]]:
-    """Fill empty splits as the module docstring says; return the splits and notes to print."""
+    """Fill empty splits as the module docstring says; return the splits and notes to print.
+    A domain whose extractor is not trained (``needs_pretrain=False``) gets no pretrain rows."""
     splits = np.asarray(splits, dtype="<U16").copy()  # room for "pretrain" over ""
     notes: list[str] = []
     empty = np.flatnonzero(splits == "")
-    if len(empty) and not np.any(splits == "pretrain"):
+    if needs_pretrain and len(empty) and not np.any(splits == "pretrain"):
         mask = _carve(labels[empty], groups[empty], PRETRAIN_FRACTION, seed)
         splits[empty[mask]] = "pretrain"
         notes.append(

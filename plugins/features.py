@@ -53,6 +53,8 @@ class FeaturesModality(ModalityBase):
     name = "features"
     description = "precomputed 1-D feature vectors (.npy), used as they are"
     extensions = (".npy",)
+    #: nothing to pre-train, so clfusion carves no pre-training rows from this domain
+    trainable = False
 
     def load(self, path: Path) -> np.ndarray:
         """Read one ``.npy`` file (no pickles: a data file must not run code) as float32."""
