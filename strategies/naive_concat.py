@@ -1,0 +1,43 @@
+"""naive-concat: fine-tuning a 3-layer network on concatenated modality features (no CL).
+
+The paper's lower bound for concatenation fusion: the network of
+:mod:`clfusion.fusion_net` over ``[slot_1 | slot_2 | ...]`` is trained on each new experience
+only, starting from its current weights, with nothing to protect what it learned before. The
+expected outcome is catastrophic forgetting: high accuracy on the classes just learned, the
+older ones overwritten.
+"""
+
+from __future__ import annotations
+
+from clfusion.fusion_net import FusionNetStrategy
+from clfusion.hookspecs import hookimpl
+from clfusion.strategy import Strategy
+
+
+class NaiveConcat(FusionNetStrategy):
+    """Fine-tuned fused-feature network; parameters as :class:`FusionNetStrategy`'s."""
+
+    name = "naive-concat"
+    description = "no CL: 3-layer net on concatenated features, fine-tuned per experience"
+    fusion = "concat"
+
+    def __init__(
+        self,
+        layers: int = 1,
+        hidden: int = 256,
+        epochs: int = 100,
+        lr: float = 1e-3,
+        minibatch: int = 32,
+        seed: int | None = None,
+    ) -> None:
+        super().__init__(layers, hidden, epochs, lr, minibatch, seed)
+
+    def learn(self, blocks):
+        if self.net_ is None:
+            self.net_ = self.new_net()
+        self.train_net(self.net_, blocks)
+
+
+@hookimpl
+def clfusion_strategies() -> list[type[Strategy]]:
+    return [NaiveConcat]

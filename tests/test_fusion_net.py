@@ -1,0 +1,101 @@
+"""The shared fused-feature network: fusion, growth, seeding, and the strategies' state."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from clfusion_strategies.joint import Joint
+from clfusion_strategies.naive_add import NaiveAdd
+from clfusion_strategies.naive_concat import NaiveConcat
+
+from clfusion.errors import DataError, UsageError
+from clfusion.fusion_net import FusionNet
+from clfusion.strategy import load_strategy
+
+
+def _data(rng, n, dim, classes):
+    y = np.repeat(classes, n)
+    centers = {c: rng.standard_normal(dim) * 3 for c in classes}
+    X = np.stack([centers[c] + rng.standard_normal(dim) for c in y]).astype(np.float32)
+    return X, y
+
+
+def test_concat_grows_keeping_what_it_learned():
+    rng = np.random.default_rng(0)
+    net = FusionNet("concat", hidden=16, seed=0)
+    Xa, ya = _data(rng, 10, 5, [0, 1])
+    net.fit([("a", Xa, ya)], epochs=3, lr=1e-2, minibatch=8)
+    before_w = net.first.weight.detach().clone()
+    before_logits = net.logits(Xa, "a")
+    net.add_domain("b", 3)
+    assert net.first.in_features == 8
+    assert torch.equal(net.first.weight[:, :5], before_w)
+    # the new slot is zero for a sample of "a", so its scores are exactly as before
+    assert np.allclose(net.logits(Xa, "a"), before_logits)
+    # the fused input is [slot_a | slot_b] with zeros for the absent slot
+    fused = net.fuse({"b": torch.ones(2, 3)})
+    assert torch.equal(fused, torch.tensor([[0.0] * 5 + [1.0] * 3] * 2))
+    net.add_classes([1, 7])
+    assert net.classes == [0, 1, 7] and net.head.out_features == 3
+    with pytest.raises(DataError, match="learned with 5"):
+        net.add_domain("a", 4)
+
+
+def test_add_is_the_mean_of_the_present_projections():
+    net = FusionNet("add", hidden=8, common=4, seed=0)
+    net.add_domain("a", 3)
+    net.add_domain("b", 2)
+    xa, xb = torch.randn(5, 3), torch.randn(5, 2)
+    both = net.fuse({"a": xa, "b": xb})
+    assert torch.allclose(both, (net.proj["a"](xa) + net.proj["b"](xb)) / 2)
+    assert torch.allclose(net.fuse({"a": xa}), net.proj["a"](xa))
+    with pytest.raises(UsageError, match="fusion must be"):
+        FusionNet("mean")
+
+
+def test_seed_fixes_initialisation_and_training():
+    rng = np.random.default_rng(0)
+    X, y = _data(rng, 8, 4, [0, 1, 2])
+    outs = []
+    for seed in (3, 3, 4):
+        net = FusionNet("concat", hidden=8, seed=seed)
+        net.fit([("a", X, y)], epochs=2, lr=1e-2, minibatch=5)
+        outs.append(net.logits(X, "a"))
+    assert np.array_equal(outs[0], outs[1])
+    assert not np.allclose(outs[0], outs[2])
+
+
+@pytest.mark.parametrize("cls", [NaiveConcat, NaiveAdd, Joint])
+def test_strategies_score_their_domain_and_round_trip(cls, tmp_path):
+    rng = np.random.default_rng(1)
+    model = cls(hidden=16, epochs=20, seed=0)
+    Xa, ya = _data(rng, 12, 6, [0, 1])
+    model.partial_fit(Xa[::2], ya[::2], "a")
+    model.partial_fit(Xa[1::2], ya[1::2], "a")
+    model.end_experience("a")
+    assert model.buffer_ == {}
+    Xb, yb = _data(rng, 12, 4, [2])
+    Xb2, yb2 = _data(rng, 12, 4, [3])
+    model.partial_fit(np.vstack([Xb, Xb2]), np.concatenate([yb, yb2]), "b")
+    scores = model.decision_function(Xb, "b")
+    assert model.classes_.tolist() == [0, 1, 2, 3]
+    # classes never seen in "b" score -inf there
+    assert np.isinf(scores[:, :2]).all() and np.isfinite(scores[:, 2:]).all()
+    assert (model.predict(Xb, "b") == 2).mean() > 0.8
+    model.save(tmp_path / "m.safetensors")
+    loaded = load_strategy(tmp_path / "m.safetensors", {cls.name: cls})
+    for dom, X in (("a", Xa), ("b", Xb)):
+        assert np.allclose(loaded.decision_function(X, dom), model.decision_function(X, dom))
+    if cls is Joint:  # the upper bound keeps every training row, and counts it as memory
+        assert sum(len(y) for _, y in loaded.store_.values()) == 48
+        assert model.memory_bytes() > Xa.nbytes + Xb.nbytes
+
+
+def test_bad_parameters_are_usage_errors():
+    with pytest.raises(UsageError, match="epochs must be"):
+        NaiveConcat(epochs=0)
+    with pytest.raises(UsageError, match="lr must be"):
+        NaiveAdd(lr=-1)
+    with pytest.raises(UsageError, match="not been learned"):
+        Joint().decision_function(np.zeros((1, 2)), "a")
