@@ -1,4 +1,4 @@
-"""The ``clfusion`` command: ``list`` what is installed, ``bench`` a strategy on a benchmark.
+"""The ``clfusion`` command: ``list`` plugins, ``bench`` strategies, ``report`` saved results.
 
 Every user error is one line on stderr and a non-zero exit (2 for bad arguments, 1 for bad
 data); tracebacks are for bugs only.
@@ -38,9 +38,13 @@ def _param(text: str) -> tuple[str, Any]:
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="clfusion", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    sub.add_parser("list", help="registered strategies, modalities and benchmarks")
+    sub.add_parser("list", help="registered strategies, modalities, benchmarks and reports")
     bench = sub.add_parser("bench", help="run strategies over a benchmark stream")
-    bench.add_argument("--strategy", required=True, help="a registered strategy name")
+    bench.add_argument(
+        "--strategy",
+        required=True,
+        help="a registered strategy, a comma-separated list of them, or 'all'",
+    )
     bench.add_argument(
         "--benchmark", default=None, help="a registered benchmark (default av-digits)"
     )
@@ -67,7 +71,16 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also write the last seed's model as model.safetensors",
     )
+    bench.add_argument(
+        "--ablate-layers",
+        default=None,
+        metavar="K1,K2,...",
+        help="run each strategy once per 'layers' value (writes OUT/<strategy>-k<K>/)",
+    )
     bench.add_argument("--quiet", action="store_true", help="no progress bars")
+    report = sub.add_parser("report", help="figures and a markdown table from saved results")
+    report.add_argument("run_dir", type=Path, help="a folder with results.json files below it")
+    report.add_argument("--out", type=Path, default=None, help="output folder (default RUN_DIR)")
     return parser
 
 
@@ -77,6 +90,9 @@ def cmd_list() -> int:
         print(f"{kind}:")
         for name, item in table.items():
             print(f"  {name:<14} {item.description}  [{plugins.plugin_origin(item)}]")
+    print("reports:")
+    for name, module in plugins.report_plugins().items():
+        print(f"  {name:<14} figures for clfusion report  [{module}]")
     return 0
 
 
@@ -101,15 +117,21 @@ def print_table(result: dict[str, Any]) -> None:
     )
 
 
+def _write_json(path: Path, obj: Any) -> None:
+    """Write to a temporary file then rename, so a crash never leaves half a results file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, allow_nan=True))
+    tmp.replace(path)
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
+    from clfusion import compare
     from clfusion.runner import prepare, run_seed, summarise
-    from clfusion.strategy import Strategy
 
     if args.seeds < 1 or args.experiences < 1 or args.batch_size < 1:
         raise UsageError("--seeds, --experiences and --batch-size must be at least 1")
-    strategy_cls: type[Strategy] = plugins.lookup("strategies", args.strategy)
-    params = dict(args.param)
-    strategy_cls.from_params(params)  # reject bad parameters before any work
+    jobs = compare.plan_runs(args.strategy, args.ablate_layers, dict(args.param))
     if args.data is not None:
         if not args.data.exists():
             raise UsageError(f"data not found: {args.data}")
@@ -119,39 +141,68 @@ def cmd_bench(args: argparse.Namespace) -> int:
     benchmark = plugins.lookup("benchmarks", bench_name)
     if benchmark.needs_data and args.data is None:
         raise UsageError(f"benchmark {bench_name!r} needs --data DIR")
-    out = (
-        args.out or Path("runs") / f"{bench_name}-{args.strategy}-{time.strftime('%Y%m%d-%H%M%S')}"
-    )
+    single = len(jobs) == 1 and args.ablate_layers is None
+    tag = jobs[0][0] if single else ("all" if args.strategy.strip() == "all" else "compare")
+    out = args.out or Path("runs") / f"{bench_name}-{tag}-{time.strftime('%Y%m%d-%H%M%S')}"
     progress = not args.quiet
     source = benchmark.build(args.data, 0)
-    layers = int(getattr(strategy_cls.from_params(params), "layers", 1))
-    prepared = prepare(source, {layers}, progress=progress)
+    layers = {int(getattr(cls.from_params(p), "layers", 1)) for _, cls, p, _ in jobs}
+    prepared = prepare(source, layers, progress=progress)
     for note in prepared.notes:
         print(note, file=sys.stderr)
-    per_seed = []
-    model = None
-    for seed in range(args.seeds):
-        model = strategy_cls.from_params(params)
-        per_seed.append(
-            run_seed(
-                model,
-                prepared,
-                seed,
-                n_experiences=args.experiences,
-                batch_size=args.batch_size,
-                progress=progress,
-                run_info={"strategy": args.strategy, "benchmark": bench_name},
+    results, labels = [], []
+    for label, cls, params, ablation in jobs:
+        per_seed = []
+        model = None
+        for seed in range(args.seeds):
+            model = compare.seeded(cls, params, seed)
+            per_seed.append(
+                run_seed(
+                    model,
+                    prepared,
+                    seed,
+                    n_experiences=args.experiences,
+                    batch_size=args.batch_size,
+                    progress=progress,
+                    run_info={"strategy": cls.name, "benchmark": bench_name},
+                )
             )
-        )
-    result = summarise(args.strategy, bench_name, model.get_params(), per_seed, prepared)
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = out / "results.json.tmp"
-    tmp.write_text(json.dumps(result, indent=2, allow_nan=True))
-    tmp.replace(out / "results.json")
-    if args.save_model:
-        model.save(out / "model.safetensors")
-    print_table(result)
-    print(f"\nwrote {out / 'results.json'}")
+        recorded = cls.from_params(params).get_params()
+        result = summarise(cls.name, bench_name, recorded, per_seed, prepared)
+        if ablation is not None:
+            result["ablation"] = ablation
+        folder = out if single else out / label
+        _write_json(folder / "results.json", result)
+        if args.save_model:
+            model.save(folder / "model.safetensors")
+        results.append(result)
+        labels.append(label)
+        if not single:
+            print(f"{label}: A_D {result['A_D']['mean']:.2f}", file=sys.stderr)
+    if single:
+        print_table(results[0])
+        print(f"\nwrote {out / 'results.json'}")
+        return 0
+    table = compare.markdown(results, labels)
+    seeds = ", ".join(str(s) for s in range(args.seeds))
+    md = f"# {bench_name}: comparison over seeds {seeds}\n\nmean ± std over seeds, percent\n\n"
+    tmp = out / "comparison.md.tmp"
+    tmp.write_text(md + table)
+    tmp.replace(out / "comparison.md")
+    print(f"\n{bench_name}, seeds [{seeds}] (mean ± std over seeds, percent)")
+    print(compare.text(results, labels))
+    print(
+        f"wrote {out}/<strategy>/results.json for {len(results)} runs and {out / 'comparison.md'}"
+    )
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from clfusion.report import write_report
+
+    written = write_report(args.run_dir, args.out)
+    for path in written:
+        print(f"wrote {path}")
     return 0
 
 
@@ -160,6 +211,8 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         if args.command == "list":
             return cmd_list()
+        if args.command == "report":
+            return cmd_report(args)
         return cmd_bench(args)
     except UsageError as exc:
         print(f"clfusion: error: {exc}", file=sys.stderr)

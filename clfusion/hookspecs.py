@@ -2,12 +2,14 @@
 
 Registration hooks are answered by the modules listed in the entry-point groups
 ``clfusion.strategies``, ``clfusion.modalities`` and ``clfusion.benchmarks``; built-ins use
-those same groups. Lifecycle hooks are called by the stream runner so a plugin can observe or
+those same groups. Figures of ``clfusion report`` come from the modules of the group
+``clfusion.reports``. Lifecycle hooks are called by the stream runner so a plugin can observe or
 log a run without the runner knowing it exists.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import pluggy
@@ -63,3 +65,19 @@ def clfusion_after_experience(run: dict, experience: dict, metrics: dict) -> Non
 @hookspec
 def clfusion_after_run(run: dict, results: dict) -> None:
     """Called once per seed after the whole stream, with that seed's results."""
+
+
+@hookspec
+def clfusion_report_figures(runs: list[dict], out: Path) -> list[Path]:
+    """Draw the figures this plugin can from saved results; return the PNG paths written.
+
+    ``runs`` holds every ``results.json`` found below the report's folder, each as loaded
+    (see ``docs/stream.md`` for its fields) plus two keys added by the report: ``label`` (a
+    unique, human-readable name: the strategy, ``-k<value>`` for an ablation run, or the run's
+    folder when two runs would share a name) and ``source`` (the path of the ``results.json``).
+    ``out`` is an existing folder. Each implementation draws only what the runs hold data for
+    and returns ``[]`` when there is nothing for it (it must not fail because a run lacks what
+    another figure needs); it writes PNGs with :func:`clfusion.report.save_figure` (atomic,
+    Agg backend) under names of its own, so that figures of different plugins never overwrite
+    one another.
+    """

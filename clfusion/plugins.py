@@ -17,7 +17,12 @@ import pluggy
 from clfusion import hookspecs
 from clfusion.errors import ClfusionError, UsageError
 
-GROUPS = ("clfusion.strategies", "clfusion.modalities", "clfusion.benchmarks")
+GROUPS = (
+    "clfusion.strategies",
+    "clfusion.modalities",
+    "clfusion.benchmarks",
+    "clfusion.reports",
+)
 ENV_RESTRICT = "CLFUSION_PLUGINS"
 
 
@@ -83,6 +88,12 @@ def lookup(kind: str, name: str) -> Any:
         singular = {"strategies": "strategy", "modalities": "modality"}.get(kind, kind[:-1])
         raise UsageError(f"unknown {singular} {name!r} (registered: {known})")
     return table[name]
+
+
+def report_plugins() -> dict[str, str]:
+    """Loaded ``clfusion_report_figures`` implementations: plugin name -> module."""
+    impls = get_plugin_manager().hook.clfusion_report_figures.get_hookimpls()
+    return {i.plugin_name: getattr(i.plugin, "__name__", str(i.plugin)) for i in impls}
 
 
 def plugin_origin(obj: Any) -> str:

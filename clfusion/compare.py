@@ -1,0 +1,141 @@
+"""Several runs on one benchmark: what ``bench`` runs, and the paper-style comparison table.
+
+:func:`plan_runs` turns ``--strategy all`` / a comma-separated list / ``--ablate-layers`` into
+the list of runs. The table (rows: runs, columns: the metrics) is printed and written as
+``comparison.md`` by ``clfusion bench`` and as part of ``report.md`` by ``clfusion report``,
+so both show the same numbers the same way: mean ± std over seeds, in percent, memory in MB,
+stream seconds per seed.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from clfusion import plugins
+from clfusion.errors import UsageError
+
+
+def strategy_names(spec: str) -> list[str]:
+    """``all``, one name or a comma-separated list, each checked against the registry."""
+    registry = plugins.strategies()
+    if spec.strip() == "all":
+        if not registry:
+            raise UsageError("no strategies are installed")
+        return list(registry)
+    names = [n.strip() for n in spec.split(",") if n.strip()]
+    if not names:
+        raise UsageError("--strategy needs a name, a comma-separated list or 'all'")
+    for name in names:
+        plugins.lookup("strategies", name)
+    return list(dict.fromkeys(names))
+
+
+def ablation_values(text: str | None) -> list[int] | None:
+    """``--ablate-layers 1,2,3`` as a list of distinct layer counts (``None``: no ablation)."""
+    if text is None:
+        return None
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise UsageError(f"--ablate-layers takes integers like 1,2,3, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise UsageError(f"--ablate-layers takes integers >= 1, got {text!r}")
+    return list(dict.fromkeys(values))
+
+
+def plan_runs(
+    spec: str, ablate_layers: str | None, given: dict[str, Any]
+) -> list[tuple[str, type, dict, dict | None]]:
+    """What ``bench`` runs: (label, strategy class, parameters, ablation) per run, from
+    ``--strategy``, ``--ablate-layers`` and the ``--param`` values. Parameters are checked
+    here, before any work. With several strategies a ``--param`` goes to every strategy that
+    has it (and must fit at least one)."""
+    names = strategy_names(spec)
+    ablate = ablation_values(ablate_layers)
+    classes = {n: plugins.lookup("strategies", n) for n in names}
+    if len(names) > 1:
+        for pname in given:
+            if not any(pname in cls.param_names() for cls in classes.values()):
+                raise UsageError(f"no strategy of {', '.join(names)} has a parameter {pname!r}")
+    jobs = []
+    for name, cls in classes.items():
+        params = (
+            given if len(names) == 1 else {k: v for k, v in given.items() if k in cls.param_names()}
+        )
+        if ablate is None:
+            jobs.append((name, cls, params, None))
+            continue
+        if "layers" not in cls.param_names():
+            raise UsageError(f"--ablate-layers: strategy {name!r} has no parameter 'layers'")
+        if "layers" in params:
+            raise UsageError("--ablate-layers sets 'layers'; do not also pass --param layers=")
+        for k in ablate:
+            jobs.append(
+                (f"{name}-k{k}", cls, {**params, "layers": k}, {"param": "layers", "value": k})
+            )
+    for _, cls, params, _ in jobs:
+        cls.from_params(params)  # reject bad parameters before any work
+    return jobs
+
+
+def seeded(cls: type, params: dict, seed: int) -> Any:
+    """A fresh strategy for one stream seed; a strategy whose ``seed`` parameter is unset
+    (None) gets the stream seed, so seeds vary its initialisation as well as the stream."""
+    if "seed" in cls.param_names() and params.get("seed") is None:
+        return cls.from_params({**params, "seed": seed})
+    return cls.from_params(params)
+
+
+def fmt_ms(ms: dict[str, float] | None, digits: int = 2) -> str:
+    """``mean ± std`` of a results field, ``—`` where it is missing or NaN."""
+    if ms is None:
+        return "—"
+    mean, std = ms.get("mean"), ms.get("std")
+    if mean is None or mean != mean:  # NaN: e.g. fused accuracy of a one-domain benchmark
+        return "—"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def domains_of(results: list[dict[str, Any]]) -> list[str]:
+    """Every domain of the runs, in the order they first appear."""
+    return list(dict.fromkeys(d for r in results for d in r.get("domains", [])))
+
+
+def rows(results: list[dict[str, Any]], labels: list[str]) -> tuple[list[str], list[list[str]]]:
+    """Header and one row of cells per run."""
+    doms = domains_of(results)
+    header = (
+        ["strategy"]
+        + [f"A_T {d}" for d in doms]
+        + ["A_D"]
+        + [f"final {d}" for d in doms]
+        + ["fused", "forgetting", "memory MB", "s/seed"]
+    )
+    out = []
+    for label, r in zip(labels, results, strict=True):
+        cells = [label]
+        cells += [fmt_ms(r.get("A_T", {}).get(d)) for d in doms]
+        cells.append(fmt_ms(r.get("A_D")))
+        cells += [fmt_ms(r.get("final", {}).get(d)) for d in doms]
+        cells.append(fmt_ms(r.get("fused")))
+        cells.append(fmt_ms(r.get("forgetting")))
+        cells.append(f"{r.get('memory_bytes', 0) / 1e6:.3f}")
+        cells.append(fmt_ms(r.get("seconds")))
+        out.append(cells)
+    return header, out
+
+
+def markdown(results: list[dict[str, Any]], labels: list[str]) -> str:
+    """The table as GitHub markdown."""
+    header, body = rows(results, labels)
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(cells) + " |" for cells in body]
+    return "\n".join(lines) + "\n"
+
+
+def text(results: list[dict[str, Any]], labels: list[str]) -> str:
+    """The table aligned for a terminal."""
+    header, body = rows(results, labels)
+    widths = [max(len(row[i]) for row in [header, *body]) for i in range(len(header))]
+    fmt = "  ".join(f"{{:<{w}}}" if i == 0 else f"{{:>{w}}}" for i, w in enumerate(widths))
+    return "\n".join(fmt.format(*row) for row in [header, *body]) + "\n"
