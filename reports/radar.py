@@ -102,6 +102,6 @@ def clfusion_report_figures(runs: list[dict], out: Path) -> list[Path]:
         handles, names = fig.axes[0].get_legend_handles_labels()
         fig.legend(handles, names, loc="lower center", ncol=min(6, len(names)), fontsize=9)
         fig.suptitle(f"{bench}: accuracy after each experience (%), mean over seeds {seeds}")
-        fig.subplots_adjust(bottom=0.16, wspace=0.35)
+        fig.subplots_adjust(bottom=0.16, top=0.84, wspace=0.35)
         written.append(save_figure(fig, out / f"radar-{safe_name(bench)}.png"))
     return written

@@ -172,6 +172,8 @@ def test_wheel_install_has_every_builtin(tmp_path):
     ).stdout
     for name in ("exfecam", "fecam", "vision", "audio", "features", "av-digits", "folder"):
         assert name in out
+    for name in ("fetril", "naive-concat", "naive-add", "joint", "radar", "ilfr-ablation"):
+        assert name in out
     assert (
         "site-packages/clfusion_strategies"
         in subprocess.run(
