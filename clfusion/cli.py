@@ -1,4 +1,5 @@
-"""The ``clfusion`` command: ``list`` what is installed, ``bench`` a strategy on a benchmark.
+"""The ``clfusion`` command: ``list`` what is installed, ``bench`` a strategy on a benchmark,
+``tune`` a strategy's parameters on a validation split.
 
 Every user error is one line on stderr and a non-zero exit (2 for bad arguments, 1 for bad
 data); tracebacks are for bugs only.
@@ -35,31 +36,94 @@ def _param(text: str) -> tuple[str, Any]:
         return name.strip(), value
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="clfusion", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    sub.add_parser("list", help="registered strategies, modalities and benchmarks")
-    bench = sub.add_parser("bench", help="run strategies over a benchmark stream")
-    bench.add_argument("--strategy", required=True, help="a registered strategy name")
-    bench.add_argument(
-        "--benchmark", default=None, help="a registered benchmark (default av-digits)"
-    )
-    bench.add_argument(
+def _add_stream_options(cmd: argparse.ArgumentParser) -> None:
+    """Options shared by ``bench`` and ``tune``: what stream, and which SSL protocol."""
+    from clfusion.ssl import DEFAULT_LABELED, PROTOCOLS
+
+    cmd.add_argument("--strategy", required=True, help="a registered strategy name")
+    cmd.add_argument("--benchmark", default=None, help="a registered benchmark (default av-digits)")
+    cmd.add_argument(
         "--data",
         type=Path,
         default=None,
         help="bring-your-own data: a folder with manifest.csv, or a .npz file",
     )
+    cmd.add_argument("--experiences", type=int, default=5, help="experiences per domain")
+    cmd.add_argument("--batch-size", type=int, default=32, help="training batch size")
+    cmd.add_argument(
+        "--ssl",
+        choices=PROTOCOLS,
+        default="none",
+        help="semi-supervised protocol: random or unseen (whole groups) unlabeled rows",
+    )
+    cmd.add_argument(
+        "--labeled",
+        type=float,
+        default=DEFAULT_LABELED,
+        help=f"with --ssl: fraction of each class's training rows kept labeled "
+        f"(default {DEFAULT_LABELED})",
+    )
+    cmd.add_argument(
+        "--ssl-domains",
+        default=None,
+        metavar="NAME[,NAME]",
+        help="with --ssl: the domains that get unlabeled rows (default: all)",
+    )
+    cmd.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _ssl_config(args: argparse.Namespace):
+    from clfusion.ssl import DEFAULT_LABELED, SSLConfig, parse_domains
+
+    if args.ssl == "none" and (args.ssl_domains is not None or args.labeled != DEFAULT_LABELED):
+        raise UsageError("--labeled and --ssl-domains need --ssl random or --ssl unseen")
+    return SSLConfig(args.ssl, args.labeled, parse_domains(args.ssl_domains))
+
+
+def _benchmark(args: argparse.Namespace) -> tuple[str, Any]:
+    """The benchmark named by ``--benchmark``/``--data``, checked before any work."""
+    if args.data is not None:
+        if not args.data.exists():
+            raise UsageError(f"data not found: {args.data}")
+        bench_name = args.benchmark or "folder"
+    else:
+        bench_name = args.benchmark or "av-digits"
+    benchmark = plugins.lookup("benchmarks", bench_name)
+    if benchmark.needs_data and args.data is None:
+        raise UsageError(f"benchmark {bench_name!r} needs --data DIR")
+    return bench_name, benchmark
+
+
+def _check_ssl_on(source: Any, ssl: Any) -> None:
+    """Refuse SSL options the benchmark's domains cannot take, before features are made."""
+    from clfusion.ssl import check_groups
+
+    names = [d.name for d in source.domains]
+    ssl.selected(names)
+    check_groups(ssl, names, {d.name: bool((d.groups != "").any()) for d in source.domains})
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="clfusion", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub.add_parser("list", help="registered strategies, modalities and benchmarks")
+    bench = sub.add_parser("bench", help="run strategies over a benchmark stream")
+    _add_stream_options(bench)
     bench.add_argument("--seeds", type=int, default=3, help="number of seeds (0, 1, ...)")
-    bench.add_argument("--experiences", type=int, default=5, help="experiences per domain")
-    bench.add_argument("--batch-size", type=int, default=32, help="training batch size")
     bench.add_argument(
         "--param",
         action="append",
         default=[],
         type=_param,
         metavar="NAME=VALUE",
-        help="a strategy parameter (repeatable)",
+        help="a strategy parameter (repeatable; wins over --params)",
+    )
+    bench.add_argument(
+        "--params",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="strategy parameters from a JSON file (tune's best_params.json)",
     )
     bench.add_argument("--out", type=Path, default=None, help="output folder (default runs/...)")
     bench.add_argument(
@@ -67,7 +131,33 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also write the last seed's model as model.safetensors",
     )
-    bench.add_argument("--quiet", action="store_true", help="no progress bars")
+    tune = sub.add_parser("tune", help="search strategy parameters with Optuna (validation split)")
+    _add_stream_options(tune)
+    tune.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=LOW:HIGH|A|B|VALUE",
+        help="searched: name=low:high[:log] (ints if both bounds are ints) or name=a|b|c; "
+        "fixed: name=value (repeatable)",
+    )
+    tune.add_argument("--trials", type=int, default=20, help="completed trials the study holds")
+    tune.add_argument("--seeds", type=int, default=3, help="stream seeds per trial (0, 1, ...)")
+    tune.add_argument(
+        "--storage",
+        default=None,
+        help="Optuna storage: a database URL (postgresql://..., sqlite:///...) or a journal "
+        "file path (default OUT/study.journal)",
+    )
+    tune.add_argument("--study", default=None, help="study name (default tune-STRATEGY-BENCHMARK)")
+    tune.add_argument("--workers", type=int, default=1, help="local worker processes")
+    tune.add_argument("--sampler-seed", type=int, default=0, help="seed of the TPE sampler")
+    tune.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="output folder (default runs/tune-BENCHMARK-STRATEGY)",
+    )
     return parser
 
 
@@ -99,6 +189,24 @@ def print_table(result: dict[str, Any]) -> None:
         f"  memory         {result['memory_bytes'] / 1e6:.2f} MB   "
         f"stream {result['seconds']['mean']:.2f} s/seed   prepare {result['prepare_seconds']:.1f} s"
     )
+    ssl = result.get("ssl", {})
+    if ssl.get("protocol", "none") != "none":
+        print(
+            f"  ssl            {ssl['protocol']}, {ssl['labeled']:.0%} labeled, "
+            f"domains {','.join(ssl['domains'])}"
+        )
+        print(
+            f"  pseudo-labels  accepted {_fmt(ssl['accepted'])} of {ssl['offered']['mean']:.0f} "
+            f"offered, correct {_fmt(ssl['pseudo_label_accuracy'])} %"
+        )
+        per_exp = [r["ssl"]["per_experience"] for r in result["per_seed"]]
+        cells = []
+        for col in zip(*per_exp, strict=True):
+            acc = sum(e["accepted"] for e in col) / len(col)
+            off = sum(e["offered"] for e in col) / len(col)
+            if off:
+                cells.append(f"{col[0]['domain']}:{acc:.0f}/{off:.0f}")
+        print(f"  accepted/exp   {' '.join(cells)}")
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -109,21 +217,19 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise UsageError("--seeds, --experiences and --batch-size must be at least 1")
     strategy_cls: type[Strategy] = plugins.lookup("strategies", args.strategy)
     params = dict(args.param)
+    if args.params is not None:
+        from clfusion.tune import load_params_file
+
+        params = {**load_params_file(args.params, args.strategy), **params}
     strategy_cls.from_params(params)  # reject bad parameters before any work
-    if args.data is not None:
-        if not args.data.exists():
-            raise UsageError(f"data not found: {args.data}")
-        bench_name = args.benchmark or "folder"
-    else:
-        bench_name = args.benchmark or "av-digits"
-    benchmark = plugins.lookup("benchmarks", bench_name)
-    if benchmark.needs_data and args.data is None:
-        raise UsageError(f"benchmark {bench_name!r} needs --data DIR")
+    ssl = _ssl_config(args)
+    bench_name, benchmark = _benchmark(args)
     out = (
         args.out or Path("runs") / f"{bench_name}-{args.strategy}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
     progress = not args.quiet
     source = benchmark.build(args.data, 0)
+    _check_ssl_on(source, ssl)
     layers = int(getattr(strategy_cls.from_params(params), "layers", 1))
     prepared = prepare(source, {layers}, progress=progress)
     for note in prepared.notes:
@@ -141,6 +247,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 batch_size=args.batch_size,
                 progress=progress,
                 run_info={"strategy": args.strategy, "benchmark": bench_name},
+                ssl=ssl,
             )
         )
     result = summarise(args.strategy, bench_name, model.get_params(), per_seed, prepared)
@@ -155,11 +262,59 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_tune(args: argparse.Namespace) -> int:
+    from clfusion import tune
+
+    if min(args.seeds, args.experiences, args.batch_size, args.trials, args.workers) < 1:
+        raise UsageError(
+            "--seeds, --experiences, --batch-size, --trials and --workers must be at least 1"
+        )
+    strategy_cls = plugins.lookup("strategies", args.strategy)
+    space, fixed = tune.parse_space(args.param)
+    for params in tune.corner_params(space, fixed):
+        strategy_cls.from_params(params)  # a bound the strategy refuses fails now, not later
+    ssl = _ssl_config(args)
+    bench_name, benchmark = _benchmark(args)
+    _check_ssl_on(benchmark.build(args.data, 0), ssl)
+    out = args.out or Path("runs") / f"tune-{bench_name}-{args.strategy}"
+    job = tune.TuneJob(
+        strategy=args.strategy,
+        benchmark=bench_name,
+        data=str(args.data.resolve()) if args.data is not None else None,
+        space=space,
+        fixed=fixed,
+        trials=args.trials,
+        seeds=args.seeds,
+        experiences=args.experiences,
+        batch_size=args.batch_size,
+        ssl={
+            "protocol": ssl.protocol,
+            "labeled": ssl.labeled,
+            "domains": list(ssl.domains) if ssl.domains is not None else None,
+        },
+        storage=args.storage,
+        study=args.study or f"tune-{args.strategy}-{bench_name}",
+        out=str(out),
+        sampler_seed=args.sampler_seed,
+    )
+    best = tune.run(job, workers=args.workers, progress=not args.quiet)
+    shown = ", ".join(f"{k}={v}" for k, v in best["params"].items() if k in space)
+    print(
+        f"\nbest of {best['complete_trials']} trials (study {best['study']!r} in "
+        f"{best['storage']}): trial {best['trial']}, validation A_D {best['value']:.2f}"
+    )
+    print(f"  {shown}")
+    print(f"\nwrote {best['path']}  (use: clfusion bench --params {best['path']} ...)")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         if args.command == "list":
             return cmd_list()
+        if args.command == "tune":
+            return cmd_tune(args)
         return cmd_bench(args)
     except UsageError as exc:
         print(f"clfusion: error: {exc}", file=sys.stderr)

@@ -18,6 +18,10 @@ from clfusion import metrics, plugins
 from clfusion.benchmark import Source
 from clfusion.errors import ClfusionError, DataError
 from clfusion.extractor import Extractor, pretrain
+from clfusion.ssl import SSLConfig, offer_unlabeled
+from clfusion.ssl import apply as ssl_split
+from clfusion.ssl import seed_record as ssl_seed_record
+from clfusion.ssl import summary as ssl_summary
 from clfusion.stream import (
     DomainFeatures,
     assign_splits,
@@ -183,12 +187,25 @@ def run_seed(
     batch_size: int = 32,
     run_info: dict | None = None,
     progress: bool = True,
+    ssl: SSLConfig | None = None,
 ) -> dict[str, Any]:
-    """Replay the stream once for ``seed`` and return that seed's measurements."""
+    """Replay the stream once for ``seed`` and return that seed's measurements.
+
+    With an active ``ssl`` protocol, the seed's labeled/unlabeled split is made here (not in
+    :func:`prepare`, which all seeds share), and each experience's unlabeled rows are offered
+    to ``strategy.partial_fit_unlabeled`` after all its labeled batches, before
+    ``end_experience``.
+    """
     from tqdm.auto import tqdm
 
     hook = plugins.get_plugin_manager().hook
     domains = prepared.domains(int(getattr(strategy, "layers", 1)))
+    hidden: dict[str, np.ndarray] = {}
+    ssl_rows: list[dict] = []
+    if ssl is not None and ssl.active:
+        domains, hidden_list = ssl_split(domains, ssl, seed)
+        hidden = {d.name: h for d, h in zip(domains, hidden_list, strict=True)}
+    ssl_rng = np.random.default_rng([seed, 1])  # its own stream: labeled batches stay the same
     by_name = {d.name: d for d in domains}
     plan = experience_plan(domains, prepared.n_classes, n_experiences, seed)
     scenario = avalanche_benchmark(domains, plan)
@@ -217,6 +234,18 @@ def run_seed(
         for b in range(0, len(order), batch_size):
             idx = order[b : b + batch_size]
             strategy.partial_fit(X[idx], y[idx], info.domain)
+        if hidden:
+            dom = by_name[info.domain]
+            counts = offer_unlabeled(
+                strategy,
+                dom.X["unlabeled"],
+                hidden[info.domain],
+                info.classes,
+                info.domain,
+                batch_size,
+                ssl_rng,
+            )
+            ssl_rows.append({"index": info.index, "domain": info.domain, **counts})
         strategy.end_experience(info.domain)
         # evaluate every domain learned so far
         seen = plan[: info.index + 1]
@@ -263,6 +292,8 @@ def run_seed(
         "memory_bytes": int(strategy.memory_bytes()),
         "seconds": seconds,
     }
+    if hidden:
+        result["ssl"] = ssl_seed_record(ssl, [d.name for d in domains], ssl_rows)
     hook.clfusion_after_run(run=run, results=result)
     return result
 
@@ -298,4 +329,5 @@ def summarise(
         "prepare_seconds": prepared.seconds,
         "per_seed": per_seed,
         "notes": prepared.notes,
+        "ssl": ssl_summary(per_seed),
     }

@@ -84,9 +84,14 @@ class Strategy(ABC):
     def partial_fit(self, X: np.ndarray, y: np.ndarray, domain: str) -> Strategy:
         """Learn from one batch of labelled features of ``domain``."""
 
-    def partial_fit_unlabeled(self, X: np.ndarray, domain: str) -> dict[str, Any]:
-        """Learn from unlabelled features of the current experience; default: ignore them."""
-        return {"accepted": 0}
+    def partial_fit_unlabeled(self, X: np.ndarray, domain: str) -> np.ndarray:
+        """Learn from one batch of unlabelled features of the current experience of ``domain``.
+
+        Returns one pseudo-label per row: the class the strategy learned that row as, or -1
+        where it rejected the row. The runner compares them with labels it kept hidden, so it
+        can report how many were accepted and how many were right. Default: reject all.
+        """
+        return np.full(np.asarray(X).shape[0], -1, dtype=np.int64)
 
     def end_experience(self, domain: str) -> None:
         """The current experience of ``domain`` is over (precompute what prediction needs)."""

@@ -1,0 +1,507 @@
+"""``clfusion tune``: search a strategy's parameters with Optuna on a validation split.
+
+Why a validation split: a parameter chosen by its test accuracy makes that test accuracy an
+optimistic estimate. Tuning here never touches the test rows: :func:`validation_view` carves a
+stratified, group-aware part of each domain's *training* rows to play the test role, and the
+rest of the training rows are the stream; the real test rows are left out of the view entirely.
+
+Search space (``--param``, repeatable):
+
+* ``name=low:high`` a uniform range: integers if both bounds are integers, else floats;
+  ``name=low:high:log`` samples on a log scale (bounds > 0);
+* ``name=a|b|c`` a categorical choice (each value read as JSON where it parses: numbers,
+  true/false, else a string);
+* ``name=value`` a fixed parameter, not searched.
+
+Storage: by default Optuna's journal file ``OUT/study.journal`` (``JournalFileBackend``): an
+embedded file that needs no server, survives an interruption (rerun the same command and the
+study continues from its completed trials) and takes file locks, so ``--workers K`` local
+processes can share it. ``--storage URL`` takes an SQLAlchemy URL instead:
+``postgresql://user@host/db`` lets processes on one machine or many share one study (start
+``clfusion tune`` with the same ``--storage`` and ``--study`` on each; give each machine its own
+``--sampler-seed``, or their first random trials coincide); ``sqlite:///FILE`` works for one
+process, and ``--workers`` above 1 with SQLite is refused, since SQLite's locking makes
+concurrent writers fail with "database is locked" under load.
+
+``--trials N`` is the number of completed trials the study should hold: a resumed study runs
+only the missing ones, and trial numbers continue. Concurrent workers each stop once the study
+has N completed trials, so up to K-1 extra trials may finish. A trial that fails (or is
+interrupted) is recorded as FAIL and does not count; a process killed outright leaves its trial
+RUNNING in the storage, where it is ignored.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clfusion.errors import ClfusionError, DataError, UsageError
+from clfusion.ssl import SSLConfig
+
+#: part of each domain's training rows that plays the test role while tuning
+VALIDATION_FRACTION = 0.25
+#: fixed, like the train/test split seed: every trial and worker sees the same validation rows
+VALIDATION_SEED = 12345
+DEFAULT_JOURNAL = "study.journal"
+BEST_FILE = "best_params.json"
+
+
+# -- search space ---------------------------------------------------------------------------
+def _json_or_text(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _number(text: str) -> int | float | None:
+    value = _json_or_text(text.strip())
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    return value
+
+
+def parse_space(items: list[str]) -> tuple[dict[str, dict], dict[str, Any]]:
+    """Split ``--param`` texts into a search space (name -> spec) and fixed parameters."""
+    space: dict[str, dict] = {}
+    fixed: dict[str, Any] = {}
+    for text in items:
+        if "=" not in text:
+            raise UsageError(f"--param takes name=low:high, name=a|b|c or name=value, got {text!r}")
+        name, value = (part.strip() for part in text.split("=", 1))
+        if not name:
+            raise UsageError(f"--param {text!r} has no parameter name")
+        if name in space or name in fixed:
+            raise UsageError(f"--param {name} is given twice")
+        parts = value.split(":")
+        if "|" in value:
+            choices = [_json_or_text(c.strip()) for c in value.split("|")]
+            if len(set(map(json.dumps, choices))) != len(choices):
+                raise UsageError(f"--param {name}: repeated choice in {value!r}")
+            space[name] = {"type": "categorical", "choices": choices}
+        elif len(parts) in (2, 3) and all(_number(p) is not None for p in parts[:2]):
+            low, high = _number(parts[0]), _number(parts[1])
+            log = len(parts) == 3
+            if log and parts[2].strip() != "log":
+                raise UsageError(f"--param {name}: the third part of a range can only be 'log'")
+            if not low < high:
+                raise UsageError(f"--param {name}: the range needs low < high, got {value!r}")
+            if log and low <= 0:
+                raise UsageError(f"--param {name}: a log range needs bounds > 0, got {value!r}")
+            kind = "int" if isinstance(low, int) and isinstance(high, int) else "float"
+            space[name] = {"type": kind, "low": low, "high": high, "log": log}
+        else:
+            fixed[name] = _json_or_text(value)
+    if not space:
+        raise UsageError("nothing to tune: give at least one --param name=low:high or name=a|b")
+    return space, fixed
+
+
+def distributions(space: dict[str, dict]) -> dict[str, Any]:
+    """The Optuna distributions of a parsed search space."""
+    from optuna.distributions import (
+        CategoricalDistribution,
+        FloatDistribution,
+        IntDistribution,
+    )
+
+    out: dict[str, Any] = {}
+    for name, spec in space.items():
+        if spec["type"] == "categorical":
+            out[name] = CategoricalDistribution(spec["choices"])
+        elif spec["type"] == "int":
+            out[name] = IntDistribution(spec["low"], spec["high"], log=spec["log"])
+        else:
+            out[name] = FloatDistribution(spec["low"], spec["high"], log=spec["log"])
+    return out
+
+
+def corner_params(space: dict[str, dict], fixed: dict[str, Any]) -> list[dict[str, Any]]:
+    """Parameter sets at the edges of the space (every bound, every choice), to reject a
+    space the strategy cannot take before any trial runs."""
+    base = dict(fixed)
+    for name, spec in space.items():
+        base[name] = spec["choices"][0] if spec["type"] == "categorical" else spec["low"]
+    out = [base]
+    for name, spec in space.items():
+        values = spec["choices"] if spec["type"] == "categorical" else [spec["high"]]
+        out += [{**base, name: v} for v in values]
+    return out
+
+
+def layer_values(space: dict[str, dict], fixed: dict[str, Any], strategy_cls: type) -> set[int]:
+    """Every intra-layer depth a trial may ask for, so features are extracted once for all."""
+    layers = set()
+    for params in corner_params(space, fixed):
+        layers.add(int(getattr(strategy_cls.from_params(params), "layers", 1)))
+    spec = space.get("layers")
+    if spec and spec["type"] == "int":
+        layers |= set(range(int(spec["low"]), int(spec["high"]) + 1))
+    return layers
+
+
+# -- validation split -----------------------------------------------------------------------
+def validation_view(
+    prepared: Any, fraction: float = VALIDATION_FRACTION, seed: int = VALIDATION_SEED
+) -> Any:
+    """A :class:`~clfusion.runner.Prepared` whose ``test`` rows are carved from the training
+    rows (stratified by class, whole groups only) and whose ``train`` rows are the rest.
+
+    The real test rows are not in the view at all, so nothing evaluated while tuning can be a
+    test sample. Rows declared ``unlabeled`` are kept as they are.
+    """
+    from clfusion.runner import Prepared
+    from clfusion.stream import DomainFeatures, _carve
+
+    feats: dict[int, list] = {}
+    sizes: list[str] = []
+    for k, domains in prepared.features.items():
+        feats[k] = []
+        for dom in domains:
+            held = _carve(dom.y["train"], dom.groups["train"], fraction, seed)
+            if not held.any() or held.all():
+                raise DataError(
+                    f"domain {dom.name!r}: its {len(held)} training rows are too few (or in too "
+                    "few groups) to carve a validation split for tuning"
+                )
+            X, y, groups = (
+                {"train": a["train"][~held], "test": a["train"][held], "unlabeled": a["unlabeled"]}
+                for a in (dom.X, dom.y, dom.groups)
+            )
+            feats[k].append(DomainFeatures(dom.name, X, y, groups, np.unique(y["train"])))
+            if k == min(prepared.features):
+                sizes.append(f"{dom.name} {int((~held).sum())}/{int(held.sum())}")
+    note = (
+        f"tuning on a validation split of the training rows ({fraction:.0%}, stratified, by "
+        f"group where groups exist; train/validation: {', '.join(sizes)}); test rows unused"
+    )
+    return Prepared(
+        prepared.source,
+        feats,
+        prepared.extractors,
+        [*prepared.notes, note],
+        prepared.seconds,
+    )
+
+
+# -- storage ----------------------------------------------------------------------------------
+def open_storage(url: str | None, out: Path) -> tuple[Any, str]:
+    """The Optuna storage for ``--storage`` (see the module docstring) and a printable name
+    with any password hidden."""
+    import optuna
+
+    if url is None:
+        out.mkdir(parents=True, exist_ok=True)
+        path = out / DEFAULT_JOURNAL
+        backend = optuna.storages.journal.JournalFileBackend(str(path))
+        return optuna.storages.JournalStorage(backend), str(path)
+    if "://" not in url:
+        path = Path(url)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        backend = optuna.storages.journal.JournalFileBackend(str(path))
+        return optuna.storages.JournalStorage(backend), str(path)
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import ArgumentError
+
+    try:
+        shown = make_url(url).render_as_string(hide_password=True)
+    except ArgumentError as exc:
+        raise UsageError(f"--storage: not a database URL: {exc}") from None
+    try:
+        return optuna.storages.RDBStorage(url), shown
+    except ImportError as exc:
+        raise UsageError(f"--storage {shown}: database driver missing ({exc})") from None
+    except Exception as exc:  # connection refused, unknown database, bad credentials
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise UsageError(f"--storage {shown}: cannot open the study storage: {first}") from None
+
+
+# -- the work of one worker -------------------------------------------------------------------
+@dataclass
+class TuneJob:
+    """Everything a worker process needs (plain values, so it crosses a spawn boundary)."""
+
+    strategy: str
+    benchmark: str
+    data: str | None
+    space: dict[str, dict]
+    fixed: dict[str, Any]
+    trials: int
+    seeds: int
+    experiences: int
+    batch_size: int
+    ssl: dict = field(default_factory=dict)
+    storage: str | None = None
+    study: str = ""
+    out: str = "."
+    sampler_seed: int = 0
+
+    def settings(self) -> dict[str, Any]:
+        """What makes two runs the same study (stored with it, checked on resume)."""
+        return {
+            "strategy": self.strategy,
+            "benchmark": self.benchmark,
+            "data": self.data,
+            "space": self.space,
+            "fixed": self.fixed,
+            "seeds": self.seeds,
+            "experiences": self.experiences,
+            "batch_size": self.batch_size,
+            "ssl": self.ssl,
+            "validation": {"fraction": VALIDATION_FRACTION, "seed": VALIDATION_SEED},
+        }
+
+    def ssl_config(self) -> SSLConfig:
+        ssl = dict(self.ssl)
+        domains = ssl.pop("domains", None)
+        return SSLConfig(**ssl, domains=tuple(domains) if domains is not None else None)
+
+
+def _settings_json(settings: dict) -> str:
+    return json.dumps(settings, sort_keys=True)
+
+
+def open_study(job: TuneJob, worker: int) -> tuple[Any, str]:
+    """Create or resume the study, refusing one that was made with other settings.
+
+    The TPE sampler is seeded from ``--sampler-seed``, the worker's index and the number of
+    trials already in the study: a run is reproducible from the same state, while a resumed
+    study or a second worker does not replay the random start-up trials already tried.
+    """
+    import optuna
+
+    storage, shown = open_storage(job.storage, Path(job.out))
+    study = optuna.create_study(
+        storage=storage, study_name=job.study, direction="maximize", load_if_exists=True
+    )
+    seed = np.random.SeedSequence([job.sampler_seed, worker, len(study.trials)])
+    sampler = optuna.samplers.TPESampler(
+        seed=int(seed.generate_state(1)[0]),
+        n_startup_trials=min(10, max(2, job.trials // 4)),
+    )
+    study = optuna.load_study(study_name=job.study, storage=storage, sampler=sampler)
+    if study.direction != optuna.study.StudyDirection.MAXIMIZE:
+        raise UsageError(f"study {job.study!r} in {shown} does not maximise; use another --study")
+    mine = _settings_json(job.settings())
+    stored = study.user_attrs.get("clfusion")
+    if stored is None:
+        study.set_user_attr("clfusion", mine)
+    elif stored != mine:
+        old, new = json.loads(stored), job.settings()
+        key = next(k for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k))
+        raise UsageError(
+            f"study {job.study!r} in {shown} was made with other settings ({key}: "
+            f"{old.get(key)!r}, now {new.get(key)!r}); use another --study or --out"
+        )
+    return study, shown
+
+
+def evaluate(
+    strategy_cls: type,
+    params: dict[str, Any],
+    view: Any,
+    job: TuneJob,
+) -> tuple[float, dict[str, Any]]:
+    """Mean validation A_D over the job's seeds, and what else a trial records."""
+    from clfusion.runner import run_seed
+
+    ssl = job.ssl_config()
+    a_d, accuracy = [], []
+    for seed in range(job.seeds):
+        result = run_seed(
+            strategy_cls.from_params(params),
+            view,
+            seed,
+            n_experiences=job.experiences,
+            batch_size=job.batch_size,
+            progress=False,
+            ssl=ssl,
+            run_info={"strategy": job.strategy, "benchmark": job.benchmark, "tuning": True},
+        )
+        a_d.append(result["A_D"])
+        if "ssl" in result:
+            accuracy.append(result["ssl"]["pseudo_label_accuracy"])
+    info: dict[str, Any] = {"A_D_per_seed": a_d}
+    if accuracy:
+        info["pseudo_label_accuracy_per_seed"] = accuracy
+    return float(np.mean(a_d)), info
+
+
+def complete_trials(study: Any) -> list[Any]:
+    from optuna.trial import TrialState
+
+    return study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+
+
+def limit_threads(threads: int | None) -> None:
+    """Cap BLAS and torch threads: K workers each using every core oversubscribe the CPU, and
+    OpenBLAS's spinning threads then run many times slower than one thread each."""
+    if threads is None:
+        return
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(threads)
+    torch.set_num_threads(threads)
+
+
+def run_worker(
+    job: TuneJob, worker: int = 0, progress: bool = True, threads: int | None = None
+) -> int:
+    """Prepare the features once, then run trials until the study holds ``job.trials``
+    completed ones; returns how many this process completed."""
+    import optuna
+    from optuna.trial import TrialState
+    from tqdm.auto import tqdm
+
+    from clfusion import plugins
+    from clfusion.runner import prepare
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    limit_threads(threads)
+    strategy_cls = plugins.lookup("strategies", job.strategy)
+    benchmark = plugins.lookup("benchmarks", job.benchmark)
+    study, _ = open_study(job, worker)  # a bad storage fails before the features are made
+    done = len(complete_trials(study))
+    if done >= job.trials:
+        return 0
+    source = benchmark.build(Path(job.data) if job.data else None, 0)
+    prepared = prepare(source, layer_values(job.space, job.fixed, strategy_cls), progress=progress)
+    view = validation_view(prepared)
+    if worker == 0:
+        for note in view.notes:
+            print(note, file=sys.stderr)
+    dists = distributions(job.space)
+    who = f"{socket.gethostname()}:{os.getpid()}"
+    mine = 0
+    bar = tqdm(total=job.trials, initial=min(done, job.trials), desc="trials", disable=not progress)
+    try:
+        while done < job.trials:
+            trial = study.ask(dists)
+            trial.set_user_attr("worker", who)
+            try:
+                params = {**job.fixed, **trial.params}
+                value, info = evaluate(strategy_cls, params, view, job)
+                for key, val in info.items():
+                    trial.set_user_attr(key, val)
+            except BaseException:
+                study.tell(trial, state=TrialState.FAIL)
+                raise
+            if not math.isfinite(value):
+                study.tell(trial, state=TrialState.FAIL)
+                raise DataError(f"trial {trial.number} gave a non-finite A_D ({value})")
+            study.tell(trial, value)
+            mine += 1
+            done = len(complete_trials(study))
+            bar.n = min(done, job.trials)
+            bar.set_postfix(best=f"{study.best_value:.2f}")
+            bar.refresh()
+    finally:
+        bar.close()
+    return mine
+
+
+def _child(job: TuneJob, worker: int, threads: int) -> None:
+    """Entry point of a spawned worker: user errors are one line and an exit status."""
+    try:
+        run_worker(job, worker, progress=False, threads=threads)
+    except UsageError as exc:
+        print(f"clfusion: worker {worker}: error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    except ClfusionError as exc:
+        print(f"clfusion: worker {worker}: error: {exc}", file=sys.stderr)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
+def run(job: TuneJob, workers: int = 1, progress: bool = True) -> dict[str, Any]:
+    """Run ``workers`` local processes (this one and ``workers - 1`` spawned) against the
+    study, then write and return the best parameters."""
+    import multiprocessing as mp
+
+    if workers > 1 and job.storage and job.storage.startswith("sqlite"):
+        raise UsageError(
+            "--workers above 1 cannot share an SQLite study reliably; use the default journal "
+            "file (leave --storage out) or a postgresql:// storage"
+        )
+    open_study(job, 0)  # create it (and check settings) before the children race to
+    threads = max(1, (os.cpu_count() or 1) // workers) if workers > 1 else None
+    ctx = mp.get_context("spawn")
+    children = [ctx.Process(target=_child, args=(job, w, threads)) for w in range(1, workers)]
+    for child in children:
+        child.start()
+    try:
+        run_worker(job, 0, progress=progress, threads=threads)
+    except BaseException:
+        for child in children:
+            child.terminate()
+            child.join()
+        raise
+    for child in children:
+        child.join()
+    failed = [(w, c.exitcode) for w, c in enumerate(children, 1) if c.exitcode != 0]
+    if failed:
+        raise ClfusionError(f"tuning worker {failed[0][0]} failed (exit code {failed[0][1]})")
+    return write_best(job)
+
+
+def write_best(job: TuneJob) -> dict[str, Any]:
+    """``OUT/best_params.json`` from the study's best trial (written to a temporary file, then
+    renamed, so an interrupted write never leaves half a file)."""
+    study, shown = open_study(job, 0)
+    done = complete_trials(study)
+    if not done:
+        raise DataError(f"study {job.study!r} has no completed trial")
+    best = max(done, key=lambda t: t.value)
+    record = {
+        "strategy": job.strategy,
+        "benchmark": job.benchmark,
+        "data": job.data,
+        "params": {**job.fixed, **best.params},
+        "searched": sorted(job.space),
+        "value": best.value,
+        "metric": "A_D (percent) on the validation split of the training rows, mean over seeds",
+        "trial": best.number,
+        "complete_trials": len(done),
+        "study": job.study,
+        "storage": shown,
+        "seeds": job.seeds,
+        "ssl": job.ssl,
+    }
+    out = Path(job.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / (BEST_FILE + ".tmp")
+    tmp.write_text(json.dumps(record, indent=2))
+    tmp.replace(out / BEST_FILE)
+    record["path"] = str(out / BEST_FILE)
+    return record
+
+
+def load_params_file(path: Path, strategy: str) -> dict[str, Any]:
+    """Parameters from ``bench --params FILE``: a ``best_params.json`` written by ``tune``
+    (its ``params``; refused if it was tuned for another strategy) or a plain JSON object."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise UsageError(f"--params: no file {path}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UsageError(f"--params {path}: not a JSON file ({exc})") from None
+    if not isinstance(data, dict):
+        raise UsageError(f"--params {path}: expected a JSON object of parameters")
+    if isinstance(data.get("params"), dict):
+        tuned_for = data.get("strategy")
+        if tuned_for is not None and tuned_for != strategy:
+            raise UsageError(
+                f"--params {path} holds parameters of strategy {tuned_for!r}, not {strategy!r}"
+            )
+        return dict(data["params"])
+    return data

@@ -1,0 +1,89 @@
+"""Shared fixtures: a small two-domain ``.npz`` of features computed from real recordings.
+
+Tuning and semi-supervised tests run many streams, so they use ready-made feature vectors
+(the ``features`` modality, no extractor to pre-train) computed from the shared real data:
+MNIST digits as 7x7 mean-pooled pixels (domain ``pixels``, no groups) and FSDD recordings as
+the means and standard deviations of their log mel-band energies (domain ``voice``, one group
+per speaker).
+"""
+
+from __future__ import annotations
+
+import gzip
+import itertools
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+SPEAKERS = ("george", "jackson", "lucas", "theo")
+TRAIN_TAKES = range(0, 8)
+TEST_TAKES = range(8, 11)
+
+
+def _pixels(per_class: int = 36) -> tuple[np.ndarray, np.ndarray]:
+    counts = dict.fromkeys(range(10), 0)
+    X, y = [], []
+    with gzip.open(SHARED / "mnist5k" / "mnist_5k.csv.gz", "rt") as fh:
+        for line in fh:
+            values = np.array(line.split(","), dtype=np.float64)
+            label = int(values[-1])
+            if counts[label] < per_class:
+                counts[label] += 1
+                img = values[:784].reshape(28, 28) / 255.0
+                X.append(img.reshape(7, 4, 7, 4).mean(axis=(1, 3)).ravel())
+                y.append(label)
+    return np.array(X), np.array(y)
+
+
+def _voice(path: Path, bands: np.ndarray) -> np.ndarray:
+    """Mean and standard deviation over time of the log mel-band energies of a recording."""
+    import soundfile as sf
+
+    wave, _ = sf.read(path, dtype="float64")
+    wave = np.pad(wave, (0, max(0, 256 - len(wave))))
+    frames = np.lib.stride_tricks.sliding_window_view(wave, 256)[::80] * np.hanning(256)
+    energy = np.log(np.abs(np.fft.rfft(frames, axis=1)) ** 2 @ bands.T + 1e-8)
+    return np.concatenate([energy.mean(axis=0), energy.std(axis=0)])
+
+
+@pytest.fixture(scope="session")
+def digits_npz(tmp_path_factory) -> Path:
+    """``digits.npz``: domain ``pixels`` (24 train / 12 test per class, no groups) then domain
+    ``voice`` (4 speakers x 8 train takes, 4 x 3 test takes per class; group = speaker)."""
+    if not SHARED.is_dir():
+        pytest.skip("../shared/data is not here")
+    Xp, yp = _pixels()
+    split_p = np.empty(len(yp), dtype="<U5")
+    for c in range(10):  # every third image of a class is a test image
+        rows = np.flatnonzero(yp == c)
+        split_p[rows] = np.where(np.arange(len(rows)) % 3 == 2, "test", "train")
+    import librosa
+
+    bands = librosa.filters.mel(sr=8000, n_fft=256, n_mels=20)
+    Xv, yv, gv, sv = [], [], [], []
+    for digit in range(10):
+        for speaker in SPEAKERS:
+            for take in itertools.chain(TRAIN_TAKES, TEST_TAKES):
+                wav = SHARED / "fsdd" / "recordings" / f"{digit}_{speaker}_{take}.wav"
+                Xv.append(_voice(wav, bands))
+                yv.append(digit)
+                gv.append(speaker)
+                sv.append("train" if take in TRAIN_TAKES else "test")
+    # an .npz has one X for all rows: each domain fills its own block of columns and leaves
+    # the other's at zero (constant channels, which exfecam's definite shrinkage is made for)
+    dp, dv = Xp.shape[1], len(Xv[0])
+    X = np.zeros((len(yp) + len(yv), dp + dv), dtype=np.float32)
+    X[: len(yp), :dp] = Xp
+    X[len(yp) :, dp:] = np.array(Xv)
+    path = tmp_path_factory.mktemp("npz") / "digits.npz"
+    np.savez(
+        path,
+        X=X,
+        y=np.concatenate([yp, yv]),
+        domain=np.array(["pixels"] * len(yp) + ["voice"] * len(yv)),
+        group=np.array([""] * len(yp) + gv),
+        split=np.concatenate([split_p, np.array(sv)]),
+    )
+    return path

@@ -1,0 +1,176 @@
+"""exFeCAM's pseudo-labelling: the temporary buffer, the cosine rule, and the prototype update."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from clfusion_strategies.exfecam import ExFeCAM
+
+from clfusion import plugins
+from clfusion.errors import UsageError
+from clfusion.hookspecs import hookimpl
+from clfusion.prototypes import tukey
+from clfusion.runner import prepare, run_seed
+from clfusion.ssl import SSLConfig
+
+
+def test_pseudo_labels_follow_the_cosine_rule_on_a_hand_made_case():
+    model = ExFeCAM(threshold=0.9, buffer_per_class=5)
+    # class 0 points along x, class 1 along y (non-negative, like ReLU features)
+    X = np.array([[1.0, 0.0, 0.0], [2.0, 0.1, 0.0], [0.0, 1.0, 0.0], [0.1, 3.0, 0.0]])
+    model.partial_fit(X, np.array([0, 0, 1, 1]), "d")
+    assert {k: len(v) for k, v in model.buffer_.items()} == {("d", 0): 2, ("d", 1): 2}
+    unlabeled = np.array(
+        [
+            [5.0, 0.0, 0.0],  # cos 1 with [1, 0, 0]        -> 0
+            [0.0, 2.0, 0.1],  # cos ~0.9988 with [0, 1, 0]  -> 1
+            [1.0, 1.0, 0.0],  # best cos ~0.74             -> rejected
+            [0.0, 0.0, 1.0],  # cos 0 with all             -> rejected
+            [1.0, 0.5, 0.0],  # best cos ~0.93 with [2, .1, 0] -> 0 (the most similar's label)
+        ]
+    )
+    cos = (unlabeled / np.linalg.norm(unlabeled, axis=1, keepdims=True)) @ (
+        X / np.linalg.norm(X, axis=1, keepdims=True)
+    ).T
+    expected = np.where(cos.max(1) >= 0.9, np.array([0, 0, 1, 1])[cos.argmax(1)], -1)
+    assert expected.tolist() == [0, 1, -1, -1, 0]
+    assert model.partial_fit_unlabeled(unlabeled, "d").tolist() == [0, 1, -1, -1, 0]
+    # at the threshold exactly: accepted (cos([3, 4], [0, 1]) = 0.8 exactly in floating point)
+    edge = ExFeCAM(threshold=0.8)
+    edge.partial_fit(np.array([[1.0, 0.0], [0.0, 1.0]]), np.array([0, 1]), "d")
+    assert edge.partial_fit_unlabeled(np.array([[3.0, 4.0], [3.1, 4.0]]), "d").tolist() == [1, -1]
+    assert edge.partial_fit_unlabeled(np.array([[4.0, 3.0], [4.1, 2.9]]), "d").tolist() == [0, 0]
+    edge = ExFeCAM(threshold=0.8000001)
+    edge.partial_fit(np.array([[1.0, 0.0], [0.0, 1.0]]), np.array([0, 1]), "d")
+    assert edge.partial_fit_unlabeled(np.array([[3.0, 4.0]]), "d").tolist() == [-1]
+
+
+def test_exact_mode_prototype_equals_offline_prototype_of_labeled_and_accepted_rows():
+    rng = np.random.default_rng(0)
+    means = np.eye(6)[:2] * 3 + 0.5
+    y = np.repeat([0, 1], 40)
+    X = np.abs(means[y] + rng.normal(scale=0.4, size=(80, 6)))
+    U = np.abs(means[np.repeat([0, 1], 30)] + rng.normal(scale=0.6, size=(60, 6)))
+    model = ExFeCAM(threshold=0.95, buffer_per_class=6, seed=3)
+    order = rng.permutation(80)
+    for b in range(0, 80, 16):  # online: labeled batches in random order
+        model.partial_fit(X[order[b : b + 16]], y[order[b : b + 16]], "d")
+    pseudo = np.concatenate(
+        [model.partial_fit_unlabeled(U[i : i + 13], "d") for i in range(0, 60, 13)]
+    )
+    assert 0 < (pseudo >= 0).sum() < 60  # the threshold both accepts and rejects here
+    model.end_experience("d")
+    for cls in (0, 1):  # offline: one pass over the labeled rows and the rows accepted as cls
+        rows = tukey(np.vstack([X[y == cls], U[pseudo == cls]]), model.beta)
+        mean, cov = model.prototype("d", cls)
+        assert model.moments_[("d", cls)].n == len(rows)
+        np.testing.assert_allclose(mean, rows.mean(0), rtol=1e-10)
+        np.testing.assert_allclose(cov, model._process(np.cov(rows, rowvar=False)), rtol=1e-8)
+
+
+def test_paper_mode_learns_pseudo_labeled_rows_as_a_batch():
+    X = np.array([[1.0, 0.1], [0.9, 0.2], [1.1, 0.0]])
+    model = ExFeCAM(mode="paper", threshold=0.9)
+    model.partial_fit(X, np.zeros(3, dtype=np.int64), "d")
+    before = model.paper_[("d", 0)][0].copy()
+    U = np.array([[2.0, 0.1], [3.0, 0.3]])
+    assert model.partial_fit_unlabeled(U, "d").tolist() == [0, 0]
+    batch_mean = tukey(U, 0.5).mean(0)
+    np.testing.assert_allclose(model.paper_[("d", 0)][0], (before + batch_mean) / 2)
+
+
+def test_buffer_is_a_bounded_seeded_reservoir_and_is_not_saved(tmp_path):
+    rng = np.random.default_rng(1)
+    X = rng.uniform(size=(200, 4))
+    y = np.repeat([0, 1], 100)
+    order = rng.permutation(200)
+    models = [ExFeCAM(buffer_per_class=7, seed=s) for s in (5, 5, 6)]
+    for model in models:
+        for b in range(0, 200, 23):
+            model.partial_fit(X[order[b : b + 23]], y[order[b : b + 23]], "d")
+    a, b, c = (m.buffer_ for m in models)
+    assert all(len(v) == 7 for v in a.values())
+    assert all(np.array_equal(a[k], b[k]) for k in a)  # same seed, same sample
+    assert any(not np.array_equal(a[k], c[k]) for k in a)  # another seed, another sample
+    for k, rows in a.items():  # buffered rows are real rows of that class
+        assert all(any(np.array_equal(r, x) for x in X[y == k[1]]) for r in rows)
+    # the buffer is state of the experience, not of the model
+    arrays = models[0].state_arrays()
+    assert not any("buffer" in key for key in arrays)
+    size = models[0].memory_bytes()
+    models[0].end_experience("d")
+    assert models[0].buffer_ == {} and models[0].memory_bytes() == size
+    # predicting mid-experience does not drop the buffer
+    models[1].predict(X[:3], "d")
+    assert len(models[1].buffer_) == 2
+    path = tmp_path / "m.safetensors"
+    models[1].save(path)
+    from clfusion.strategy import load_strategy
+
+    loaded = load_strategy(path, plugins.strategies())
+    assert loaded.buffer_ == {} and loaded.threshold == 0.8
+
+
+def test_no_buffer_means_no_pseudo_labels():
+    model = ExFeCAM(buffer_per_class=0, threshold=-1.0)
+    model.partial_fit(np.eye(3), np.arange(3), "d")
+    assert model.partial_fit_unlabeled(np.eye(3), "d").tolist() == [-1, -1, -1]
+    other = ExFeCAM()
+    other.partial_fit(np.eye(3), np.arange(3), "d")
+    assert other.partial_fit_unlabeled(np.eye(3), "e").tolist() == [-1, -1, -1]
+
+
+@pytest.mark.parametrize(
+    "params, message",
+    [
+        ({"threshold": 1.5}, "threshold is a cosine similarity"),
+        ({"threshold": "high"}, "threshold is a cosine similarity"),
+        ({"buffer_per_class": -1}, "buffer_per_class must be"),
+        ({"buffer_per_class": 2.5}, "buffer_per_class must be"),
+        ({"seed": "x"}, "seed must be an integer"),
+    ],
+)
+def test_bad_pseudo_label_parameters(params, message):
+    with pytest.raises(UsageError, match=message):
+        ExFeCAM.from_params(params)
+
+
+class BufferWatch:
+    """A lifecycle plugin that looks at the strategy's buffer around every experience."""
+
+    def __init__(self, model: ExFeCAM) -> None:
+        self.model = model
+        self.before: list[int] = []
+        self.after: list[int] = []
+
+    @hookimpl
+    def clfusion_before_experience(self, run, experience):
+        self.before.append(len(self.model.buffer_))
+
+    @hookimpl
+    def clfusion_after_experience(self, run, experience, metrics):
+        self.after.append(len(self.model.buffer_))
+
+
+def test_buffer_is_empty_after_each_experience_of_a_real_stream(digits_npz):
+    source = plugins.lookup("benchmarks", "folder").build(digits_npz, 0)
+    prepared = prepare(source, {2}, progress=False)
+    model = ExFeCAM(threshold=0.9)
+    seen: list[int] = []
+    end = model.end_experience
+
+    def spy(domain):  # the buffer is full right before the experience ends
+        seen.append(len(model.buffer_))
+        end(domain)
+
+    model.end_experience = spy
+    watch = BufferWatch(model)
+    manager = plugins.get_plugin_manager()
+    manager.register(watch)
+    try:
+        result = run_seed(model, prepared, 0, progress=False, ssl=SSLConfig("random", 0.7))
+    finally:
+        manager.unregister(watch)
+    assert seen == [2] * 10  # two classes buffered in every experience
+    assert watch.before == [0] * 10 and watch.after == [0] * 10
+    assert result["ssl"]["accepted"] > 0

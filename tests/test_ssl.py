@@ -1,0 +1,241 @@
+"""The semi-supervised protocols: split sizes, no object on both sides in ``unseen``, the runner's
+unlabeled pass and its counts, and the CLI options."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from clfusion import plugins
+from clfusion.cli import main
+from clfusion.errors import UsageError
+from clfusion.runner import prepare, run_seed
+from clfusion.ssl import SSLConfig, apply, unlabeled_mask
+from clfusion.strategy import Strategy
+
+
+def _labels_groups() -> tuple[np.ndarray, np.ndarray]:
+    """4 classes x 5 groups of uneven sizes (3..7 rows), groups named as a class's objects."""
+    labels, groups = [], []
+    for c in range(4):
+        for g in range(5):
+            n = 3 + (c + g) % 5
+            labels += [c] * n
+            groups += [f"obj{g}"] * n
+    return np.array(labels), np.array(groups)
+
+
+@pytest.mark.parametrize("labeled", [0.7, 0.5, 0.9])
+def test_random_unlabels_the_fraction_of_every_class(labeled):
+    labels, groups = _labels_groups()
+    for seed in range(3):
+        mask = unlabeled_mask(labels, groups, "random", labeled, seed)
+        for c in np.unique(labels):
+            n = int((labels == c).sum())
+            assert mask[labels == c].sum() == round((1 - labeled) * n)
+
+
+def test_random_depends_on_the_seed_and_is_reproducible():
+    labels, groups = _labels_groups()
+    a = unlabeled_mask(labels, groups, "random", 0.7, 0)
+    assert np.array_equal(a, unlabeled_mask(labels, groups, "random", 0.7, 0))
+    assert not np.array_equal(a, unlabeled_mask(labels, groups, "random", 0.7, 1))
+
+
+def test_unseen_takes_whole_groups_never_seen_labeled():
+    labels, groups = _labels_groups()
+    for seed in range(5):
+        mask = unlabeled_mask(labels, groups, "unseen", 0.7, seed)
+        for c in np.unique(labels):
+            cls = labels == c
+            unlabeled = set(groups[cls & mask])
+            labeled = set(groups[cls & ~mask])
+            assert unlabeled, "every class with several groups loses at least one"
+            assert labeled, "every class keeps a labeled group"
+            assert not unlabeled & labeled  # no object on both sides
+            # about 30%: no other choice of whole groups would be closer by more than a group
+            share = (cls & mask).sum() / cls.sum()
+            assert 0.1 <= share <= 0.55
+
+
+def test_unseen_class_with_one_group_stays_labeled_and_ungrouped_rows_are_singletons():
+    labels = np.array([0] * 6 + [1] * 10)
+    groups = np.array(["a"] * 6 + [""] * 10)
+    mask = unlabeled_mask(labels, groups, "unseen", 0.7, 0)
+    assert not mask[:6].any()
+    assert mask[6:].sum() == 3
+
+
+def _bench_prepared(npz):
+    source = plugins.lookup("benchmarks", "folder").build(npz, 0)
+    return prepare(source, {1, 2}, progress=False)
+
+
+def test_apply_moves_train_rows_and_keeps_their_labels_hidden(digits_npz):
+    prepared = _bench_prepared(digits_npz)
+    domains = prepared.domains(1)
+    out, hidden = apply(domains, SSLConfig("unseen", 0.7, ("voice",)), seed=0)
+    pixels, voice = out
+    assert pixels is domains[0] and len(hidden[0]) == 0  # not selected: untouched
+    before = domains[1]
+    assert len(voice.y["train"]) + len(voice.y["unlabeled"]) == len(before.y["train"])
+    assert np.array_equal(voice.X["test"], before.X["test"])  # the test set never changes
+    assert np.array_equal(hidden[1], voice.y["unlabeled"])
+    # every moved row is a training row, with its label
+    rows = {tuple(r): c for r, c in zip(before.X["train"], before.y["train"], strict=True)}
+    assert all(rows[tuple(r)] == c for r, c in zip(voice.X["unlabeled"], hidden[1], strict=True))
+    for c in range(10):
+        seen = set(voice.groups["train"][voice.y["train"] == c])
+        unseen = set(voice.groups["unlabeled"][hidden[1] == c])
+        assert len(unseen) == 1 and not seen & unseen  # 1 of 4 speakers: 25%, the closest
+
+
+def test_unseen_refuses_a_domain_without_groups(digits_npz):
+    domains = _bench_prepared(digits_npz).domains(1)
+    with pytest.raises(UsageError, match="domain 'pixels' has none.*--ssl-domains voice"):
+        apply(domains, SSLConfig("unseen", 0.7), seed=0)
+    with pytest.raises(UsageError, match="unknown domain 'audio'"):
+        apply(domains, SSLConfig("random", 0.7, ("audio",)), seed=0)
+    with pytest.raises(UsageError, match="between 0 and 1"):
+        SSLConfig("random", 1.0)
+
+
+class Oracle(Strategy):
+    """Nearest class mean that records what it is offered; pseudo-labels every other row
+    with class 0 so the counts are predictable."""
+
+    name = "oracle-test"
+
+    def __init__(self) -> None:
+        self.sums: dict = {}
+        self.offered: list[tuple[str, int]] = []
+        self.labeled_rows = 0
+
+    def partial_fit(self, X, y, domain):
+        self.labeled_rows += len(y)
+        for c in np.unique(y):
+            s, n = self.sums.get((domain, int(c)), (0.0, 0))
+            self.sums[(domain, int(c))] = (s + X[y == c].sum(0), n + int((y == c).sum()))
+        return self
+
+    def partial_fit_unlabeled(self, X, domain):
+        self.offered.append((domain, len(X)))
+        out = np.full(len(X), -1, dtype=np.int64)
+        out[::2] = 0
+        return out
+
+    @property
+    def classes_(self):
+        return np.array(sorted({c for _, c in self.sums}))
+
+    def decision_function(self, X, domain):
+        out = np.full((len(X), len(self.classes_)), -np.inf)
+        for j, c in enumerate(self.classes_):
+            if (domain, c) in self.sums:
+                s, n = self.sums[(domain, c)]
+                out[:, j] = -np.linalg.norm(X - s / n, axis=1)
+        return out
+
+    def state_arrays(self):
+        return {}
+
+    def load_state_arrays(self, arrays):
+        pass
+
+
+def test_runner_offers_each_experience_its_unlabeled_rows_and_counts(digits_npz):
+    prepared = _bench_prepared(digits_npz)
+    strategy = Oracle()
+    result = run_seed(
+        strategy, prepared, 1, batch_size=8, progress=False, ssl=SSLConfig("random", 0.7)
+    )
+    ssl = result["ssl"]
+    assert ssl["protocol"] == "random" and ssl["domains"] == ["pixels", "voice"]
+    train = {d.name: len(d.y["train"]) for d in prepared.domains(1)}
+    # 24 pixel and 32 voice training rows per class: round(0.3 n) unlabeled per class
+    assert strategy.labeled_rows == 10 * (24 - 7) + 10 * (32 - 10)
+    assert ssl["offered"] == 10 * 7 + 10 * 10 == sum(train.values()) - strategy.labeled_rows
+    assert all(size <= 8 for _, size in strategy.offered)
+    # every other row of each batch is called class 0: right only in the experience holding 0
+    assert ssl["accepted"] == sum(-(-n // 2) for _, n in strategy.offered)
+    for exp, plan in zip(ssl["per_experience"], result["plan"], strict=True):
+        per_class = 7 if plan["domain"] == "pixels" else 10
+        assert exp["offered"] == per_class * len(plan["classes"])
+        if 0 not in plan["classes"]:
+            assert exp["correct"] == 0
+    assert 0 < ssl["correct"] < ssl["accepted"]
+    assert ssl["pseudo_label_accuracy"] == pytest.approx(100 * ssl["correct"] / ssl["accepted"])
+
+
+def test_default_strategy_rejects_all_and_labeled_only_is_unchanged(digits_npz):
+    """A strategy without pseudo-labelling learns the same from --ssl random as from the
+    labeled rows alone: the unlabeled pass draws from its own random stream."""
+    prepared = _bench_prepared(digits_npz)
+    fecam = plugins.lookup("strategies", "fecam")
+    with_ssl = run_seed(fecam(), prepared, 0, progress=False, ssl=SSLConfig("random", 0.7))
+    assert with_ssl["ssl"]["accepted"] == 0 and with_ssl["ssl"]["offered"] > 0
+    exfecam = plugins.lookup("strategies", "exfecam")
+    off = run_seed(
+        exfecam(buffer_per_class=0, mode="paper"),
+        prepared,
+        0,
+        progress=False,
+        ssl=SSLConfig("random", 0.7),
+    )
+    assert off["ssl"]["accepted"] == 0
+    on = run_seed(exfecam(mode="paper"), prepared, 0, progress=False, ssl=SSLConfig("random", 0.7))
+    assert on["ssl"]["accepted"] > 0 and on["A_D"] != off["A_D"]
+
+
+def test_bench_ssl_writes_results_and_table(digits_npz, tmp_path, capsys):
+    out = tmp_path / "out"
+    code = main(
+        [
+            "bench",
+            "--strategy",
+            "exfecam",
+            "--data",
+            str(digits_npz),
+            "--seeds",
+            "2",
+            "--quiet",
+            "--ssl",
+            "unseen",
+            "--ssl-domains",
+            "voice",
+            "--labeled",
+            "0.75",
+            "--out",
+            str(out),
+        ]
+    )
+    stdout, err = capsys.readouterr()
+    assert code == 0, err
+    result = json.loads((out / "results.json").read_text())
+    for key in ("A_D", "A_T", "a_t", "final", "fused", "forgetting", "memory_bytes", "per_seed"):
+        assert key in result  # the keys results.json always had
+    ssl = result["ssl"]
+    assert ssl["protocol"] == "unseen" and ssl["labeled"] == 0.75 and ssl["domains"] == ["voice"]
+    assert ssl["offered"]["mean"] == 80  # one speaker (8 takes) of each of the 10 digits
+    for seed in result["per_seed"]:
+        assert len(seed["ssl"]["per_experience"]) == 10
+        assert sum(e["offered"] for e in seed["ssl"]["per_experience"][:5]) == 0  # pixels
+    assert "pseudo-labels  accepted" in stdout and "voice:" in stdout
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--ssl", "unseen"], "domain 'pixels' has none"),
+        (["--ssl", "sometimes"], "invalid choice"),
+        (["--ssl", "random", "--labeled", "1.5"], "between 0 and 1"),
+        (["--ssl-domains", "voice"], "need --ssl random or --ssl unseen"),
+        (["--ssl", "random", "--ssl-domains", "sonar"], "unknown domain 'sonar'"),
+    ],
+)
+def test_bad_ssl_options_exit_2_with_one_line(digits_npz, capsys, argv, message):
+    code = main(["bench", "--strategy", "exfecam", "--data", str(digits_npz), "--quiet", *argv])
+    _, err = capsys.readouterr()
+    assert code == 2 and message in err and len(err.strip().splitlines()) == 1
