@@ -212,13 +212,25 @@ def open_storage(url: str | None, out: Path) -> tuple[Any, str]:
     from sqlalchemy.exc import ArgumentError
 
     try:
-        shown = make_url(url).render_as_string(hide_password=True)
+        parsed = make_url(url)
     except ArgumentError as exc:
         raise UsageError(f"--storage: not a database URL: {exc}") from None
+    shown = parsed.render_as_string(hide_password=True)
+    if parsed.drivername == "postgresql":
+        # SQLAlchemy 2.1 reads plain postgresql:// as psycopg 3; clfusion[postgres] installs
+        # psycopg2, so use it unless psycopg 3 is there
+        try:
+            import psycopg  # noqa: F401
+        except ImportError:
+            parsed = parsed.set(drivername="postgresql+psycopg2")
+            url = parsed.render_as_string(hide_password=False)
     try:
         return optuna.storages.RDBStorage(url), shown
     except ImportError as exc:
-        raise UsageError(f"--storage {shown}: database driver missing ({exc})") from None
+        raise UsageError(
+            f"--storage {shown}: database driver missing ({exc}); for PostgreSQL install "
+            "clfusion[postgres] (psycopg2-binary)"
+        ) from None
     except Exception as exc:  # connection refused, unknown database, bad credentials
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise UsageError(f"--storage {shown}: cannot open the study storage: {first}") from None
@@ -353,66 +365,102 @@ def limit_threads(threads: int | None) -> None:
     torch.set_num_threads(threads)
 
 
+class Worker:
+    """One tuning process: :meth:`setup` opens the study and prepares the features (once per
+    process), :meth:`loop` runs trials until the study holds ``job.trials`` completed ones."""
+
+    def __init__(
+        self, job: TuneJob, worker: int = 0, progress: bool = True, threads: int | None = None
+    ) -> None:
+        self.job, self.worker, self.progress, self.threads = job, worker, progress, threads
+        self.study: Any = None
+        self.view: Any = None
+        self.strategy_cls: Any = None
+
+    def setup(self) -> bool:
+        """False when the study is already complete (nothing is prepared then)."""
+        import optuna
+
+        from clfusion import plugins
+        from clfusion.runner import prepare
+
+        job = self.job
+        optuna.logging.set_verbosity(optuna.logging.WARNING)
+        limit_threads(self.threads)
+        self.strategy_cls = plugins.lookup("strategies", job.strategy)
+        benchmark = plugins.lookup("benchmarks", job.benchmark)
+        self.study, _ = open_study(job, self.worker)  # a bad storage fails before the features
+        if len(complete_trials(self.study)) >= job.trials:
+            return False
+        source = benchmark.build(Path(job.data) if job.data else None, 0)
+        layers = layer_values(job.space, job.fixed, self.strategy_cls)
+        self.view = validation_view(prepare(source, layers, progress=self.progress))
+        if self.worker == 0:
+            for note in self.view.notes:
+                print(note, file=sys.stderr)
+        return True
+
+    def loop(self) -> int:
+        """Run trials; returns how many this process completed."""
+        from optuna.trial import TrialState
+        from tqdm.auto import tqdm
+
+        job, study = self.job, self.study
+        dists = distributions(job.space)
+        who = f"{socket.gethostname()}:{os.getpid()}"
+        mine = 0
+        done = len(complete_trials(study))
+        bar = tqdm(
+            total=job.trials,
+            initial=min(done, job.trials),
+            desc="trials",
+            disable=not self.progress,
+        )
+        try:
+            while done < job.trials:
+                trial = study.ask(dists)
+                trial.set_user_attr("worker", who)
+                try:
+                    params = {**job.fixed, **trial.params}
+                    value, info = evaluate(self.strategy_cls, params, self.view, job)
+                    for key, val in info.items():
+                        trial.set_user_attr(key, val)
+                except BaseException:
+                    study.tell(trial, state=TrialState.FAIL)
+                    raise
+                if not math.isfinite(value):
+                    study.tell(trial, state=TrialState.FAIL)
+                    raise DataError(f"trial {trial.number} gave a non-finite A_D ({value})")
+                study.tell(trial, value)
+                mine += 1
+                done = len(complete_trials(study))
+                bar.n = min(done, job.trials)
+                bar.set_postfix(best=f"{study.best_value:.2f}")
+                bar.refresh()
+        finally:
+            bar.close()
+        return mine
+
+
 def run_worker(
     job: TuneJob, worker: int = 0, progress: bool = True, threads: int | None = None
 ) -> int:
-    """Prepare the features once, then run trials until the study holds ``job.trials``
-    completed ones; returns how many this process completed."""
-    import optuna
-    from optuna.trial import TrialState
-    from tqdm.auto import tqdm
+    """Prepare once, then run trials; returns how many this process completed."""
+    one = Worker(job, worker, progress, threads)
+    return one.loop() if one.setup() else 0
 
-    from clfusion import plugins
-    from clfusion.runner import prepare
 
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    limit_threads(threads)
-    strategy_cls = plugins.lookup("strategies", job.strategy)
-    benchmark = plugins.lookup("benchmarks", job.benchmark)
-    study, _ = open_study(job, worker)  # a bad storage fails before the features are made
-    done = len(complete_trials(study))
-    if done >= job.trials:
-        return 0
-    source = benchmark.build(Path(job.data) if job.data else None, 0)
-    prepared = prepare(source, layer_values(job.space, job.fixed, strategy_cls), progress=progress)
-    view = validation_view(prepared)
-    if worker == 0:
-        for note in view.notes:
-            print(note, file=sys.stderr)
-    dists = distributions(job.space)
-    who = f"{socket.gethostname()}:{os.getpid()}"
-    mine = 0
-    bar = tqdm(total=job.trials, initial=min(done, job.trials), desc="trials", disable=not progress)
+def _child(job: TuneJob, worker: int, threads: int, ready: Any, go: Any) -> None:
+    """Entry point of a spawned worker: it prepares its features, says it is ready and waits
+    for the others, so all workers start their trials together; user errors are one line and
+    an exit status."""
     try:
-        while done < job.trials:
-            trial = study.ask(dists)
-            trial.set_user_attr("worker", who)
-            try:
-                params = {**job.fixed, **trial.params}
-                value, info = evaluate(strategy_cls, params, view, job)
-                for key, val in info.items():
-                    trial.set_user_attr(key, val)
-            except BaseException:
-                study.tell(trial, state=TrialState.FAIL)
-                raise
-            if not math.isfinite(value):
-                study.tell(trial, state=TrialState.FAIL)
-                raise DataError(f"trial {trial.number} gave a non-finite A_D ({value})")
-            study.tell(trial, value)
-            mine += 1
-            done = len(complete_trials(study))
-            bar.n = min(done, job.trials)
-            bar.set_postfix(best=f"{study.best_value:.2f}")
-            bar.refresh()
-    finally:
-        bar.close()
-    return mine
-
-
-def _child(job: TuneJob, worker: int, threads: int) -> None:
-    """Entry point of a spawned worker: user errors are one line and an exit status."""
-    try:
-        run_worker(job, worker, progress=False, threads=threads)
+        one = Worker(job, worker, progress=False, threads=threads)
+        active = one.setup()
+        ready.set()
+        go.wait()
+        if active:
+            one.loop()
     except UsageError as exc:
         print(f"clfusion: worker {worker}: error: {exc}", file=sys.stderr)
         sys.exit(2)
@@ -425,22 +473,38 @@ def _child(job: TuneJob, worker: int, threads: int) -> None:
 
 def run(job: TuneJob, workers: int = 1, progress: bool = True) -> dict[str, Any]:
     """Run ``workers`` local processes (this one and ``workers - 1`` spawned) against the
-    study, then write and return the best parameters."""
+    study, then write and return the best parameters.
+
+    This process prepares its features first (so pre-trained extractors are cached before the
+    children load them), then starts the children and waits until each has prepared (or died)
+    before any worker runs a trial.
+    """
     import multiprocessing as mp
+    import time
 
     if workers > 1 and job.storage and job.storage.startswith("sqlite"):
         raise UsageError(
             "--workers above 1 cannot share an SQLite study reliably; use the default journal "
             "file (leave --storage out) or a postgresql:// storage"
         )
-    open_study(job, 0)  # create it (and check settings) before the children race to
     threads = max(1, (os.cpu_count() or 1) // workers) if workers > 1 else None
+    first = Worker(job, 0, progress, threads)
+    if not first.setup():
+        return write_best(job)
     ctx = mp.get_context("spawn")
-    children = [ctx.Process(target=_child, args=(job, w, threads)) for w in range(1, workers)]
-    for child in children:
-        child.start()
+    go = ctx.Event()
+    ready = [ctx.Event() for _ in range(1, workers)]
+    children = [
+        ctx.Process(target=_child, args=(job, w, threads, ready[w - 1], go))
+        for w in range(1, workers)
+    ]
     try:
-        run_worker(job, 0, progress=progress, threads=threads)
+        for child in children:
+            child.start()
+        while not all(e.is_set() or not c.is_alive() for e, c in zip(ready, children, strict=True)):
+            time.sleep(0.05)
+        go.set()
+        first.loop()
     except BaseException:
         for child in children:
             child.terminate()

@@ -239,3 +239,10 @@ def test_bad_ssl_options_exit_2_with_one_line(digits_npz, capsys, argv, message)
     code = main(["bench", "--strategy", "exfecam", "--data", str(digits_npz), "--quiet", *argv])
     _, err = capsys.readouterr()
     assert code == 2 and message in err and len(err.strip().splitlines()) == 1
+
+
+def test_av_digits_unseen_says_to_choose_the_audio_domain(capsys):
+    """MNIST has no writer ids, FSDD has speakers: the error names the way out."""
+    code = main(["bench", "--strategy", "exfecam", "--ssl", "unseen", "--quiet"])
+    _, err = capsys.readouterr()
+    assert code == 2 and "domain 'vision' has none" in err and "--ssl-domains audio" in err

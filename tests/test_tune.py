@@ -1,0 +1,304 @@
+"""``clfusion tune``: the search space, the validation split that never touches test rows, the
+study that resumes where it stopped, and ``bench --params``."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import optuna
+import pytest
+
+from clfusion import plugins, tune
+from clfusion.cli import main
+from clfusion.errors import UsageError
+from clfusion.runner import prepare
+
+
+def _run(capsys, *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_parse_space_ranges_choices_and_fixed():
+    space, fixed = tune.parse_space(
+        [
+            "threshold=0.3:0.95",
+            "buffer_per_class=2:20",
+            "floor=1e-5:1e-2:log",
+            "mode=exact|paper",
+            "layers=2",
+            "beta=0.5",
+        ]
+    )
+    assert space["threshold"] == {"type": "float", "low": 0.3, "high": 0.95, "log": False}
+    assert space["buffer_per_class"] == {"type": "int", "low": 2, "high": 20, "log": False}
+    assert space["floor"]["log"] and space["floor"]["type"] == "float"
+    assert space["mode"] == {"type": "categorical", "choices": ["exact", "paper"]}
+    assert fixed == {"layers": 2, "beta": 0.5}
+    dists = tune.distributions(space)
+    assert isinstance(dists["buffer_per_class"], optuna.distributions.IntDistribution)
+    assert isinstance(dists["mode"], optuna.distributions.CategoricalDistribution)
+
+
+@pytest.mark.parametrize(
+    "items, message",
+    [
+        (["threshold=0.9:0.3"], "low < high"),
+        (["floor=0:1:log"], "bounds > 0"),
+        (["threshold=0.1:0.5:lin"], "only be 'log'"),
+        (["threshold"], "takes name=low:high"),
+        (["mode=exact|exact"], "repeated choice"),
+        (["layers=2"], "nothing to tune"),
+        (["threshold=0.1:0.2", "threshold=0.3:0.4"], "given twice"),
+    ],
+)
+def test_parse_space_refuses(items, message):
+    with pytest.raises(UsageError, match=message):
+        tune.parse_space(items)
+
+
+def test_validation_view_holds_no_test_row(digits_npz):
+    source = plugins.lookup("benchmarks", "folder").build(digits_npz, 0)
+    prepared = prepare(source, {1, 2}, progress=False)
+    view = tune.validation_view(prepared)
+    assert "test rows unused" in view.notes[-1]
+    for k in (1, 2):
+        for real, val in zip(prepared.domains(k), view.domains(k), strict=True):
+            train_rows = {r.tobytes() for r in real.X["train"]}
+            test_rows = {r.tobytes() for r in real.X["test"]}
+            val_test = {r.tobytes() for r in val.X["test"]}
+            val_train = {r.tobytes() for r in val.X["train"]}
+            assert val_test and val_train and not val_test & val_train
+            assert val_test | val_train == train_rows and not (val_test | val_train) & test_rows
+            assert len(val.y["test"]) + len(val.y["train"]) == len(real.y["train"])
+            assert set(np.unique(val.y["test"])) == set(range(10))  # stratified
+            if real.name == "voice":  # whole speakers are held out
+                assert not set(val.groups["test"]) & set(val.groups["train"])
+
+
+def test_tuning_never_reads_a_test_sample(digits_npz, monkeypatch, tmp_path):
+    """Test features replaced by NaN: any prediction on them would raise; tuning must not care,
+    and the objective must be the validation A_D, not the test A_D."""
+    import clfusion.runner as runner
+
+    original = runner.prepare
+
+    def poisoned(*args, **kwargs):
+        prepared = original(*args, **kwargs)
+        for domains in prepared.features.values():
+            for dom in domains:
+                dom.X["test"] = np.full_like(dom.X["test"], np.nan)
+        return prepared
+
+    monkeypatch.setattr(runner, "prepare", poisoned)
+    job = tune.TuneJob(
+        strategy="exfecam",
+        benchmark="folder",
+        data=str(digits_npz),
+        space={"threshold": {"type": "float", "low": 0.5, "high": 0.99, "log": False}},
+        fixed={},
+        trials=2,
+        seeds=1,
+        experiences=5,
+        batch_size=32,
+        ssl={"protocol": "random", "labeled": 0.7, "domains": None},
+        study="t",
+        out=str(tmp_path),
+    )
+    best = tune.run(job, progress=False)
+    assert best["complete_trials"] == 2 and 0 < best["value"] <= 100
+    # and the poison is real: evaluating the real test rows fails
+    prepared = poisoned(plugins.lookup("benchmarks", "folder").build(digits_npz, 0), {2})
+    from clfusion.errors import DataError
+    from clfusion.runner import run_seed
+
+    with pytest.raises(DataError, match="NaN"):
+        run_seed(plugins.lookup("strategies", "exfecam")(), prepared, 0, progress=False)
+
+
+def _tune_argv(data, out, trials, *extra):
+    return [
+        "tune",
+        "--strategy",
+        "exfecam",
+        "--data",
+        str(data),
+        "--param",
+        "threshold=0.3:0.99",
+        "--trials",
+        str(trials),
+        "--seeds",
+        "1",
+        "--ssl",
+        "random",
+        "--quiet",
+        "--out",
+        str(out),
+        *extra,
+    ]
+
+
+def _journal_study(out, name="tune-exfecam-folder"):
+    storage = optuna.storages.JournalStorage(
+        optuna.storages.journal.JournalFileBackend(str(out / "study.journal"))
+    )
+    return optuna.load_study(study_name=name, storage=storage)
+
+
+def test_interrupted_study_resumes_and_continues_its_trial_count(
+    digits_npz, tmp_path, capsys, monkeypatch
+):
+    out = tmp_path / "tune"
+    calls = {"n": 0}
+    real = tune.evaluate
+
+    def interrupted(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(tune, "evaluate", interrupted)
+    code, _, err = _run(capsys, *_tune_argv(digits_npz, out, 5))
+    assert code == 130 and "interrupted" in err
+    assert not (out / "best_params.json").exists()
+    study = _journal_study(out)
+    assert [t.state.name for t in study.trials] == ["COMPLETE", "COMPLETE", "FAIL"]
+    first = [t.params["threshold"] for t in study.trials]
+    monkeypatch.setattr(tune, "evaluate", real)
+    code, stdout, err = _run(capsys, *_tune_argv(digits_npz, out, 5))
+    assert code == 0, err
+    study = _journal_study(out)
+    states = [t.state.name for t in study.trials]
+    assert states == ["COMPLETE", "COMPLETE", "FAIL", "COMPLETE", "COMPLETE", "COMPLETE"]
+    assert [t.number for t in study.trials] == list(range(6))  # numbering continues
+    resumed = [t.params["threshold"] for t in study.trials[3:]]
+    assert not set(resumed) & set(first)  # the resumed sampler does not replay old points
+    best = json.loads((out / "best_params.json").read_text())
+    assert best["complete_trials"] == 5 and best["strategy"] == "exfecam"
+    complete = [t for t in study.trials if t.state.name == "COMPLETE"]
+    top = max(complete, key=lambda t: t.value)
+    assert best["params"] == {"threshold": top.params["threshold"]} and best["trial"] == top.number
+    assert "best of 5 trials" in stdout
+    # a finished study: the same command runs nothing more
+    code, _, _ = _run(capsys, *_tune_argv(digits_npz, out, 5))
+    assert code == 0 and len(_journal_study(out).trials) == 6
+    # other settings under the same study name are refused
+    code, _, err = _run(capsys, *_tune_argv(digits_npz, out, 6, "--labeled", "0.5"))
+    assert code == 2 and "other settings (ssl" in err
+
+
+def test_bench_reads_best_params_and_param_wins(digits_npz, tmp_path, capsys):
+    params = tmp_path / "best_params.json"
+    params.write_text(
+        json.dumps({"strategy": "exfecam", "params": {"threshold": 0.91, "mode": "paper"}})
+    )
+    out = tmp_path / "out"
+    code, _, err = _run(
+        capsys,
+        "bench",
+        "--strategy",
+        "exfecam",
+        "--data",
+        str(digits_npz),
+        "--seeds",
+        "1",
+        "--quiet",
+        "--out",
+        str(out),
+        "--params",
+        str(params),
+        "--param",
+        "mode=exact",
+    )
+    assert code == 0, err
+    result = json.loads((out / "results.json").read_text())
+    assert result["params"]["threshold"] == 0.91 and result["params"]["mode"] == "exact"
+    assert result["ssl"] == {"protocol": "none"}
+    flat = tmp_path / "flat.json"
+    flat.write_text('{"threshold": 0.55}')
+    code, _, err = _run(
+        capsys,
+        "bench",
+        "--strategy",
+        "exfecam",
+        "--data",
+        str(digits_npz),
+        "--seeds",
+        "1",
+        "--quiet",
+        "--out",
+        str(out),
+        "--params",
+        str(flat),
+    )
+    assert (
+        code == 0 and json.loads((out / "results.json").read_text())["params"]["threshold"] == 0.55
+    )
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["bench", "--strategy", "fecam", "--params", "{best}"], "strategy 'exfecam', not 'fecam'"),
+        (["bench", "--strategy", "exfecam", "--params", "{missing}"], "no file"),
+        (["bench", "--strategy", "exfecam", "--params", "{bad}"], "not a JSON file"),
+        (["tune", "--strategy", "exfecam", "--param", "threshold=0.3:1.5"], "threshold is a"),
+        (["tune", "--strategy", "exfecam", "--param", "speed=1:2"], "no parameter 'speed'"),
+        (
+            [
+                "tune",
+                "--strategy",
+                "exfecam",
+                "--param",
+                "threshold=0.3:0.9",
+                "--workers",
+                "2",
+                "--storage",
+                "sqlite:///x.db",
+            ],
+            "cannot share an SQLite study",
+        ),
+        (
+            ["tune", "--strategy", "exfecam", "--param", "threshold=0.3:0.9", "--trials", "0"],
+            "at least 1",
+        ),
+        (
+            [
+                "tune",
+                "--strategy",
+                "exfecam",
+                "--param",
+                "threshold=0.3:0.9",
+                "--storage",
+                "postgresql://nobody@127.0.0.1:1/none",
+            ],
+            "cannot open the study storage",
+        ),
+    ],
+)
+def test_bad_tune_and_params_arguments_exit_2(tmp_path, capsys, argv, message):
+    best = tmp_path / "best.json"
+    best.write_text(json.dumps({"strategy": "exfecam", "params": {"threshold": 0.5}}))
+    bad = tmp_path / "bad.json"
+    bad.write_text("{threshold: 0.5")
+    paths = {"best": best, "missing": tmp_path / "none.json", "bad": bad}
+    argv = [a.format(**paths) for a in argv] + ["--quiet"]
+    if argv[0] == "tune":
+        argv += ["--out", str(tmp_path / "t")]
+    code, _, err = _run(capsys, *argv)
+    assert code == 2 and message in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_two_local_workers_share_the_journal_study(digits_npz, tmp_path, capsys):
+    out = tmp_path / "tune"
+    code, _, err = _run(capsys, *_tune_argv(digits_npz, out, 6, "--workers", "2"))
+    assert code == 0, err
+    study = _journal_study(out)
+    complete = [t for t in study.trials if t.state.name == "COMPLETE"]
+    assert 6 <= len(complete) <= 7  # a second worker may finish one trial past the target
+    assert len({t.params["threshold"] for t in complete}) == len(complete)
+    assert len({t.user_attrs["worker"] for t in complete}) == 2
