@@ -35,6 +35,18 @@ def _param(text: str) -> tuple[str, Any]:
         return name.strip(), value
 
 
+def _noise(text: str) -> tuple[str, float]:
+    """``DOMAIN=SIGMA``: Gaussian noise of std SIGMA on that domain's prepared inputs."""
+    name, sep, value = text.rpartition("=")
+    try:
+        sigma = float(value)
+    except ValueError:
+        sigma = float("nan")
+    if not sep or not name.strip() or not (sigma >= 0 and sigma != float("inf")):
+        raise UsageError(f"--noise takes DOMAIN=SIGMA with SIGMA a number >= 0, got {text!r}")
+    return name.strip(), sigma
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="clfusion", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -60,6 +72,15 @@ def build_parser() -> argparse.ArgumentParser:
         type=_param,
         metavar="NAME=VALUE",
         help="a strategy parameter (repeatable)",
+    )
+    bench.add_argument(
+        "--noise",
+        type=_noise,
+        action="append",
+        default=[],
+        metavar="DOMAIN=SIGMA",
+        help="add Gaussian noise of std SIGMA (units of the prepared input, 0-1 for tactile) to "
+        "DOMAIN's train and test inputs, not its pre-training inputs",
     )
     bench.add_argument("--out", type=Path, default=None, help="output folder (default runs/...)")
     bench.add_argument(
@@ -92,6 +113,9 @@ def print_table(result: dict[str, Any]) -> None:
         per_exp = " ".join(f"{sum(col) / len(col):5.1f}" for col in zip(*a_t, strict=True))
         print(f"  A_T[{dom:<10}] {_fmt(result['A_T'][dom])}   a_t: {per_exp}")
         print(f"  final[{dom:<8}] {_fmt(result['final'][dom])}")
+    for dom, runs in result.get("fused_a_t", {}).items():
+        per_exp = " ".join(f"{sum(col) / len(col):5.1f}" for col in zip(*runs, strict=True))
+        print(f"  fused a_t[{dom}] {per_exp}")
     print(f"  A_D            {_fmt(result['A_D'])}")
     print(f"  fused          {_fmt(result['fused'])}")
     print(f"  forgetting     {_fmt(result['forgetting'])}")
@@ -107,6 +131,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     if args.seeds < 1 or args.experiences < 1 or args.batch_size < 1:
         raise UsageError("--seeds, --experiences and --batch-size must be at least 1")
+    if len(args.noise) > 1:
+        raise UsageError("--noise may be given once (one noisy domain per run)")
     strategy_cls: type[Strategy] = plugins.lookup("strategies", args.strategy)
     params = dict(args.param)
     strategy_cls.from_params(params)  # reject bad parameters before any work
@@ -125,7 +151,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     progress = not args.quiet
     source = benchmark.build(args.data, 0)
     layers = int(getattr(strategy_cls.from_params(params), "layers", 1))
-    prepared = prepare(source, {layers}, progress=progress)
+    prepared = prepare(
+        source, {layers}, progress=progress, noise=args.noise[0] if args.noise else None
+    )
     for note in prepared.notes:
         print(note, file=sys.stderr)
     per_seed = []

@@ -8,6 +8,7 @@ log a run without the runner knowing it exists.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import pluggy
@@ -63,3 +64,15 @@ def clfusion_after_experience(run: dict, experience: dict, metrics: dict) -> Non
 @hookspec
 def clfusion_after_run(run: dict, results: dict) -> None:
     """Called once per seed after the whole stream, with that seed's results."""
+
+
+@hookspec
+def clfusion_report_figures(runs: list[dict], out: Path) -> list[Path]:
+    """Draw figures from finished runs and return the paths of the files written.
+
+    ``runs`` holds every ``results.json`` found below the directory given to ``clfusion
+    report`` (as dicts, the shape :func:`clfusion.runner.summarise` writes); ``out`` is the
+    folder to write into. Each implementation picks the runs it can use (for example a noisy
+    run and its clean twin) and ignores the others, returning ``[]`` when none fit, so a
+    report over any folder of runs never fails because one kind of figure has no data.
+    """

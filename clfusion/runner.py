@@ -16,7 +16,7 @@ import numpy as np
 
 from clfusion import metrics, plugins
 from clfusion.benchmark import Source
-from clfusion.errors import ClfusionError, DataError
+from clfusion.errors import ClfusionError, DataError, SampleError, UsageError
 from clfusion.extractor import Extractor, pretrain
 from clfusion.stream import (
     DomainFeatures,
@@ -35,6 +35,8 @@ class Prepared:
     extractors: dict[str, Extractor]
     notes: list[str] = field(default_factory=list)
     seconds: float = 0.0
+    #: ``{"domain": name, "sigma": std}`` when Gaussian noise was added to a domain's inputs
+    noise: dict[str, Any] | None = None
 
     @property
     def n_classes(self) -> int:
@@ -55,6 +57,38 @@ def _load_raw(modality: Any, item: Any, origin: str) -> np.ndarray:
         raise DataError(f"{origin}: cannot read {item}: {exc}") from None
 
 
+#: seed of the Gaussian input noise of :func:`prepare` (fixed: every stream seed and every
+#: strategy then sees the same noisy samples, so a clean and a noisy run differ only by noise)
+NOISE_SEED = 0
+
+
+def check_noise(source: Source, noise: tuple[str, float] | None) -> dict[str, Any] | None:
+    """Validate ``(domain, sigma)`` against the source; return results.json's ``noise``."""
+    if noise is None:
+        return None
+    domain, sigma = noise
+    names = [d.name for d in source.domains]
+    if domain not in names:
+        known = ", ".join(names)
+        raise UsageError(f"--noise: no domain {domain!r} in {source.name} (domains: {known})")
+    if not (np.isfinite(sigma) and sigma >= 0):
+        raise UsageError(f"--noise: sigma must be a finite number >= 0, got {sigma!r}")
+    return {"domain": domain, "sigma": float(sigma)}
+
+
+def _wrap_sample_errors(dom: Any, call: Any, *args: Any, index: np.ndarray | None = None) -> Any:
+    """``call(*args)`` (a modality's ``fit_prepare`` or ``prepare``), naming the failing
+    sample's origin; ``index`` maps batch positions back to the domain's samples when the
+    batch is a subset (the pre-training rows)."""
+    try:
+        return call(*args)
+    except SampleError as exc:
+        i = int(exc.index if index is None else index[exc.index])
+        raise DataError(f"domain {dom.name!r}: {dom.origins[i]}: {exc.reason}") from None
+    except ClfusionError as exc:
+        raise DataError(f"domain {dom.name!r}: {exc}") from None
+
+
 def prepare(
     source: Source,
     layers: set[int],
@@ -62,11 +96,19 @@ def prepare(
     pretrain_seed: int = 0,
     progress: bool = True,
     cache: Path | None = None,
+    noise: tuple[str, float] | None = None,
 ) -> Prepared:
-    """Decode, split, pre-train each domain's extractor and extract features for each ``k``."""
+    """Decode, split, pre-train each domain's extractor and extract features for each ``k``.
+
+    ``noise=(domain, sigma)`` adds Gaussian noise of standard deviation ``sigma`` (in units of
+    the modality's prepared input) to that domain's train, test and unlabeled inputs before
+    feature extraction, never to its pre-training inputs: the extractor is the clean one and
+    only the sensor readings of the stream are degraded (the paper's noise experiment).
+    """
     from tqdm.auto import tqdm
 
     start = time.perf_counter()
+    noise_info = check_noise(source, noise)
     feats: dict[int, list[DomainFeatures]] = {k: [] for k in layers}
     extractors: dict[str, Extractor] = {}
     notes: list[str] = []
@@ -84,11 +126,12 @@ def prepare(
         splits, split_notes = assign_splits(dom.labels, dom.groups, dom.splits)
         notes += [f"{dom.name}: {n}" for n in split_notes]
         pre = np.flatnonzero(splits == "pretrain")
-        state = modality.fit_prepare([raws[i] for i in pre]) if len(pre) else None
-        try:
-            X_all = modality.prepare(raws, state)
-        except ClfusionError as exc:
-            raise DataError(f"domain {dom.name!r}: {exc}") from None
+        state = (
+            _wrap_sample_errors(dom, modality.fit_prepare, [raws[i] for i in pre], index=pre)
+            if len(pre)
+            else None
+        )
+        X_all = _wrap_sample_errors(dom, modality.prepare, raws, state)
         pre_labels = dom.labels[pre]
         remap = {c: i for i, c in enumerate(np.unique(pre_labels))}
         if modality.build_network(tuple(X_all.shape[1:]), 2) is not None and len(remap) < 2:
@@ -117,6 +160,18 @@ def prepare(
             notes.append(
                 f"{dom.name}: {modality.name} extractor on {len(pre)} pretrain rows, {how}"
             )
+        inputs = {s: X_all[np.flatnonzero(splits == s)] for s in ("train", "test", "unlabeled")}
+        if noise_info is not None and noise_info["domain"] == dom.name:
+            rng = np.random.default_rng([NOISE_SEED, source.domains.index(dom)])
+            for split, arr in inputs.items():
+                inputs[split] = (arr + rng.normal(0.0, noise_info["sigma"], arr.shape)).astype(
+                    np.float32
+                )
+            n_noisy = sum(len(a) for a in inputs.values())
+            notes.append(
+                f"{dom.name}: Gaussian noise sigma={noise_info['sigma']:g} added to {n_noisy} "
+                "train/test/unlabeled inputs (not to pre-training inputs)"
+            )
         for k in sorted(layers):
             kk = k if extractor.blocks is not None else 1
             X = {}
@@ -125,25 +180,34 @@ def prepare(
             for split in ("train", "test", "unlabeled"):
                 idx = np.flatnonzero(splits == split)
                 X[split] = (
-                    extractor.features(X_all[idx], kk) if len(idx) else np.zeros((0, 0), np.float32)
+                    extractor.features(inputs[split], kk)
+                    if len(idx)
+                    else np.zeros((0, 0), np.float32)
                 )
                 y[split] = dom.labels[idx]
                 groups[split] = dom.groups[idx]
             if not len(y["train"]) or not len(y["test"]):
                 raise DataError(f"domain {dom.name!r} has no train or no test rows")
             feats[k].append(DomainFeatures(dom.name, X, y, groups, np.unique(y["train"])))
-    return Prepared(source, feats, extractors, notes, time.perf_counter() - start)
+    return Prepared(source, feats, extractors, notes, time.perf_counter() - start, noise_info)
 
 
-def _fused(strategy: Any, domains: list[DomainFeatures], n_classes: int, seed: int) -> float:
-    """Accuracy when every observation is seen by all domains and the per-domain class scores
-    (normalised to [0, 1]) are averaged. Test samples that share a group across all domains are
-    one observation; otherwise each class's test samples are paired across domains by the
-    seed (the shorter side cycled)."""
+def _fused(
+    strategy: Any,
+    domains: list[DomainFeatures],
+    n_classes: int,
+    seed: int,
+    classes: set[int] | None = None,
+) -> float:
+    """Accuracy when every observation is seen by all ``domains`` and the per-domain class
+    scores (normalised to [0, 1]) are averaged. Test samples that share a group across all
+    domains are one observation; otherwise each class's test samples are paired across domains
+    by the seed (the shorter side cycled). ``classes`` keeps only the observations of those
+    classes (all when ``None``); the pairing is drawn the same way either way."""
     if len(domains) < 2:
         return float("nan")
     rng = np.random.default_rng(seed + 7919)
-    classes = strategy.classes_
+    known = strategy.classes_
     scores = [
         metrics.normalise_scores(strategy.decision_function(d.X["test"], d.name)) for d in domains
     ]
@@ -151,16 +215,18 @@ def _fused(strategy: Any, domains: list[DomainFeatures], n_classes: int, seed: i
     shared = set.intersection(*[set(d.groups["test"][d.groups["test"] != ""]) for d in domains])
     if shared:
         for g in sorted(shared):
+            labels = [d.y["test"][d.groups["test"] == g][0] for d in domains]
+            if classes is not None and int(labels[0]) not in classes:
+                continue
             parts = [
                 s[d.groups["test"] == g].mean(axis=0) for s, d in zip(scores, domains, strict=True)
             ]
-            labels = [d.y["test"][d.groups["test"] == g][0] for d in domains]
             fused_rows.append(np.mean(parts, axis=0))
             truth.append(labels[0])
     else:
         for c in range(n_classes):
             idx = [rng.permutation(np.flatnonzero(d.y["test"] == c)) for d in domains]
-            if any(len(i) == 0 for i in idx):
+            if any(len(i) == 0 for i in idx) or (classes is not None and c not in classes):
                 continue
             n = max(len(i) for i in idx)
             for r in range(n):
@@ -170,7 +236,7 @@ def _fused(strategy: Any, domains: list[DomainFeatures], n_classes: int, seed: i
                 truth.append(c)
     if not truth:
         return float("nan")
-    pred = classes[np.argmax(np.stack(fused_rows), axis=1)]
+    pred = known[np.argmax(np.stack(fused_rows), axis=1)]
     return metrics.accuracy(np.array(truth), pred)
 
 
@@ -196,6 +262,10 @@ def run_seed(
     rng = np.random.default_rng(seed)
     matrix = np.full((len(plan), len(plan)), np.nan)
     a_t: dict[str, list[float]] = {d.name: [] for d in domains}
+    # after each experience of a later domain: fused accuracy over the domains learned so far,
+    # on the classes every one of them has learned (the paper's noise figure, black line)
+    dom_order = list(dict.fromkeys(e.domain for e in plan))
+    fused_a_t: dict[str, list[float]] = {name: [] for name in dom_order[1:]}
     start = time.perf_counter()
     bar = tqdm(
         zip(scenario.train_stream, plan, strict=True),
@@ -235,6 +305,14 @@ def run_seed(
                 matrix[info.index, e.index] = metrics.accuracy(y_true[sel], y_pred[sel])
             if dom_name == info.domain:
                 a_t[dom_name].append(metrics.accuracy(y_true, y_pred))
+        if info.domain in fused_a_t:
+            so_far = dom_order[: dom_order.index(info.domain) + 1]
+            common = set.intersection(
+                *[{c for e in seen if e.domain == name for c in e.classes} for name in so_far]
+            )
+            fused_a_t[info.domain].append(
+                _fused(strategy, [by_name[n] for n in so_far], prepared.n_classes, seed, common)
+            )
         hook.clfusion_after_experience(
             run=run,
             experience=exp_info,
@@ -260,6 +338,7 @@ def run_seed(
         "forgetting": float(np.mean(forg)) if len(forg) else 0.0,
         "final": final,
         "fused": _fused(strategy, domains, prepared.n_classes, seed),
+        "fused_a_t": fused_a_t,
         "memory_bytes": int(strategy.memory_bytes()),
         "seconds": seconds,
     }
@@ -292,6 +371,8 @@ def summarise(
         "a_t": {d: [r["a_t"][d] for r in per_seed] for d in domains},
         "final": {d: metrics.mean_std([r["final"][d] for r in per_seed]) for d in domains},
         "fused": metrics.mean_std([r["fused"] for r in per_seed]),
+        "fused_a_t": {d: [r["fused_a_t"][d] for r in per_seed] for d in per_seed[0]["fused_a_t"]},
+        "noise": prepared.noise,
         "forgetting": metrics.mean_std([r["forgetting"] for r in per_seed]),
         "memory_bytes": int(max(r["memory_bytes"] for r in per_seed)),
         "seconds": metrics.mean_std([r["seconds"] for r in per_seed]),
