@@ -14,14 +14,14 @@ from __future__ import annotations
 import csv
 import re
 import zipfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Any
 
 import numpy as np
 
 from clfusion.benchmark import SPLITS, DomainData, Source
-from clfusion.errors import DataError
+from clfusion.errors import ClfusionError, DataError, UsageError
 
 MANIFEST = "manifest.csv"
 REQUIRED_COLUMNS = ("path", "label", "modality")
@@ -59,6 +59,22 @@ def registered_modalities() -> dict[str, tuple[str, ...]]:
     return {name: tuple(mod.extensions) for name, mod in plugins.modalities().items()}
 
 
+#: a modality's optional ``expand(path)``: the samples a multi-sample file holds, or ``None``
+Expander = Callable[[Path], "list[np.ndarray] | None"]
+
+
+def registered_expanders() -> dict[str, Expander]:
+    """The ``expand`` hooks of the installed modality plugins that have one (lazy, as
+    :func:`registered_modalities`)."""
+    from clfusion import plugins
+
+    return {
+        name: mod.expand
+        for name, mod in plugins.modalities().items()
+        if callable(getattr(mod, "expand", None))
+    }
+
+
 def load_folder(
     path: Path, modalities: Mapping[str, Sequence[str]], name: str | None = None
 ) -> Source:
@@ -89,7 +105,10 @@ def load_folder(
 
 
 def load_manifest(
-    folder: Path, modalities: Mapping[str, Sequence[str]], name: str | None = None
+    folder: Path,
+    modalities: Mapping[str, Sequence[str]],
+    name: str | None = None,
+    expanders: Mapping[str, Expander] | None = None,
 ) -> Source:
     """Read ``folder/manifest.csv`` (columns ``path,label,modality[,group,split,domain]``).
 
@@ -97,6 +116,12 @@ def load_manifest(
     modality, or a file its modality cannot load, is rejected here rather than when the file
     is first decoded. Domains keep the order in which the manifest first names them, because
     that order is the stream order.
+
+    ``expanders`` maps modality names to their ``expand(path)`` hook (default: those of the
+    installed plugins, :func:`registered_expanders`). A row whose hook returns samples (a
+    video's frames) becomes one sample per element, all with the row's label and split, the
+    row's group or else the file's path as their group (so no split divides the file), and
+    origins ``manifest.csv row 5 (clip.mp4) frame 12``.
     """
     folder = Path(folder)
     manifest = folder / MANIFEST
@@ -107,6 +132,8 @@ def load_manifest(
         for mod, exts in modalities.items()
     }
     root = folder.resolve()
+    if expanders is None:
+        expanders = registered_expanders()
 
     rows = _read_manifest(manifest)
     where = str(manifest)
@@ -166,14 +193,39 @@ def load_manifest(
                 f"{at}: domain {domain_name!r} has modality {domain['modality']!r} (row "
                 f"{domain['first']}) but this row says {modality!r}; a domain has one modality"
             )
-        domain["items"].append(item)
-        domain["labels"].append(label)
-        domain["groups"].append(cells["group"].strip())
-        domain["splits"].append(split)
-        domain["origins"].append(f"{MANIFEST} row {line} ({rel})")
-        domain["lines"].append(f"row {line}")
+        samples = _expand(expanders.get(modality), item, rel, at)
+        group = cells["group"].strip()
+        if samples is None:
+            samples, group_of_file, origins = [item], group, [f"{MANIFEST} row {line} ({rel})"]
+        else:
+            group_of_file = group or rel
+            origins = [f"{MANIFEST} row {line} ({rel}) frame {k}" for k in range(len(samples))]
+        for sample, origin in zip(samples, origins, strict=True):
+            domain["items"].append(sample)
+            domain["labels"].append(label)
+            domain["groups"].append(group_of_file)
+            domain["splits"].append(split)
+            domain["origins"].append(origin)
+            domain["lines"].append(f"row {line}")
 
     return _build_source(name or folder.name, where, domains, root)
+
+
+def _expand(expander: Expander | None, item: Path, rel: str, at: str) -> list[Any] | None:
+    """Run a modality's ``expand`` hook on one file, naming the manifest row on failure."""
+    if expander is None:
+        return None
+    try:
+        samples = expander(item)
+    except UsageError:  # a bad setting (e.g. the frame rate), not a bad row
+        raise
+    except ClfusionError as exc:
+        raise DataError(f"{at}: {exc}") from None
+    except Exception as exc:  # a decoder's own exception still names the row
+        raise DataError(f"{at}: cannot read {rel}: {exc}") from None
+    if samples is not None and len(samples) == 0:
+        raise DataError(f"{at}: {rel} holds no samples")
+    return None if samples is None else list(samples)
 
 
 def _read_manifest(manifest: Path) -> list[tuple[int, dict[str, str]]]:

@@ -22,6 +22,9 @@ class Modality(Protocol):
         name: registry name, also the manifest's ``modality`` value.
         description: one line for ``clfusion list``.
         extensions: file endings (lower case, with dot) this modality can load.
+
+    Optional (see :class:`ModalityBase`): ``expand(path)``, for files that hold several
+    samples, such as the frames of a video.
     """
 
     name: str
@@ -70,6 +73,16 @@ class ModalityBase:
     lr = 1e-3
 
     def fit_prepare(self, raws: Sequence[np.ndarray]) -> dict[str, np.ndarray] | None:
+        return None
+
+    def expand(self, path: Path) -> list[np.ndarray] | None:
+        """Optional hook: the samples one file holds, when it holds several (a video's
+        frames), or ``None`` for a file that is one sample, decoded later by :meth:`load`.
+
+        Called by the manifest loader for every row of the modality, because the number of
+        samples (and so the labels, groups and splits of each) must be known when the domain
+        is built. The samples of one file share a group (the row's, or else the file's path).
+        """
         return None
 
     def config(self) -> dict[str, Any]:

@@ -1,4 +1,11 @@
-"""Images: any size, bit depth and channel count, as 3-channel 32x32 RGB for the paper's CNN.
+"""Images and videos: any size, bit depth and channel count, as 3-channel 32x32 RGB for the
+paper's CNN.
+
+A video (``.mp4``, ``.avi``) listed in a manifest becomes one sample per frame taken at
+:attr:`VisionModality.video_fps` frames per second (10 as the paper; ``CLFUSION_VIDEO_FPS``
+overrides it without touching the manifest). The expansion happens when the manifest is read,
+through the modality's :meth:`~VisionModality.expand` hook, and every frame gets the video as its
+group, so a split never puts frames of one video on both sides.
 
 The extractor is the paper's Table 1 "domain 1" stack (five Conv2d -> BatchNorm2d -> ReLU
 blocks, then a Flatten / 2000 / 1000 / classes MLP head used only for pre-training). Every block
@@ -8,6 +15,8 @@ which FeCAM's square-root (Tukey) transform requires.
 
 from __future__ import annotations
 
+import math
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -17,7 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from clfusion.errors import DataError
+from clfusion.errors import DataError, UsageError
 from clfusion.hookspecs import hookimpl
 from clfusion.modality import ModalityBase
 
@@ -31,6 +40,50 @@ CONV_LAYERS: tuple[tuple[int, int, int, int], ...] = (
 )
 #: hidden widths of the pre-training head (Table 1: Linear 2000, Linear 1000, Linear classes).
 HEAD_HIDDEN: tuple[int, ...] = (2000, 1000)
+#: file endings decoded as videos (one sample per extracted frame)
+VIDEO_EXTENSIONS: tuple[str, ...] = (".mp4", ".avi")
+#: environment variable that sets the frame rate videos are sampled at (frames per second)
+ENV_VIDEO_FPS = "CLFUSION_VIDEO_FPS"
+
+
+def read_video(path: Path, fps: float) -> list[np.ndarray]:
+    """Decode ``path`` with OpenCV and keep ``fps`` frames per second of video, as RGB uint8.
+
+    Frame ``i`` of the file starts at ``i / native_fps`` seconds; it is kept when it is the
+    first frame at or after one of the instants ``0, 1/fps, 2/fps, ...``. A 3 s clip at 25 fps
+    sampled at 10 fps gives 30 frames (0, 3, 5, 8, 10, ...); at a rate at or above the file's
+    own every frame is kept. Frames are counted by reading, because the frame count a
+    container header reports is often wrong.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"cannot read video {path}: no such file")
+    capture = cv2.VideoCapture(str(path))
+    try:
+        if not capture.isOpened():
+            raise DataError(f"cannot read video {path}: not a video OpenCV can open")
+        native = float(capture.get(cv2.CAP_PROP_FPS))
+        if not (math.isfinite(native) and native > 0):
+            raise DataError(f"cannot read video {path}: the file gives no frame rate")
+        frames: list[np.ndarray] = []
+        last_slot = -1
+        i = 0
+        while True:
+            ok, frame = capture.read()
+            if not ok or frame is None:
+                break
+            slot = math.floor(i * fps / native + 1e-9)
+            if slot > last_slot:
+                last_slot = slot
+                if frame.ndim == 3 and frame.shape[2] == 3:
+                    frame = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
+                frames.append(frame)
+            i += 1
+    finally:
+        capture.release()
+    if not frames:
+        raise DataError(f"cannot read video {path}: no frames could be decoded")
+    return frames
 
 
 def _to_rgb_unit(image: np.ndarray, where: str) -> np.ndarray:
@@ -90,8 +143,13 @@ class VisionModality(ModalityBase):
     """
 
     name = "vision"
-    description = "images (png/jpg/bmp, any size, gray/RGB/RGBA, 8/16-bit) -> 32x32 RGB CNN"
-    extensions = (".png", ".jpg", ".jpeg", ".bmp")
+    description = (
+        "images (png/jpg/bmp, any size, gray/RGB/RGBA, 8/16-bit) and videos (mp4/avi, frames "
+        "at 10 fps) -> 32x32 RGB CNN"
+    )
+    extensions = (".png", ".jpg", ".jpeg", ".bmp", *VIDEO_EXTENSIONS)
+    #: frames per second taken from a video (paper: 10); ``CLFUSION_VIDEO_FPS`` overrides it.
+    default_video_fps = 10.0
     #: side of the square network input; the Table 1 strides need at least 26 pixels.
     size = 32
     # ~1000 32x32 images: about 0.5 s an epoch on 2 CPU cores (6-7 s in all); held-out MNIST
@@ -99,6 +157,30 @@ class VisionModality(ModalityBase):
     epochs = 12
     batch_size = 64
     lr = 1e-3
+
+    @property
+    def video_fps(self) -> float:
+        """The frame rate videos are sampled at: ``CLFUSION_VIDEO_FPS`` if set, else
+        :attr:`default_video_fps`."""
+        text = os.environ.get(ENV_VIDEO_FPS, "").strip()
+        if not text:
+            return float(self.default_video_fps)
+        try:
+            fps = float(text)
+        except ValueError:
+            fps = float("nan")
+        if not (math.isfinite(fps) and fps > 0):
+            raise UsageError(
+                f"{ENV_VIDEO_FPS} must be a positive number of frames per second, got {text!r}"
+            )
+        return fps
+
+    def expand(self, path: Path) -> list[np.ndarray] | None:
+        """A video's frames at :attr:`video_fps` (RGB uint8, one sample each); ``None`` for an
+        image, which stays one sample decoded later by :meth:`load`."""
+        if Path(path).suffix.lower() not in VIDEO_EXTENSIONS:
+            return None
+        return read_video(Path(path), self.video_fps)
 
     def load(self, path: Path) -> np.ndarray:
         """Decode one image file into an RGB (or gray) array of its own size and dtype.
@@ -108,6 +190,11 @@ class VisionModality(ModalityBase):
         still work and a failure can be told apart from a missing file.
         """
         path = Path(path)
+        if path.suffix.lower() in VIDEO_EXTENSIONS:
+            raise DataError(
+                f"{path} is a video: its frames are samples of their own (see expand()), "
+                "not one image"
+            )
         try:
             data = np.fromfile(path, dtype=np.uint8)
         except OSError as exc:
@@ -177,6 +264,7 @@ class VisionModality(ModalityBase):
             "interpolation": "area",
             "conv_layers": [list(layer) for layer in CONV_LAYERS],
             "head_hidden": list(HEAD_HIDDEN),
+            "video_fps": self.video_fps,
         }
 
 
