@@ -74,11 +74,15 @@ def _mean_std(per_seed: list[list[float]]) -> tuple[np.ndarray, np.ndarray, np.n
     return x, mean, np.nan_to_num(std)
 
 
-def _plot(ax: Any, per_seed: list[list[float]], label: str, **style: Any) -> None:
+def _plot(ax: Any, per_seed: list[list[float]], label: str, **style: Any) -> float:
+    """One mean line with its +- std band (clipped to the 0-100 an accuracy can take);
+    returns the lowest value drawn, for the axis limits."""
     x, mean, std = _mean_std(per_seed)
-    ax.plot(x, mean, marker="o", label=label, **style)
+    ax.plot(x, mean, label=label, **style)
+    low, high = np.clip(mean - std, 0, 100), np.clip(mean + std, 0, 100)
     if len(per_seed) > 1:
-        ax.fill_between(x, mean - std, mean + std, color=style.get("color"), alpha=0.15, lw=0)
+        ax.fill_between(x, low, high, color=style.get("color"), alpha=0.15, lw=0)
+    return float(np.nanmin(low))
 
 
 def draw(noisy: dict, clean: dict, path: Path) -> Path:
@@ -90,25 +94,43 @@ def draw(noisy: dict, clean: dict, path: Path) -> Path:
     sigma = float(noise["sigma"])
     fig = Figure(figsize=(6.4, 4.2), dpi=120, layout="constrained")
     ax = fig.subplots()
-    _plot(
-        ax,
-        noisy["a_t"][domain],
-        f"{domain}, noise sigma={sigma:g}",
-        color=NOISY_COLOUR,
-        linestyle="-",
-    )
-    _plot(ax, clean["a_t"][domain], f"{domain}, no noise", color=NOISY_COLOUR, linestyle="--")
+    # distinct markers, the clean one hollow, so lines that coincide stay visible
+    lows = [
+        _plot(
+            ax,
+            noisy["a_t"][domain],
+            f"{domain}, noise sigma={sigma:g}",
+            color=NOISY_COLOUR,
+            linestyle="-",
+            marker="o",
+        ),
+        _plot(
+            ax,
+            clean["a_t"][domain],
+            f"{domain}, no noise",
+            color=NOISY_COLOUR,
+            linestyle="--",
+            marker="s",
+            markersize=9,
+            markerfacecolor="none",
+        ),
+    ]
     fused = _fused_line(noisy, domain)
     if fused is not None:
         name, per_seed = fused
         learned = list(noisy["domains"])[: list(noisy["domains"]).index(name) + 1]
-        _plot(
-            ax,
-            per_seed,
-            f"fused {' + '.join(learned)} while learning {name} (noisy {domain})",
-            color=FUSED_COLOUR,
-            linestyle="-",
+        lows.append(
+            _plot(
+                ax,
+                per_seed,
+                f"fused {' + '.join(learned)} while learning {name} (noisy {domain})",
+                color=FUSED_COLOUR,
+                linestyle="-",
+                marker="^",
+                markersize=5,
+            )
         )
+    ax.set_ylim(max(0.0, min(lows) - 5.0), 101.0)
     seeds = len(noisy["a_t"][domain])
     ax.set_title(
         f"{noisy['strategy']} on {noisy['benchmark']}: Gaussian noise on {domain}"
