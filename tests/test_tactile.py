@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import json
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +58,19 @@ def error_of(fn, *args) -> str:
 @pytest.fixture
 def modality() -> TactileModality:
     return TactileModality()
+
+
+@pytest.fixture
+def one_thread() -> Iterator[None]:
+    """One thread for torch and BLAS: on two shared cores, threaded eigen-decompositions stall
+    on busy neighbours and run many times slower."""
+    from threadpoolctl import threadpool_limits
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    with threadpool_limits(1):
+        yield
+    torch.set_num_threads(before)
 
 
 def test_hook_registers_a_modality() -> None:
@@ -215,7 +229,7 @@ def test_network_matches_table_1() -> None:
 
 
 @needs_icub
-def test_signed_leaky_features_give_a_working_exfecam(modality) -> None:
+def test_signed_leaky_features_give_a_working_exfecam(modality, one_thread) -> None:
     """LeakyReLU features are partly negative; exFeCAM's sign-keeping Tukey transform must turn
     them into finite distances that still classify real grasps."""
     from clfusion_strategies.exfecam import ExFeCAM
