@@ -36,6 +36,18 @@ def _param(text: str) -> tuple[str, Any]:
         return name.strip(), value
 
 
+def _noise(text: str) -> tuple[str, float]:
+    """``DOMAIN=SIGMA``: Gaussian noise of std SIGMA on that domain's prepared inputs."""
+    name, sep, value = text.rpartition("=")
+    try:
+        sigma = float(value)
+    except ValueError:
+        sigma = float("nan")
+    if not sep or not name.strip() or not (sigma >= 0 and sigma != float("inf")):
+        raise UsageError(f"--noise takes DOMAIN=SIGMA with SIGMA a number >= 0, got {text!r}")
+    return name.strip(), sigma
+
+
 def _add_stream_options(cmd: argparse.ArgumentParser) -> None:
     """Options shared by ``bench`` and ``tune``: what stream, and which SSL protocol."""
     from clfusion.ssl import DEFAULT_LABELED, PROTOCOLS
@@ -129,6 +141,15 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="strategy parameters from a JSON file (tune's best_params.json)",
     )
+    bench.add_argument(
+        "--noise",
+        type=_noise,
+        action="append",
+        default=[],
+        metavar="DOMAIN=SIGMA",
+        help="add Gaussian noise of std SIGMA (units of the prepared input, 0-1 for tactile) to "
+        "DOMAIN's train and test inputs, not its pre-training inputs",
+    )
     bench.add_argument("--out", type=Path, default=None, help="output folder (default runs/...)")
     bench.add_argument(
         "--save-model",
@@ -199,6 +220,9 @@ def print_table(result: dict[str, Any]) -> None:
         per_exp = " ".join(f"{sum(col) / len(col):5.1f}" for col in zip(*a_t, strict=True))
         print(f"  A_T[{dom:<10}] {_fmt(result['A_T'][dom])}   a_t: {per_exp}")
         print(f"  final[{dom:<8}] {_fmt(result['final'][dom])}")
+    for dom, runs in result.get("fused_a_t", {}).items():
+        per_exp = " ".join(f"{sum(col) / len(col):5.1f}" for col in zip(*runs, strict=True))
+        print(f"  fused a_t[{dom}] {per_exp}")
     print(f"  A_D            {_fmt(result['A_D'])}")
     print(f"  fused          {_fmt(result['fused'])}")
     print(f"  forgetting     {_fmt(result['forgetting'])}")
@@ -240,6 +264,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     if args.seeds < 1 or args.experiences < 1 or args.batch_size < 1:
         raise UsageError("--seeds, --experiences and --batch-size must be at least 1")
+    if len(args.noise) > 1:
+        raise UsageError("--noise may be given once (one noisy domain per run)")
     params = dict(args.param)
     if args.params is not None:
         from clfusion.tune import load_params_file
@@ -257,7 +283,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     source = benchmark.build(args.data, 0)
     _check_ssl_on(source, ssl)
     layers = {int(getattr(cls.from_params(p), "layers", 1)) for _, cls, p, _ in jobs}
-    prepared = prepare(source, layers, progress=progress)
+    prepared = prepare(
+        source, layers, progress=progress, noise=args.noise[0] if args.noise else None
+    )
     for note in prepared.notes:
         print(note, file=sys.stderr)
     results, labels = [], []
