@@ -1,0 +1,69 @@
+"""Lifecycle hooks reach a plugin registered like any other, with the documented arguments."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from clfusion import plugins
+from clfusion.hookspecs import hookimpl
+from clfusion.runner import prepare, run_seed
+
+
+class Recorder:
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, dict]] = []
+
+    @hookimpl
+    def clfusion_before_experience(self, run, experience):
+        self.calls.append(("before", dict(experience)))
+
+    @hookimpl
+    def clfusion_after_predict_batch(self, run, experience, domain, y_true, y_pred):
+        self.calls.append(
+            ("predict", {"domain": domain, "n": len(y_true), "ok": int((y_true == y_pred).sum())})
+        )
+
+    @hookimpl
+    def clfusion_after_experience(self, run, experience, metrics):
+        self.calls.append(("after", {"index": experience["index"], **metrics}))
+
+    @hookimpl
+    def clfusion_after_run(self, run, results):
+        self.calls.append(("run", {"seed": run["seed"], "A_D": results["A_D"]}))
+
+
+def test_lifecycle_hooks_observe_a_run(digits_npz):
+    from clfusion_benchmarks.folder import FolderBenchmark
+
+    source = FolderBenchmark().build(digits_npz, 0)
+    prepared = prepare(source, {1}, progress=False)
+    strategy = plugins.lookup("strategies", "exfecam").from_params({"layers": 1})
+    recorder = Recorder()
+    pm = plugins.get_plugin_manager()
+    pm.register(recorder, name="test-recorder")
+    try:
+        result = run_seed(
+            strategy, prepared, 5, n_experiences=2, progress=False, run_info={"strategy": "exfecam"}
+        )
+    finally:
+        pm.unregister(name="test-recorder")
+    kinds = [k for k, _ in recorder.calls]
+    assert kinds.count("before") == kinds.count("after") == 4  # 2 domains x 2 experiences
+    assert kinds[-1] == "run" and recorder.calls[-1][1] == {"seed": 5, "A_D": result["A_D"]}
+    befores = [c for k, c in recorder.calls if k == "before"]
+    assert [b["domain"] for b in befores] == ["pixels", "pixels", "voice", "voice"]
+    assert sorted(c for b in befores[:2] for c in b["classes"]) == list(range(10))
+    # the second domain's experiences evaluate both domains
+    predicts = [c for k, c in recorder.calls if k == "predict"]
+    assert [p["domain"] for p in predicts] == [
+        "pixels",
+        "pixels",
+        "pixels",
+        "voice",
+        "pixels",
+        "voice",
+    ]
+    afters = [c for k, c in recorder.calls if k == "after"]
+    a_t = result["a_t"]["pixels"] + result["a_t"]["voice"]
+    np.testing.assert_allclose([a["a_t"] for a in afters], a_t)
+    assert [len(a["accuracy_row"]) for a in afters] == [1, 2, 3, 4]
