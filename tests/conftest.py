@@ -48,6 +48,20 @@ def _voice(path: Path, bands: np.ndarray) -> np.ndarray:
     return np.concatenate([energy.mean(axis=0), energy.std(axis=0)])
 
 
+@pytest.fixture
+def one_thread():
+    """Run on one thread (torch and BLAS): on two shared cores, multi-threaded eigen-
+    decompositions and convolutions stall on busy neighbours and run many times slower."""
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    with threadpool_limits(1):
+        yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="session")
 def digits_npz(tmp_path_factory) -> Path:
     """``digits.npz``: domain ``pixels`` (24 train / 12 test per class, no groups) then domain

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -42,20 +41,6 @@ def parse(path: Path) -> np.ndarray:
     """One grasp file as (steps, 74): 9 encoders, 5 finger maxima, 60 taxels per step."""
     rows = [[float(v) for v in ln.split()] for ln in path.read_text().splitlines()[1:] if ln]
     return np.array([sum(rows[i : i + 7], []) for i in range(0, len(rows), 7)])
-
-
-@pytest.fixture
-def one_thread() -> Iterator[None]:
-    """Run on one thread (torch and BLAS): on two shared cores, multi-threaded eigen-
-    decompositions and convolutions stall on busy neighbours and run many times slower."""
-    import torch
-    from threadpoolctl import threadpool_limits
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    with threadpool_limits(1):
-        yield
-    torch.set_num_threads(before)
 
 
 def _run(capsys, *argv: str) -> tuple[int, str, str]:

@@ -10,7 +10,6 @@ import gzip
 import itertools
 import json
 import math
-from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -153,16 +152,6 @@ def test_vision_network_matches_table_1() -> None:
     assert head(outs[-1]).shape == (4, 10)
     widths = [layer.out_features for layer in head if isinstance(layer, nn.Linear)]
     assert widths == [2000, 1000, 10]
-
-
-@pytest.fixture
-def one_thread() -> Iterator[None]:
-    """Train on one thread: with two OpenMP threads on two cores, any other busy process
-    (a parallel test run) makes the threads' barriers stall and training ~6x slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def test_vision_network_fits_real_digits(mnist: tuple, one_thread: None) -> None:

@@ -10,7 +10,6 @@ from __future__ import annotations
 import importlib.util
 import inspect
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -25,20 +24,6 @@ from clfusion.errors import UsageError
 from clfusion.runner import prepare, run_seed, summarise
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture
-def one_thread() -> Iterator[None]:
-    """Run on one thread (torch and BLAS): on two shared cores, multi-threaded eigen-
-    decompositions and convolutions stall on busy neighbours and run many times slower."""
-    import torch
-    from threadpoolctl import threadpool_limits
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    with threadpool_limits(1):
-        yield
-    torch.set_num_threads(before)
 
 
 def _run(capsys, *argv: str) -> tuple[int, str, str]:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -58,19 +57,6 @@ def error_of(fn, *args) -> str:
 @pytest.fixture
 def modality() -> TactileModality:
     return TactileModality()
-
-
-@pytest.fixture
-def one_thread() -> Iterator[None]:
-    """One thread for torch and BLAS: on two shared cores, threaded eigen-decompositions stall
-    on busy neighbours and run many times slower."""
-    from threadpoolctl import threadpool_limits
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    with threadpool_limits(1):
-        yield
-    torch.set_num_threads(before)
 
 
 def test_hook_registers_a_modality() -> None:
