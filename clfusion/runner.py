@@ -179,22 +179,24 @@ def prepare(
                 f"{dom.name}: Gaussian noise sigma={noise_info['sigma']:g} added to {n_noisy} "
                 "train/test/unlabeled inputs (not to pre-training inputs)"
             )
+        idx = {split: np.flatnonzero(splits == split) for split in inputs}
+        y = {split: dom.labels[i] for split, i in idx.items()}
+        groups = {split: dom.groups[i] for split, i in idx.items()}
+        if not len(y["train"]) or not len(y["test"]):
+            raise DataError(f"domain {dom.name!r} has no train or no test rows")
+        # one forward pass at the largest k: the last-k features of a smaller k are its tail
+        widest = max(layers) if extractor.blocks is not None else 1
+        full = {
+            split: extractor.features(arr, widest) if len(arr) else np.zeros((0, 0), np.float32)
+            for split, arr in inputs.items()
+        }
+        probe = X_all[:1]
         for k in sorted(layers):
-            kk = k if extractor.blocks is not None else 1
-            X = {}
-            y = {}
-            groups = {}
-            for split in ("train", "test", "unlabeled"):
-                idx = np.flatnonzero(splits == split)
-                X[split] = (
-                    extractor.features(inputs[split], kk)
-                    if len(idx)
-                    else np.zeros((0, 0), np.float32)
-                )
-                y[split] = dom.labels[idx]
-                groups[split] = dom.groups[idx]
-            if not len(y["train"]) or not len(y["test"]):
-                raise DataError(f"domain {dom.name!r} has no train or no test rows")
+            width = extractor.features(probe, min(k, widest)).shape[1]
+            X = {
+                split: arr[:, arr.shape[1] - width :] if len(arr) else arr
+                for split, arr in full.items()
+            }
             feats[k].append(DomainFeatures(dom.name, X, y, groups, np.unique(y["train"])))
     return Prepared(source, feats, extractors, notes, time.perf_counter() - start, noise_info)
 
