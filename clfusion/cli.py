@@ -20,8 +20,28 @@ from clfusion.files import atomic_write
 from clfusion.threads import DEFAULT_THREADS, limit_threads
 
 
+class _Help(argparse.HelpFormatter):
+    """Shows an option's default where it has one worth showing and its help names none."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (
+            "default" in text
+            or not action.option_strings
+            or default is argparse.SUPPRESS
+            or default in (None, False, [])
+        ):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse, but an error is one line (no usage dump) and exits 2."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", _Help)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> None:  # type: ignore[override]
         raise UsageError(message)
@@ -152,7 +172,8 @@ def _check_ssl_on(source: Any, ssl: Any) -> None:
 def build_parser() -> argparse.ArgumentParser:
     from clfusion import __version__
 
-    parser = _Parser(prog="clfusion", description=__doc__.splitlines()[0])
+    summary = " ".join(__doc__.split("\n\n")[0].split()).replace("``", "")
+    parser = _Parser(prog="clfusion", description=summary)
     parser.add_argument("--version", action="version", version=f"clfusion {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sub.add_parser(
@@ -161,8 +182,25 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="run strategies over a benchmark stream")
     bench.add_argument(
         "--strategy",
-        required=True,
-        help="a registered strategy, a comma-separated list of them, or 'all'",
+        default=None,
+        help="a registered strategy, a comma-separated list of them, or 'all' (required, "
+        "here or in --config)",
+    )
+    bench.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="options from a YAML or JSON file (a run's config.json repeats it); flags given "
+        "here win",
+    )
+    bench.add_argument(
+        "--logger",
+        action="append",
+        default=[],
+        metavar="NAME[,NAME]",
+        help="also log to these loggers (repeatable; tensorboard, mlflow, or a plugin's: "
+        "clfusion list); the per-experience CSV is always written",
     )
     _add_stream_options(bench)
     bench.add_argument("--seeds", type=int, default=3, help="number of seeds (0, 1, ...)")
@@ -214,6 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
     from clfusion import model_cli
 
     model_cli.add_commands(sub, _param)
+    parser.commands = sub.choices  # type: ignore[attr-defined]  # --config resolves against them
     tune = sub.add_parser("tune", help="search strategy parameters with Optuna (validation split)")
     tune.add_argument("--strategy", required=True, help="a registered strategy name")
     _add_stream_options(tune)
@@ -246,28 +285,45 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_list() -> int:
-    """Every plugin: the items of the registries, then report figures and loggers, then each
-    plugin's pluggy name (``group:distribution:entry point``, what ``CLFUSION_PLUGINS`` takes),
-    module and hooks."""
+    """Every plugin: the items of the registries (strategies, modalities, benchmarks), report
+    figures, loggers (those ``--logger`` chooses, then modules observing every run), then
+    each plugin's pluggy name (``group:distribution:entry point``, what ``CLFUSION_PLUGINS``
+    takes), module and hooks."""
     for kind in registry.KINDS:
-        table = getattr(registry, kind)()
-        origins = registry.origins(kind)
-        print(f"{kind}:")
-        for name, item in table.items():
-            print(f"  {name:<16} {item.description}  [{_where(origins[name])}]")
-    for group in ("clfusion.reports", "clfusion.loggers"):
-        entries = registry.group_plugins(group)
-        print(f"{group.removeprefix('clfusion.')}:")
-        for entry in entries:
-            hooks = ", ".join(registry.hooks_of(entry)) or "no hooks"
-            print(f"  {entry.entry_point:<16} {hooks}  [{_where(entry)}]")
-        if not entries:
-            print("  (none installed)")
+        if kind == "loggers":
+            continue
+        _print_items(kind)
+    _print_group("clfusion.reports")
+    _print_items("loggers")
+    _print_group("clfusion.loggers", header=False)
     print("plugins (GROUP:DISTRIBUTION:NAME, module, hooks):")
     for entry in registry.plugin_list():
         hooks = ", ".join(registry.hooks_of(entry)) or "no hooks"
         print(f"  {entry.name}  {entry.module}  hooks: {hooks}")
     return 0
+
+
+def _print_items(kind: str) -> None:
+    """One registry's items with what they are and where they come from."""
+    table = getattr(registry, kind)()
+    origins = registry.origins(kind)
+    print(f"{kind}:")
+    for name, item in table.items():
+        print(f"  {name:<16} {item.description}  [{_where(origins[name])}]")
+
+
+def _print_group(group: str, header: bool = True) -> None:
+    """The modules of ``group`` implementing hooks other than a registration hook."""
+    entries = [
+        e for e in registry.group_plugins(group) if set(registry.hooks_of(e)) - {"clfusion_loggers"}
+    ]
+    if header:
+        print(f"{group.removeprefix('clfusion.')}:")
+    for entry in entries:
+        hooks = ", ".join(registry.hooks_of(entry))
+        print(f"  {entry.entry_point:<16} {hooks}  [{_where(entry)}]")
+    if header and not entries:
+        print("  (none installed)")
 
 
 def _where(entry: registry.PluginInfo) -> str:
@@ -355,13 +411,17 @@ def _check_bench_args(args: argparse.Namespace) -> None:
         raise UsageError("--noise may be given once (one noisy domain per run)")
 
 
-def cmd_bench(args: argparse.Namespace) -> int:
+def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str] | None) -> int:
     """Prepare the benchmark once, run every planned strategy over every seed, write each
-    run's results.json (and bundle), then the table or the comparison."""
-    from clfusion import comparison
+    run's results.json (and bundle) and the resolved options (``config.json``), then the
+    table or the comparison."""
+    from clfusion import comparison, observers, provenance
     from clfusion.runner import check_ablation, prepare
 
+    if args.strategy is None:
+        raise UsageError("bench needs --strategy (or 'strategy' in --config)")
     _check_bench_args(args)
+    loggers = observers.resolve(observers.parse(args.logger))
     limit_threads(args.threads)
     jobs = comparison.plan_runs(args.strategy, args.ablate_layers, _bench_params(args))
     ssl = _ssl_config(args)
@@ -385,11 +445,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.ablate_layers is not None:
         check_ablation(prepared, comparison.ablation_values(args.ablate_layers))
     results, labels = [], []
+    record = provenance.collect(argv, options, prepared)
+    _write_json(out / "config.json", options)
     for label, cls, params, ablation in jobs:
         folder = out if single else out / label
-        result = _bench_one(args, bench_name, source, prepared, cls, params, folder, ssl)
+        with observers.observing(loggers):
+            result = _bench_one(args, bench_name, source, prepared, cls, params, folder, ssl)
         if ablation is not None:
             result["ablation"] = ablation
+        result["provenance"] = record
         _write_json(folder / "results.json", result)
         results.append(result)
         labels.append(label)
@@ -530,9 +594,43 @@ def cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, dict[str, Any]]:
+    """The arguments, a ``--config`` file's options taken as defaults that flags override;
+    and, for ``bench``, every resolved option (what its run folder's ``config.json`` holds)."""
+    from clfusion import config
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command != "bench":
+        return args, {}
+    bench = parser.commands["bench"]  # type: ignore[attr-defined]
+    if args.config is not None:
+        converters = {"param": _config_params, "noise": _config_noise}
+        bench.set_defaults(**config.defaults(args.config, bench, converters))
+        args = parser.parse_args(argv)
+    return args, config.resolved(args, bench)
+
+
+def _config_params(value: Any) -> list[tuple[str, Any]]:
+    """A config's ``param``: a mapping (as config.json writes it) or ``NAME=VALUE`` strings."""
+    if isinstance(value, dict):
+        return list(value.items())
+    if isinstance(value, list) and all(isinstance(v, str) for v in value):
+        return [_param(v) for v in value]
+    raise UsageError(f"--config: param must be a mapping of strategy parameters, got {value!r}")
+
+
+def _config_noise(value: Any) -> list[tuple[str, float]]:
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, list):
+        raise UsageError(f"--config: noise must be a list of DOMAIN=SIGMA, got {value!r}")
+    return [_noise(str(v)) for v in value]
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
-        args = build_parser().parse_args(argv)
+        args, options = parse_args(argv)
         if args.command == "list":
             return cmd_list()
         if args.command == "report":
@@ -543,7 +641,7 @@ def main(argv: list[str] | None = None) -> int:
             from clfusion import model_cli
 
             return model_cli.run(args)
-        return cmd_bench(args)
+        return cmd_bench(args, options, argv)
     except UsageError as exc:
         print(f"clfusion: error: {exc}", file=sys.stderr)
         return 2

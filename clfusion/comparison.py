@@ -149,3 +149,34 @@ def text(results: list[dict[str, Any]], labels: list[str]) -> str:
     widths = [max(len(row[i]) for row in [header, *body]) for i in range(len(header))]
     fmt = "  ".join(f"{{:<{w}}}" if i == 0 else f"{{:>{w}}}" for i, w in enumerate(widths))
     return "\n".join(fmt.format(*row) for row in [header, *body]) + "\n"
+
+
+def csv_text(results: list[dict[str, Any]], labels: list[str]) -> str:
+    """The comparison as CSV, numbers rather than ``mean ± std`` text (empty where a run has
+    no value): one row per run, ``<metric>_mean`` and ``<metric>_std`` columns."""
+    import csv
+    import io
+
+    doms = domains_of(results)
+    metrics = [("A_D", lambda r: r.get("A_D"))]
+    metrics += [(f"A_T_{d}", lambda r, d=d: r.get("A_T", {}).get(d)) for d in doms]
+    metrics += [(f"final_{d}", lambda r, d=d: r.get("final", {}).get(d)) for d in doms]
+    metrics += [(k, lambda r, k=k: r.get(k)) for k in ("fused", "forgetting", "seconds")]
+    header = ["benchmark", "run", "strategy", "seeds"]
+    header += [f"{name}_{part}" for name, _ in metrics for part in ("mean", "std")]
+    header += ["memory_bytes"]
+    text = io.StringIO()
+    writer = csv.writer(text, lineterminator="\n")
+    writer.writerow(header)
+    for label, r in zip(labels, results, strict=True):
+        row = [r.get("benchmark"), label, r.get("strategy"), len(r.get("seeds", []))]
+        for _, get in metrics:
+            ms = get(r) or {}
+            row += [_number(ms.get("mean")), _number(ms.get("std"))]
+        writer.writerow([*row, r.get("memory_bytes", "")])
+    return text.getvalue()
+
+
+def _number(value: Any) -> str:
+    """A CSV cell: empty for a missing or NaN value."""
+    return "" if value is None or value != value else repr(float(value))

@@ -377,10 +377,6 @@ def load_npz(path: Path, name: str | None = None) -> Source:
     n, d = X.shape
     if n == 0 or d == 0:
         raise DataError(f"{where}: X is empty (shape {X.shape})")
-    bad = ~np.isfinite(X).all(axis=1)
-    if bad.any():
-        raise DataError(f"{where} row {int(np.argmax(bad))}: X has a non-finite value (nan/inf)")
-
     labels = _strings(arrays["y"], "y", n, where, kinds="iuUS")
     domain_names = (
         _strings(arrays["domain"], "domain", n, where, kinds="US")
@@ -398,7 +394,7 @@ def load_npz(path: Path, name: str | None = None) -> Source:
         else [""] * n
     )
 
-    items = X.astype(np.float32)
+    items = _domain_columns(X, [d.strip() for d in domain_names], where)
     file_name = path.name
     domains: dict[str, dict[str, Any]] = {}
     for i in range(n):
@@ -432,6 +428,27 @@ def load_npz(path: Path, name: str | None = None) -> Source:
         domain["lines"].append(f"row {i}")
 
     return _build_source(name or path.stem, where, domains)
+
+
+def _domain_columns(X: np.ndarray, domain_names: list[str], where: str) -> list[np.ndarray]:
+    """Each row of ``X`` as a float32 vector of its domain's columns. Domains of different
+    widths share one ``X``: a domain leaves the columns it does not use NaN in every one of
+    its rows, and they are dropped for it; any other NaN or infinity is an error."""
+    X = X.astype(np.float64)
+    names = np.array(domain_names)
+    keep: dict[str, np.ndarray] = {}
+    for name in dict.fromkeys(domain_names):
+        rows = np.flatnonzero(names == name)
+        used = ~np.isnan(X[rows]).all(axis=0)
+        if not used.any():
+            raise DataError(f"{where}: domain {name!r} has no column that is not NaN")
+        bad = ~np.isfinite(X[rows][:, used]).all(axis=1)
+        if bad.any():
+            raise DataError(
+                f"{where} row {int(rows[np.argmax(bad)])}: X has a non-finite value (nan/inf)"
+            )
+        keep[name] = used
+    return [X[i, keep[domain_names[i]]].astype(np.float32) for i in range(len(X))]
 
 
 def _strings(values: np.ndarray, key: str, n: int, where: str, kinds: str) -> list[str]:

@@ -66,6 +66,8 @@ class Extractor:
     from_cache: bool = False
     #: why a cache file was not used (damaged, checksum mismatch), empty when all was well
     cache_note: str = ""
+    #: the extractor cache key its weights are stored under (results.json's provenance)
+    cache_key: str | None = None
 
     @property
     def n_blocks(self) -> int:
@@ -156,14 +158,15 @@ def pretrain(
         if path.is_file():
             note = _load_cached(blocks, path)
             if not note:
-                return Extractor(modality.name, blocks, from_cache=True)
+                return Extractor(modality.name, blocks, from_cache=True, cache_key=key)
         start = time.perf_counter()
         acc = _train(modality, blocks, head, X, y, seed, progress)
         state = {k: v.contiguous() for k, v in blocks.state_dict().items()}
         meta = {"sha256": _state_digest(state)}
         atomic_write(path, lambda tmp: save_file(state, str(tmp), metadata=meta))
     blocks.eval()
-    return Extractor(modality.name, blocks, acc, time.perf_counter() - start, cache_note=note)
+    seconds = time.perf_counter() - start
+    return Extractor(modality.name, blocks, acc, seconds, cache_note=note, cache_key=key)
 
 
 def _state_digest(state: dict[str, Any]) -> str:

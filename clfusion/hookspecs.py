@@ -42,6 +42,18 @@ def clfusion_benchmarks() -> list[Any]:
     """Return benchmark instances (implementing :class:`clfusion.source.Benchmark`)."""
 
 
+@hookspec
+def clfusion_loggers() -> list[type]:
+    """Return logger classes that a run chooses by name (``clfusion bench --logger NAME``).
+
+    Each class has ``name`` and ``description`` (and optionally ``needs``, a module that must
+    import, with ``extra``, the pip extra that installs it), is built with no arguments once
+    per chosen run and registered on the lifecycle hooks below for that run only: its methods
+    decorated with ``hookimpl`` are called like a module's. A module of the group
+    ``clfusion.loggers`` that implements lifecycle hooks itself observes every run.
+    """
+
+
 # -- lifecycle hooks ------------------------------------------------------------------------
 # Called by the run loop (clfusion.runner.run_seed) for every strategy and seed, in this order
 # per experience: before_experience, (learning), after_training_experience (the built-in

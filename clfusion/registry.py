@@ -36,7 +36,12 @@ GROUPS = (
 )
 ENV_RESTRICT = "CLFUSION_PLUGINS"
 #: registries filled by a registration hook, and what one item of each is called
-KINDS = {"strategies": "strategy", "modalities": "modality", "benchmarks": "benchmark"}
+KINDS = {
+    "strategies": "strategy",
+    "modalities": "modality",
+    "benchmarks": "benchmark",
+    "loggers": "logger",
+}
 
 
 @dataclass(frozen=True)
@@ -261,6 +266,11 @@ def modalities() -> dict[str, Any]:
 def benchmarks() -> dict[str, Any]:
     """Registered benchmark instances by name."""
     return {name: item for name, (item, _) in _registry("benchmarks").items()}
+
+
+def loggers() -> dict[str, type]:
+    """Registered logger classes by name (``--logger``)."""
+    return {name: item for name, (item, _) in _registry("loggers").items()}
 
 
 def origins(kind: str) -> dict[str, PluginInfo]:

@@ -177,7 +177,8 @@ def _draw_figures(runs: list[dict[str, Any]], out: Path) -> tuple[list[Path], li
 
 
 def write_report(root: Path, out: Path | None = None) -> tuple[list[Path], list[str]]:
-    """Draw every plugin's figures and write ``report.md``; return the paths written and one
+    """Draw every plugin's figures and write ``report.md`` and ``comparison.csv`` (every run,
+    numbers only); return the paths written and one
     line per figure plugin that failed (the report is written all the same)."""
     runs = find_runs(Path(root))
     out = Path(out) if out is not None else Path(root)
@@ -212,4 +213,6 @@ def write_report(root: Path, out: Path | None = None) -> tuple[list[Path], list[
     lines += ["## Sources", ""] + [f"- `{r['label']}`: {r['source']}" for r in runs]
     md = out / "report.md"
     atomic_write(md, "\n".join(lines) + "\n")
-    return [*figures, md], failures
+    table = out / "comparison.csv"
+    atomic_write(table, comparison.csv_text(runs, [r["label"] for r in runs]))
+    return [*figures, md, table], failures

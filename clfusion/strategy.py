@@ -8,6 +8,12 @@ predict there). Parameters are set in ``__init__``, checked against the class's 
 attributes ending with ``_`` and is saved as safetensors (arrays) plus JSON (parameters), so a
 saved model loads without executing code. Getters (``classes_``, ``state_arrays``,
 ``memory_bytes``, ``finalised``) compute nothing expensive and change nothing.
+
+scikit-learn manners: ``get_params(deep=...)`` and ``set_params`` make
+``sklearn.base.clone`` work, and ``fit``, ``predict`` and ``score`` take the domain as a
+keyword that defaults to :data:`DEFAULT_DOMAIN`, so on one domain a strategy is an ordinary
+classifier for ``cross_val_score``, ``GridSearchCV`` or a ``Pipeline``. scikit-learn itself is
+imported only inside ``__sklearn_tags__``, never when clfusion starts.
 """
 
 from __future__ import annotations
@@ -59,6 +65,10 @@ def class_scores(values: np.ndarray, classes: Any, all_classes: np.ndarray) -> n
     out[:, np.searchsorted(all_classes, np.asarray(classes, dtype=np.int64))] = values
     return out
 
+
+#: the domain ``fit``, ``predict`` and ``score`` use when none is named (scikit-learn tooling
+#: calls them with ``X`` and ``y`` only)
+DEFAULT_DOMAIN = "default"
 
 #: saved-state names of per-domain arrays: ``domain|<position>|<quoted domain>|<name>``
 DOMAIN_KEY = "domain"
@@ -167,8 +177,24 @@ class Strategy(metaclass=_Checked):
         sig = inspect.signature(cls.__init__)
         return [p for p in sig.parameters if p != "self"]
 
-    def get_params(self) -> dict[str, Any]:
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
+        """The ``__init__`` parameters as stored (scikit-learn's; a strategy holds no nested
+        estimators, so ``deep`` changes nothing)."""
         return {p: getattr(self, p) for p in self.param_names()}
+
+    def set_params(self, **params: Any) -> Strategy:
+        """Change parameters (scikit-learn's), checked as ``__init__``'s are: an unknown name
+        or a refused value is a one-line ``UsageError`` and changes nothing."""
+        unknown = sorted(set(params) - set(self.param_names()))
+        if unknown:
+            raise UsageError(
+                f"strategy {self.name!r} has no parameter {unknown[0]!r} "
+                f"(parameters: {', '.join(self.param_names()) or 'none'})"
+            )
+        type(self).check_params({**self.get_params(), **params})
+        for pname, value in params.items():
+            setattr(self, pname, value)
+        return self
 
     @classmethod
     def check_params(cls, params: dict[str, Any]) -> None:
@@ -255,9 +281,57 @@ class Strategy(metaclass=_Checked):
         """Scores ``(n_samples, len(classes_))``; higher is better, ``-inf`` where a class is
         unknown in ``domain``."""
 
-    def predict(self, X: np.ndarray, domain: str) -> np.ndarray:
+    def predict(self, X: np.ndarray, domain: str = DEFAULT_DOMAIN) -> np.ndarray:
         scores = self.decision_function(X, domain)
         return self.classes_[np.argmax(scores, axis=1)]
+
+    # -- scikit-learn tooling on one domain -----------------------------------------------
+    _estimator_type = "classifier"  # scikit-learn < 1.6 reads this to stratify its folds
+
+    def fit(self, X: np.ndarray, y: np.ndarray, *, domain: str = DEFAULT_DOMAIN) -> Strategy:
+        """Forget everything learned, then learn ``X, y`` as one experience of ``domain``
+        (scikit-learn's ``fit``; a stream is learned with ``partial_fit`` and
+        ``end_experience``). A strategy that learns from prepared inputs needs the stream's
+        extractors, so it has no ``fit``."""
+        if self.uses_inputs:
+            raise UsageError(
+                f"strategy {self.name!r} learns from prepared inputs and extractors; "
+                "fit it through clfusion bench or clfusion fit"
+            )
+        X = check_features(X)
+        y = check_labels(y, X.shape[0])
+        self._forget()
+        if self.fuses_domains:
+            self.set_fused_layout({domain: X.shape[1]})
+        self.partial_fit(X, y, domain)
+        self.end_experience(domain)
+        return self
+
+    def _forget(self) -> None:
+        """Back to the state ``__init__`` leaves: its attributes anew, and any learned one
+        (ending with ``_``) made later dropped; attributes others set (scikit-learn's own
+        private ones, in a ``Pipeline``) are kept."""
+        fresh = vars(type(self)(**self.get_params()))
+        for key in [k for k in vars(self) if k.endswith("_") and k not in fresh]:
+            delattr(self, key)
+        vars(self).update(fresh)
+
+    def score(self, X: np.ndarray, y: np.ndarray, *, domain: str = DEFAULT_DOMAIN) -> float:
+        """Mean accuracy (a fraction, as scikit-learn's ``score``) on ``X, y`` of ``domain``."""
+        X = check_features(X)
+        y = check_labels(y, X.shape[0])
+        return float(np.mean(self.predict(X, domain) == y))
+
+    def __sklearn_tags__(self) -> Any:
+        """scikit-learn >= 1.6: a classifier that needs ``y`` (stratified folds in
+        ``cross_val_score``)."""
+        from sklearn.utils import ClassifierTags, Tags, TargetTags
+
+        return Tags(
+            estimator_type="classifier",
+            target_tags=TargetTags(required=True),
+            classifier_tags=ClassifierTags(),
+        )
 
     # -- state ----------------------------------------------------------------------------
     @abstractmethod

@@ -29,7 +29,7 @@ def _run(capsys, *argv: str) -> tuple[int, str, str]:
         (["bench", "--strategy", "exfecam", "--benchmark", "folder"], "needs --data"),
         (["bench", "--strategy", "exfecam", "--seeds", "0"], "at least 1"),
         (["bench", "--strategy", "exfecam", "--threads", "0"], "--threads must be at least 1"),
-        (["bench"], "required"),
+        (["bench"], "bench needs --strategy (or 'strategy' in --config)"),
         (["frobnicate"], "invalid choice"),
     ],
 )

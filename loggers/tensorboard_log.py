@@ -1,0 +1,60 @@
+"""TensorBoard event files (``torch.utils.tensorboard``) under ``OUT/tensorboard/seed<N>``:
+a_t per domain and the accuracy on every experience seen so far, by experience, then A_D.
+Needs the ``tensorboard`` package: ``pip install 'clfusion[tensorboard]'``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, ClassVar
+
+from clfusion.hookspecs import hookimpl
+
+
+class TensorBoardLogger:
+    """One ``SummaryWriter`` per seed, closed when the seed's run ends."""
+
+    name: ClassVar[str] = "tensorboard"
+    description: ClassVar[str] = "TensorBoard event files in OUT/tensorboard/seed<N>"
+    extra: ClassVar[str | None] = "tensorboard"
+    #: the module that must import for this logger to work
+    needs: ClassVar[str] = "tensorboard"
+
+    def __init__(self) -> None:
+        self.writers: dict[tuple[Path, int], Any] = {}
+
+    def _writer(self, out: Path, seed: int) -> Any:
+        from torch.utils.tensorboard import SummaryWriter
+
+        key = (Path(out), seed)
+        if key not in self.writers:
+            self.writers[key] = SummaryWriter(
+                log_dir=str(Path(out) / "tensorboard" / f"seed{seed}")
+            )
+        return self.writers[key]
+
+    @hookimpl
+    def clfusion_after_experience(
+        self, run: dict, experience: dict, metrics: dict, out: Path | None
+    ) -> None:
+        if out is None:
+            return
+        writer = self._writer(out, run["seed"])
+        step = experience["index"]
+        writer.add_scalar(f"a_t/{experience['domain']}", metrics["a_t"], step)
+        for seen, acc in enumerate(metrics["accuracy_row"]):
+            writer.add_scalar(f"accuracy/experience_{seen}", acc, step)
+
+    @hookimpl
+    def clfusion_after_run(self, run: dict, results: dict, out: Path | None) -> None:
+        if out is None:
+            return
+        writer = self._writer(out, run["seed"])
+        writer.add_scalar("A_D", results["A_D"], 0)
+        writer.add_scalar("forgetting", results["forgetting"], 0)
+        writer.close()
+        del self.writers[(Path(out), run["seed"])]
+
+
+@hookimpl
+def clfusion_loggers() -> list[type]:
+    return [TensorBoardLogger]
