@@ -204,3 +204,13 @@ def test_an_earlier_run_is_not_replaced_without_force(digits_npz, tmp_path, caps
     code, _, err = _run(capsys, *common, "--strategy", "fecam", "--force")
     assert code == 0, err
     assert json.loads((out / "results.json").read_text())["strategy"] == "fecam"
+
+
+def test_help_shows_defaults_and_no_raw_markup(capsys):
+    for argv in (["--help"], ["bench", "--help"]):
+        with pytest.raises(SystemExit):
+            main(argv)
+        text = capsys.readouterr().out
+        assert "``" not in text
+    assert "training batch size (default: 32)" in " ".join(text.split())
+    assert "(default: None)" not in text and "(default: [])" not in text

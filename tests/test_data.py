@@ -325,6 +325,22 @@ def test_npz_non_finite_names_the_row(tmp_path: Path) -> None:
     assert f"{path} row 2:" in message and "non-finite" in message
 
 
+def test_npz_domains_of_different_widths_leave_their_unused_columns_nan(tmp_path: Path) -> None:
+    X = np.full((8, 5), np.nan)
+    X[:4, :2] = np.arange(8.0).reshape(4, 2)  # joints: 2 features
+    X[4:, 1:] = np.arange(16.0).reshape(4, 4)  # taxels: 4 features, from column 1
+    path = tmp_path / "widths.npz"
+    y = np.array([0, 0, 1, 1] * 2)
+    np.savez(path, X=X, y=y, domain=np.array(["joints"] * 4 + ["taxels"] * 4))
+    joints, taxels = load_npz(path).domains
+    assert [item.tolist() for item in joints.items] == X[:4, :2].tolist()
+    assert [item.tolist() for item in taxels.items] == X[4:, 1:].tolist()
+    X[6, 3] = np.nan  # a NaN in a column the domain uses is still an error
+    np.savez(path, X=X, y=y, domain=np.array(["joints"] * 4 + ["taxels"] * 4))
+    message = error_of(load_npz, path)
+    assert f"{path} row 6:" in message and "non-finite" in message
+
+
 def test_npz_object_arrays_are_refused(tmp_path: Path) -> None:
     path = tmp_path / "pickled.npz"
     np.savez(path, X=np.ones((4, 2)), y=np.array(["a", "a", 3, 3], dtype=object))

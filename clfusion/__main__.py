@@ -1,0 +1,7 @@
+"""``python -m clfusion``: the ``clfusion`` command (where no console script is on PATH)."""
+
+import sys
+
+from clfusion.cli import main
+
+sys.exit(main())
