@@ -1,0 +1,107 @@
+"""The documentation runs: every ``python`` and ``sh`` block of ``docs/*.md`` is executed, in
+page order, in one temporary folder per page (with ``examples/`` linked in and this venv's
+``clfusion`` first on ``PATH``), so a tutorial cannot drift from the code.
+
+A block is marked by an HTML comment on the line just above it (invisible in the site):
+
+* ``<!-- test: skip REASON -->``: not run, reported as skipped with the reason;
+* ``<!-- test: file PATH -->``: not run, written to ``PATH`` in the page's folder (a manifest,
+  a config, a plugin module that a later block uses);
+* ``<!-- test: excerpt PATH -->``: must appear verbatim in the repository file ``PATH`` (a
+  tutorial quoting ``examples/``).
+
+Blocks of other languages (``csv``, ``toml``, text) without a mark are shown, not run. Each
+python block runs as a script of its own (state passes between blocks through files)."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+RUNNABLE = {"python": "python", "sh": "sh", "bash": "sh"}
+FENCE = re.compile(r"^(?:<!-- test: (?P<mark>.+?) -->\n)?```(?P<lang>[\w-]*)\n(?P<body>.*?)^```\n",
+                   re.M | re.S)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Block:
+    page: str
+    line: int
+    lang: str
+    body: str
+    mark: str | None
+
+    @property
+    def id(self) -> str:
+        return f"{self.page}:{self.line}"
+
+
+def blocks() -> list[Block]:
+    """Every block that is run, written, quoted or skipped, in page order."""
+    found = []
+    for page in sorted(DOCS.glob("*.md")):
+        text = page.read_text(encoding="utf-8")
+        for m in FENCE.finditer(text):
+            lang, mark = m["lang"], m["mark"]
+            if mark is None and lang not in RUNNABLE:
+                continue
+            line = text.count("\n", 0, m.start("lang")) + 1
+            found.append(Block(page.name, line, lang, m["body"], mark))
+    return found
+
+
+FOLDERS: dict[str, Path] = {}
+
+
+@pytest.fixture
+def folder(request, tmp_path_factory) -> Path:
+    """The page's folder, shared by its blocks."""
+    page = request.node.callspec.params["block"].page
+    if page not in FOLDERS:
+        FOLDERS[page] = tmp_path_factory.mktemp(page.removesuffix(".md"))
+        (FOLDERS[page] / "examples").symlink_to(ROOT / "examples")
+    return FOLDERS[page]
+
+
+def _env(folder: Path) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "CLFUSION_PLUGINS"}
+    env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
+    env["CLFUSION_CACHE"] = str(folder / ".cache")
+    env["MPLBACKEND"] = "Agg"
+    return env
+
+
+@pytest.mark.parametrize("block", blocks(), ids=lambda b: b.id)
+def test_doc_block(block: Block, folder: Path) -> None:
+    mark = block.mark or ""
+    if mark.startswith("skip"):
+        pytest.skip(mark.removeprefix("skip").strip() or "marked skip")
+    if mark.startswith("file "):
+        path = folder / mark.removeprefix("file ").strip()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(block.body, encoding="utf-8")
+        return
+    if mark.startswith("excerpt "):
+        source = (ROOT / mark.removeprefix("excerpt ").strip()).read_text(encoding="utf-8")
+        assert block.body in source, f"{block.id} is not a verbatim excerpt of {mark}"
+        return
+    assert not mark, f"{block.id}: unknown mark {mark!r}"
+    if RUNNABLE[block.lang] == "python":
+        script = folder / f"_block_{block.line}.py"
+        script.write_text(block.body, encoding="utf-8")
+        cmd = [sys.executable, str(script)]
+    else:
+        cmd = ["bash", "-euo", "pipefail", "-c", block.body]
+    done = subprocess.run(
+        cmd, cwd=folder, env=_env(folder), capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, f"{block.id} failed:\n{done.stdout}\n{done.stderr}"
