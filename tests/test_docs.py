@@ -84,11 +84,13 @@ def _env(folder: Path) -> dict[str, str]:
 def test_doc_block(block: Block, folder: Path) -> None:
     mark = block.mark or ""
     if mark.startswith("skip"):
-        pytest.skip(mark.removeprefix("skip").strip() or "marked skip")
+        pytest.skip(f"{block.id}: {mark.removeprefix('skip').strip() or 'marked skip'}")
     if mark.startswith("file "):
         path = folder / mark.removeprefix("file ").strip()
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(block.body, encoding="utf-8")
+        if path.suffix == ".py":
+            compile(block.body, str(path), "exec")  # a module shown is at least Python
         return
     if mark.startswith("excerpt "):
         source = (ROOT / mark.removeprefix("excerpt ").strip()).read_text(encoding="utf-8")

@@ -49,7 +49,7 @@ def doc_example(group: str) -> tuple[dict[str, str], dict[str, str]]:
     entry_points: dict[str, str] = {}
     for lang, body in blocks:
         if lang == "toml" and f'[project.entry-points."{group}"]' in body:
-            for name, value in re.findall(r'^([\w-]+) = "([\w.]+)"$', body, flags=re.M):
+            for name, value in re.findall(r'^([\w-]+) = "(mypkg\.[\w.]+)"$', body, flags=re.M):
                 entry_points[name] = value
     assert entry_points, f"no {group} example in {DOCS}"
     modules = {}
