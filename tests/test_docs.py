@@ -8,7 +8,9 @@ A block is marked by an HTML comment on the line just above it (invisible in the
 * ``<!-- test: file PATH -->``: not run, written to ``PATH`` in the page's folder (a manifest,
   a config, a plugin module that a later block uses);
 * ``<!-- test: excerpt PATH -->``: must appear verbatim in the repository file ``PATH`` (a
-  tutorial quoting ``examples/``).
+  tutorial quoting ``examples/``);
+* ``<!-- test: slow -->``: run, but marked ``slow`` (it pre-trains an extractor or tunes), as
+  is every later block of its page that reads what it wrote.
 
 Blocks of other languages (``csv``, ``toml``, text) without a mark are shown, not run. Each
 python block runs as a script of its own (state passes between blocks through files)."""
@@ -80,7 +82,15 @@ def _env(folder: Path) -> dict[str, str]:
     return env
 
 
-@pytest.mark.parametrize("block", blocks(), ids=lambda b: b.id)
+def _params() -> list:
+    """The blocks as pytest parameters, ``slow`` where marked."""
+    return [
+        pytest.param(b, id=b.id, marks=[pytest.mark.slow] if b.mark == "slow" else [])
+        for b in blocks()
+    ]
+
+
+@pytest.mark.parametrize("block", _params())
 def test_doc_block(block: Block, folder: Path) -> None:
     mark = block.mark or ""
     if mark.startswith("skip"):
@@ -96,7 +106,7 @@ def test_doc_block(block: Block, folder: Path) -> None:
         source = (ROOT / mark.removeprefix("excerpt ").strip()).read_text(encoding="utf-8")
         assert block.body in source, f"{block.id} is not a verbatim excerpt of {mark}"
         return
-    assert not mark, f"{block.id}: unknown mark {mark!r}"
+    assert mark in ("", "slow"), f"{block.id}: unknown mark {mark!r}"
     if RUNNABLE[block.lang] == "python":
         script = folder / f"_block_{block.line}.py"
         script.write_text(block.body, encoding="utf-8")
@@ -107,3 +117,20 @@ def test_doc_block(block: Block, folder: Path) -> None:
         cmd, cwd=folder, env=_env(folder), capture_output=True, text=True, timeout=300
     )
     assert done.returncode == 0, f"{block.id} failed:\n{done.stdout}\n{done.stderr}"
+
+
+def test_the_cli_reference_is_the_parsers_help():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("mkdocs_cli", ROOT / "tools" / "mkdocs_cli.py")
+    hook = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hook)
+    page = (DOCS / "cli.md").read_text(encoding="utf-8")
+    assert hook.MARKER in page
+    text = hook.on_page_markdown(page, None, None, None)
+    from clfusion.cli import build_parser
+
+    for name in build_parser().commands:
+        assert f"## clfusion {name}\n\n```text\nusage: clfusion {name} " in text
+    assert "--config FILE" in text and "(default: 32)" in text
+    assert "``" not in text.replace("```", "")  # no raw reStructuredText markup
