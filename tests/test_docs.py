@@ -90,11 +90,26 @@ def _params() -> list:
     ]
 
 
+#: blocks already executed in this session (a page's later block needs what earlier ones made)
+DONE: set[str] = set()
+
+
 @pytest.mark.parametrize("block", _params())
 def test_doc_block(block: Block, folder: Path) -> None:
+    if (block.mark or "").startswith("skip"):
+        reason = block.mark.removeprefix("skip").strip() or "marked skip"
+        pytest.skip(f"{block.id}: {reason}")
+    for earlier in blocks():  # those a -k or -m selection left out run first, in order
+        runs = not (earlier.mark or "").startswith("skip") and earlier.id not in DONE
+        if runs and earlier.page == block.page and earlier.line < block.line:
+            _execute(earlier, folder)
+    _execute(block, folder)
+
+
+def _execute(block: Block, folder: Path) -> None:
+    """Write, quote-check or run one block in its page's folder."""
+    DONE.add(block.id)
     mark = block.mark or ""
-    if mark.startswith("skip"):
-        pytest.skip(f"{block.id}: {mark.removeprefix('skip').strip() or 'marked skip'}")
     if mark.startswith("file "):
         path = folder / mark.removeprefix("file ").strip()
         path.parent.mkdir(parents=True, exist_ok=True)
