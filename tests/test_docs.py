@@ -4,7 +4,9 @@ page order, in one temporary folder per page (with ``examples/`` linked in and t
 
 A block is marked by an HTML comment on the line just above it (invisible in the site):
 
-* ``<!-- test: skip REASON -->``: not run, reported as skipped with the reason;
+* ``<!-- test: no-run REASON -->``: not run (it installs, takes minutes or names
+  placeholders) but checked: Python compiles, shell parses (``bash -n``), TOML loads, and every
+  ``clfusion ...`` command line in it parses with the real argument parser;
 * ``<!-- test: file PATH -->``: not run, written to ``PATH`` in the page's folder (a manifest,
   a config, a plugin module that a later block uses);
 * ``<!-- test: excerpt PATH -->``: must appear verbatim in the repository file ``PATH`` (a
@@ -47,7 +49,7 @@ class Block:
 
 
 def blocks() -> list[Block]:
-    """Every block that is run, written, quoted or skipped, in page order."""
+    """Every block that is run, written, quoted or checked unrun, in page order."""
     found = []
     for page in sorted(DOCS.glob("*.md")):
         text = page.read_text(encoding="utf-8")
@@ -96,14 +98,54 @@ DONE: set[str] = set()
 
 @pytest.mark.parametrize("block", _params())
 def test_doc_block(block: Block, folder: Path) -> None:
-    if (block.mark or "").startswith("skip"):
-        reason = block.mark.removeprefix("skip").strip() or "marked skip"
-        pytest.skip(f"{block.id}: {reason}")
+    if (block.mark or "").startswith("no-run"):
+        _check_unrun(block)
+        return
     for earlier in blocks():  # those a -k or -m selection left out run first, in order
-        runs = not (earlier.mark or "").startswith("skip") and earlier.id not in DONE
+        runs = not (earlier.mark or "").startswith("no-run") and earlier.id not in DONE
         if runs and earlier.page == block.page and earlier.line < block.line:
             _execute(earlier, folder)
     _execute(block, folder)
+
+
+def _check_unrun(block: Block) -> None:
+    """A block that is not run still has to be valid, down to the options it gives clfusion."""
+    if block.lang == "python":
+        compile(block.body, block.id, "exec")
+    elif block.lang == "toml":
+        import tomllib
+
+        tomllib.loads(block.body)
+    elif block.lang in RUNNABLE:
+        done = subprocess.run(["bash", "-n"], input=block.body, capture_output=True, text=True)
+        assert done.returncode == 0, f"{block.id} does not parse: {done.stderr}"
+        for argv in _clfusion_lines(block.body):
+            _parses(block, argv)
+
+
+def _clfusion_lines(body: str) -> list[list[str]]:
+    """The argument lists of the block's ``clfusion ...`` and ``.venv/bin/clfusion`` lines."""
+    import shlex
+
+    found = []
+    for line in body.splitlines():
+        for part in re.split(r"&&|\|\||;|\|", line):
+            words = shlex.split(part, comments=True)
+            if words and Path(words[0]).name == "clfusion":
+                found.append(words[1:])
+    return found
+
+
+def _parses(block: Block, argv: list[str]) -> None:
+    from clfusion.cli import build_parser
+    from clfusion.errors import UsageError
+
+    try:
+        build_parser().parse_args(argv)
+    except UsageError as exc:
+        raise AssertionError(f"{block.id}: 'clfusion {' '.join(argv)}': {exc}") from None
+    except SystemExit as exc:
+        assert exc.code == 0, f"{block.id}: 'clfusion {' '.join(argv)}' does not parse"
 
 
 def _execute(block: Block, folder: Path) -> None:
