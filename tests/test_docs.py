@@ -128,7 +128,7 @@ def _clfusion_lines(body: str) -> list[list[str]]:
     import shlex
 
     found = []
-    for line in body.splitlines():
+    for line in body.replace("\\\n", " ").splitlines():  # continuation lines joined
         for part in re.split(r"&&|\|\||;|\|", line):
             words = shlex.split(part, comments=True)
             if words and Path(words[0]).name == "clfusion":
