@@ -214,6 +214,9 @@ def build_parser() -> argparse.ArgumentParser:
     from clfusion import model_cli
 
     model_cli.add_commands(sub, _param)
+    from clfusion.ros import cli as ros_cli
+
+    ros_cli.add_commands(sub)
     tune = sub.add_parser("tune", help="search strategy parameters with Optuna (validation split)")
     tune.add_argument("--strategy", required=True, help="a registered strategy name")
     _add_stream_options(tune)
@@ -539,6 +542,10 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_report(args)
         if args.command == "tune":
             return cmd_tune(args)
+        if args.command == "ros":
+            from clfusion.ros import cli as ros_cli
+
+            return ros_cli.run(args)
         if args.command in ("fit", "predict", "learn", "merge"):
             from clfusion import model_cli
 

@@ -175,3 +175,24 @@ def assert_learns(result: dict, margin: float = 1 / 3) -> dict:
             f"(chance {ref[name]['chance']:.1f}%, need > {want:.1f}%)"
         )
     return ref
+
+
+def icub_manifest(folder: Path, plan: dict[str, tuple[str, range]]) -> Path:
+    """A manifest folder of vendored iCub grasps as tactile CSVs, one group per grasp (its
+    trial id, shared by the ``encoders`` and ``taxels`` rows): ``plan`` maps an object to the
+    split its rows get and the trials to take (``{"book": ("train", range(1, 15))}``)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    lines = ["path,label,modality,group,split,domain"]
+    for obj, (split, trials) in plan.items():
+        for trial in trials:
+            grasp = icub_grasp(f"{obj}_{trial}")
+            for domain, cols in (("encoders", slice(0, 9)), ("taxels", slice(14, 74))):
+                rel = f"{domain}/{obj}_{trial}.csv"
+                (folder / domain).mkdir(exist_ok=True)
+                width = cols.stop - cols.start
+                header = ",".join(f"c{i}" for i in range(width))
+                body = "\n".join(",".join(repr(float(v)) for v in row) for row in grasp[:, cols])
+                (folder / rel).write_text(f"{header}\n{body}\n")
+                lines.append(f"{rel},{obj},tactile,{obj}_{trial},{split},{domain}")
+    (folder / "manifest.csv").write_text("\n".join(lines) + "\n")
+    return folder

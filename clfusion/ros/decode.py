@@ -1,0 +1,144 @@
+"""ROS messages to the samples a modality reads, and back (no ROS import: messages are
+duck-typed, so the rules are tested without a roscore).
+
+A tactile reading is one value per channel: ``std_msgs/Float32MultiArray`` or, as the
+authors' serial bridge sends it, ``std_msgs/String`` of comma-separated numbers. A frame is
+``sensor_msgs/Image`` (mono8, rgb8, bgr8, rgba8, bgra8) or ``sensor_msgs/CompressedImage``
+(JPEG/PNG), decoded to the RGB (or gray) array the vision modality's ``load`` gives. Anything
+else raises :class:`Malformed`, which the node counts and skips.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+#: message formats per modality; the first is the default
+FORMATS = {"tactile": ("array", "csv"), "vision": ("image", "compressed")}
+#: ROS message type of each format
+MSG_TYPES = {
+    "array": "std_msgs/Float32MultiArray",
+    "csv": "std_msgs/String",
+    "image": "sensor_msgs/Image",
+    "compressed": "sensor_msgs/CompressedImage",
+}
+#: channels per pixel of the raw encodings read, and whether the order is BGR
+ENCODINGS = {
+    "mono8": (1, False),
+    "rgb8": (3, False),
+    "bgr8": (3, True),
+    "rgba8": (4, False),
+    "bgra8": (4, True),
+}
+
+
+class Malformed(ValueError):
+    """A message that cannot be one sample of its domain; the text says why (for the log)."""
+
+
+def reading(fmt: str, msg: Any, channels: int) -> np.ndarray:
+    """One tactile reading as float64 ``(channels,)``."""
+    if fmt == "csv":
+        cells = str(msg.data).strip().split(",")
+        try:
+            values = np.array([float(c) for c in cells], dtype=np.float64)
+        except ValueError:
+            raise Malformed(f"not comma-separated numbers: {str(msg.data)[:40]!r}") from None
+    else:
+        values = np.asarray(msg.data, dtype=np.float64).ravel()
+    if values.size != channels:
+        raise Malformed(f"{values.size} values, the model's domain has {channels} channels")
+    if not np.all(np.isfinite(values)):
+        raise Malformed("a value is not finite")
+    return values
+
+
+def frame(fmt: str, msg: Any) -> np.ndarray:
+    """One image as uint8 ``(H, W)`` gray or ``(H, W, 3|4)`` RGB(A)."""
+    import cv2
+
+    if fmt == "compressed":
+        data = np.frombuffer(bytes(msg.data), dtype=np.uint8)
+        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+        if image is None or image.ndim not in (2, 3):
+            raise Malformed(f"cannot decode the {msg.format or 'unnamed'} image")
+        if image.dtype != np.uint8:
+            raise Malformed(f"decoded image is {image.dtype}, expected 8-bit")
+        if image.ndim == 3 and image.shape[2] == 3:
+            image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+        elif image.ndim == 3 and image.shape[2] == 4:
+            image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA)
+        return image
+    if msg.encoding not in ENCODINGS:
+        raise Malformed(f"encoding {msg.encoding!r} (read: {', '.join(ENCODINGS)})")
+    depth, bgr = ENCODINGS[msg.encoding]
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    data = bytes(msg.data)
+    if not height or not width or step < width * depth or len(data) < height * step:
+        raise Malformed(
+            f"{width}x{height} {msg.encoding} with step {step} needs {height * step} bytes, "
+            f"got {len(data)}"
+        )
+    rows = np.frombuffer(data, dtype=np.uint8, count=height * step).reshape(height, step)
+    image = rows[:, : width * depth].reshape(height, width, depth)
+    image = image[:, :, 0] if depth == 1 else image
+    if bgr:
+        image = image[:, :, [2, 1, 0, 3][:depth]]
+    return np.ascontiguousarray(image)
+
+
+def sample(modality: str, fmt: str, msg: Any, channels: int) -> np.ndarray:
+    """A message of ``fmt`` as one sample of a domain of ``modality``."""
+    return reading(fmt, msg, channels) if modality == "tactile" else frame(fmt, msg)
+
+
+# -- the other way: what the replay publisher and the tests send --------------------------
+
+
+def encode_reading(fmt: str, values: np.ndarray, msg_cls: Any) -> Any:
+    if fmt == "csv":
+        return msg_cls(data=",".join(repr(float(v)) for v in values))
+    return msg_cls(data=[float(v) for v in values])
+
+
+def encode_frame(fmt: str, image: np.ndarray, msg_cls: Any, encoding: str = "rgb8") -> Any:
+    """``image`` (gray or RGB uint8) as ``fmt``: ``compressed`` is PNG (lossless, so the
+    node sees the file's pixels), ``image`` a raw image in ``encoding`` (mono8, rgb8, bgr8)."""
+    import cv2
+
+    image = _as_uint8(image)
+    if fmt == "compressed":
+        bgr = image if image.ndim == 2 else cv2.cvtColor(image[:, :, :3], cv2.COLOR_RGB2BGR)
+        ok, buf = cv2.imencode(".png", bgr)
+        if not ok:  # pragma: no cover - OpenCV encodes any uint8 image
+            raise Malformed("cannot encode PNG")
+        return msg_cls(format="png", data=buf.tobytes())
+    if encoding == "mono8":
+        pixels = image if image.ndim == 2 else cv2.cvtColor(image[:, :, :3], cv2.COLOR_RGB2GRAY)
+    else:
+        rgb = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB) if image.ndim == 2 else image[:, :, :3]
+        pixels = rgb[:, :, ::-1] if encoding == "bgr8" else rgb
+    pixels = np.ascontiguousarray(pixels)
+    depth = 1 if pixels.ndim == 2 else 3
+    return msg_cls(
+        height=pixels.shape[0],
+        width=pixels.shape[1],
+        encoding=encoding,
+        is_bigendian=0,
+        step=pixels.shape[1] * depth,
+        data=pixels.tobytes(),
+    )
+
+
+def _as_uint8(image: np.ndarray) -> np.ndarray:
+    if image.dtype == np.uint8:
+        return image
+    top = 65535.0 if image.dtype == np.uint16 else 1.0
+    return np.clip(np.rint(image.astype(np.float64) / top * 255.0), 0, 255).astype(np.uint8)
+
+
+def finite(value: float) -> float | None:
+    """JSON has no infinities: a score no class reaches is ``null``."""
+    return float(value) if math.isfinite(value) else None
