@@ -147,6 +147,9 @@ def add_commands(sub: Any) -> None:
     publish.add_argument(
         "--wait", type=float, default=10.0, help="seconds to wait for subscribers before replaying"
     )
+    publish.add_argument(
+        "--subscribers", type=int, default=1, help="subscribers each topic waits for (default 1)"
+    )
     record = rsub.add_parser("record", help="record topics under /clfusion to a ROS 1 bag")
     record.add_argument("--out", type=Path, required=True, help="the bag file")
     record.add_argument(

@@ -29,14 +29,23 @@ class Window:
     closed_by: str = ""
     #: the replayed truth current when the window closed (``ros export``), if any
     truth: dict[str, Any] | None = None
+    _seen: dict[str, int] = field(default_factory=dict, repr=False)
+    _stride: dict[str, int] = field(default_factory=dict, repr=False)
 
     def add(self, domain: str, value: np.ndarray, cap: int) -> None:
-        """Keep at most ``cap`` samples of a domain (0: all): past it every second one is
-        dropped and the stride doubles, so a long window stays spread evenly and bounded."""
+        """Keep at most ``cap`` samples of a domain (0: all): past it every second kept one
+        is dropped and only every ``stride``-th arrival is kept from then on (the stride
+        doubles), so a long window stays spread evenly and bounded."""
+        seen = self._seen.get(domain, 0)
+        self._seen[domain] = seen + 1
+        stride = self._stride.get(domain, 1)
+        if seen % stride:
+            return
         kept = self.samples.setdefault(domain, [])
         kept.append(value)
         if cap and len(kept) > cap:
             del kept[1::2]
+            self._stride[domain] = 2 * stride
 
     def counts(self) -> dict[str, int]:
         return {d: len(v) for d, v in self.samples.items()}
@@ -173,7 +182,8 @@ def write_windows(
 ) -> int:
     """Write ``(window, label, group)`` triples into ``folder`` (created): per window and
     domain a tactile CSV (``DOMAIN/GROUP.csv``) or one PNG per frame, and ``manifest.csv``
-    (split ``train``, or ``unlabeled`` without a label). Returns the rows written."""
+    (split empty, so ``fit`` carves pre-training rows and ``learn`` learns
+    them; ``unlabeled`` without a label). Returns the rows written."""
     import cv2
 
     rows = []
@@ -183,7 +193,7 @@ def write_windows(
                 continue
             (folder / domain).mkdir(parents=True, exist_ok=True)
             modality = modality_of[domain]
-            split = "train" if label else "unlabeled"
+            split = "" if label else "unlabeled"
             if modality == "tactile":
                 rel = f"{domain}/{group}.csv"
                 (folder / rel).write_text(_series_csv(np.stack(samples)))

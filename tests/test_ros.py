@@ -1,0 +1,433 @@
+"""``clfusion ros``: message decoding and grasp windows without ROS, then the nodes as separate
+processes on a real roscore (``tests/roshelp.py``) over real recordings: vendored iCub grasps
+exported as a manifest folder (tactile CSVs, one group per grasp, two domains) and av-digits
+images for the camera message types. No real data set pairs a camera with touch, so the
+issue's "camera silent" case is run as one tactile domain's publisher silent.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from realdata import icub_grasp, icub_manifest, mnist_files
+from roshelp import ROS_AVAILABLE, roscore
+
+from clfusion.ros import decode
+from clfusion.ros.windows import Windower
+
+needs_ros = pytest.mark.skipif(not ROS_AVAILABLE, reason="ROS 1 (Debian ros-core) not installed")
+KNOWN = ("blue_bear", "empty_coke", "med_coke")
+HELD_OUT = range(15, 21)
+FAST = ("--sensor-rate", "100", "--gap", "0.1")
+
+
+# -- without ROS ----------------------------------------------------------------------------
+
+
+def test_readings_decode_and_malformed_ones_are_refused():
+    grasp = icub_grasp("book_3")[:, :9]
+    msg = SimpleNamespace(data=",".join(repr(float(v)) for v in grasp[0]))
+    np.testing.assert_array_equal(decode.reading("csv", msg, 9), grasp[0])
+    arr = SimpleNamespace(data=[float(v) for v in grasp[1]])
+    np.testing.assert_array_equal(decode.reading("array", arr, 9), grasp[1])
+    for bad in ("1,2", "a,b,c,d,e,f,g,h,i", ",".join(["nan"] * 9)):
+        with pytest.raises(decode.Malformed):
+            decode.reading("csv", SimpleNamespace(data=bad), 9)
+
+
+@pytest.mark.parametrize("encoding", ["mono8", "rgb8", "bgr8", "compressed"])
+def test_frames_round_trip_every_encoding(encoding):
+    import cv2
+
+    [(_, path)] = mnist_files(1, labels=[7])
+    gray = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    rgb = np.ascontiguousarray(np.stack([gray, gray // 2, 255 - gray], axis=-1))
+    fmt = "compressed" if encoding == "compressed" else "image"
+    msg = decode.encode_frame(fmt, gray if encoding == "mono8" else rgb, SimpleNamespace, encoding)
+    got = decode.frame(fmt, msg)
+    np.testing.assert_array_equal(got, gray if encoding == "mono8" else rgb)
+
+
+def test_broken_frames_are_malformed():
+    from clfusion.ros.replay import malformed
+
+    image = np.zeros((4, 5, 3), dtype=np.uint8)
+    for n in (1, 2):
+        with pytest.raises(decode.Malformed):
+            decode.frame("image", malformed("image", SimpleNamespace, image, n))
+    with pytest.raises(decode.Malformed):
+        decode.frame("compressed", malformed("compressed", SimpleNamespace, image, 1))
+
+
+def test_windows_by_actuation_and_by_duration():
+    w = Windower(duration=1.0)
+    for t in (0.0, 0.5, 0.9):
+        w.sample("s", t, np.zeros(2))
+    w.sample("s", 1.2, np.ones(2))  # past the fixed duration: a new window
+    [first] = w.pop()
+    assert (first.start, first.end, first.closed_by, first.counts()) == (
+        0.0,
+        1.0,
+        "duration",
+        {"s": 3},
+    )
+    w.actuation(1.5, 1.0)  # the first command: the fixed window closes, a grasp opens
+    w.sample("s", 1.6, np.zeros(2))
+    w.actuation(2.0, 0.0)
+    w.sample("s", 2.1, np.zeros(2))  # between grasps: not used
+    w.tick(10.0)
+    second, third = w.pop()
+    assert second.counts() == {"s": 1} and second.closed_by == "duration"
+    assert third.counts() == {"s": 1} and third.closed_by == "actuation" and w.outside == 1
+
+
+def test_a_long_window_keeps_its_frames_evenly():
+    w = Windower(duration=100.0, cap=8)
+    for i in range(40):
+        w.sample("cam", float(i), np.array([i]))
+    kept = [int(v[0]) for v in w.current.samples["cam"]]
+    assert len(kept) <= 8 and kept[0] == 0 and np.all(np.diff(kept) == kept[1] - kept[0])
+
+
+def test_export_of_a_missing_bag_is_one_line(tmp_path, capsys):
+    from clfusion.cli import main
+
+    assert main(["ros", "export", str(tmp_path / "no.bag"), "--out", str(tmp_path / "x")]) == 2
+    assert "bag not found" in capsys.readouterr().err
+
+
+# -- on a real roscore ------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def icub(tmp_path_factory):
+    """An exfecam model of three objects (three others pre-train only) and manifest folders
+    of held-out grasps of those objects and of grasps of ``book``, which it never saw."""
+    import torch
+
+    from clfusion import Model
+
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("icub")
+    plan = {o: ("pretrain", range(1, 11)) for o in ("none", "monkey_toy", "lotion")}
+    plan.update({o: ("train", range(1, 13)) for o in KNOWN})
+    icub_manifest(root / "train", plan)
+    model = Model.fit("exfecam", data=root / "train", cache=root / "cache")
+    test = icub_manifest(root / "test", {o: ("test", HELD_OUT) for o in KNOWN})
+    book = icub_manifest(root / "book", {"book": ("train", range(1, 7))})
+    book_test = icub_manifest(root / "book_test", {"book": ("test", range(15, 19))})
+    return SimpleNamespace(
+        model=model.save(root / "model"), test=test, book=book, book_test=book_test, root=root
+    )
+
+
+def _truths(folder: Path) -> list[str]:
+    """Labels of the manifest's groups in replay order."""
+    rows = list(csv.DictReader((folder / "manifest.csv").read_text().splitlines()))
+    return [label for _, label in dict.fromkeys((r["group"], r["label"]) for r in rows)]
+
+
+def _records(text: str, key: str = "window") -> list[dict]:
+    lines = [json.loads(ln) for ln in text.splitlines() if ln.startswith("{")]
+    return [r for r in lines if key in r]
+
+
+def _summary(text: str) -> dict:
+    [s] = _records(text, "summary")
+    return s["summary"]
+
+
+@needs_ros
+def test_pipeline_predicts_every_held_out_grasp(icub, tmp_path):
+    """roscore, the classifier, a recorder and the replay publisher as four processes: every
+    replayed grasp gives one prediction on /clfusion/prediction, most of them right."""
+    from rosbags.rosbag1 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    bag = tmp_path / "run.bag"
+    topics = "/clfusion/encoders,/clfusion/taxels,/clfusion/actuation,/clfusion/replay/truth,"
+    with roscore(tmp_path / "ros") as p:
+        p.clfusion("classify", "classify", "--model", str(icub.model))
+        p.clfusion(
+            "record", "record", "--out", str(bag), "--topics", topics + "/clfusion/prediction"
+        )
+        p.wait_for("classify", "ready")
+        p.wait_for("record", "recording")
+        p.clfusion("publish", "publish", "--data", str(icub.test), *FAST, "--subscribers", "2")
+        assert p.finish("publish") == 0
+        _wait_windows(p, "classify", len(_truths(icub.test)))
+        p.stop("classify")
+        p.stop("record")
+    truths = _truths(icub.test)
+    records = _records(p.out("classify"))
+    assert len(records) == len(truths)
+    assert all(r["closed_by"] == "actuation" and not r["silent"] for r in records)
+    right = np.mean([r["label"] == t for r, t in zip(records, truths, strict=True)])
+    assert right >= 0.75, [(r["label"], t) for r, t in zip(records, truths, strict=True)]
+    sent = json.loads(p.out("publish"))["replayed"]["sent"]
+    assert _summary(p.out("classify"))["received"] == sent  # nothing dropped
+    store = get_typestore(Stores.ROS1_NOETIC)
+    with Reader(bag) as reader:
+        on_topic = [
+            json.loads(store.deserialize_ros1(raw, c.msgtype).data)
+            for c, _, raw in reader.messages()
+            if c.topic == "/clfusion/prediction"
+        ]
+    assert [r["label"] for r in on_topic] == [r["label"] for r in records]
+    assert set(on_topic[0]) >= {"label", "scores", "unknown", "domains", "samples", "latency_ms"}
+    icub.bag = bag
+
+
+def _wait_windows(p, name: str, n: int, timeout: float = 30.0) -> None:
+    import time
+
+    deadline = time.time() + timeout
+    while len(_records(p.out(name))) < n and time.time() < deadline:
+        time.sleep(0.1)
+
+
+@needs_ros
+def test_silent_domain_is_reported_and_the_other_predicts(icub, tmp_path):
+    with roscore(tmp_path / "ros") as p:
+        p.clfusion("classify", "classify", "--model", str(icub.model))
+        p.wait_for("classify", "ready")
+        p.clfusion(
+            "publish",
+            "publish",
+            "--data",
+            str(icub.test),
+            *FAST,
+            "--domains",
+            "encoders",
+            "--groups",
+            "6",
+        )
+        assert p.finish("publish") == 0
+        _wait_windows(p, "classify", 6)
+        p.stop("classify")
+    records = _records(p.out("classify"))
+    assert len(records) == 6
+    assert all(r["domains"] == ["encoders"] and r["silent"] == ["taxels"] for r in records)
+    assert all(r["samples"]["taxels"] == 0 and r["samples"]["encoders"] > 0 for r in records)
+    truths = _truths(icub.test)[:6]
+    assert np.mean([r["label"] == t for r, t in zip(records, truths, strict=True)]) >= 0.5
+    assert "domain taxels silent" in p.err("classify")
+
+
+@needs_ros
+def test_malformed_messages_are_counted_and_skipped(icub, tmp_path):
+    with roscore(tmp_path / "ros") as p:
+        p.clfusion("classify", "classify", "--model", str(icub.model), "--format", "taxels=csv")
+        p.wait_for("classify", "ready")
+        p.clfusion(
+            "publish",
+            "publish",
+            "--data",
+            str(icub.test),
+            *FAST,
+            "--groups",
+            "6",
+            "--format",
+            "taxels=csv",
+            "--malformed-every",
+            "3",
+        )
+        assert p.finish("publish") == 0
+        _wait_windows(p, "classify", 6)
+        assert p.procs["classify"].poll() is None  # still running
+        p.stop("classify")
+    replayed = json.loads(p.out("publish"))["replayed"]
+    summary = _summary(p.out("classify"))
+    assert summary["malformed"] == replayed["malformed_sent"]
+    assert min(summary["malformed"].values()) > 0
+    assert summary["windows"] == 6 and summary["failed"] == 0
+    for d in ("encoders", "taxels"):
+        assert summary["received"][d] == replayed["sent"][d] - replayed["malformed_sent"][d]
+
+
+@needs_ros
+@pytest.mark.slow
+def test_learn_a_new_object_then_classify_it(icub, tmp_path):
+    """``ros learn`` records six grasps of ``book`` (unknown to the model), learns them into
+    the bundle, and the next, held-out book grasps are classified as book."""
+    from clfusion import Model
+
+    model = tmp_path / "model"
+    with roscore(tmp_path / "ros") as p:
+        p.clfusion(
+            "learn",
+            "learn",
+            "--model",
+            str(icub.model),
+            "--label",
+            "book",
+            "--windows",
+            "6",
+            "--out",
+            str(model),
+        )
+        p.wait_for("learn", "ready")
+        p.clfusion("publish", "publish", "--data", str(icub.book), *FAST)
+        assert p.finish("publish") == 0
+        _wait_windows(p, "learn", 6)
+        deadline = __import__("time").time() + 60
+        while '"learned"' not in p.out("learn") and __import__("time").time() < deadline:
+            __import__("time").sleep(0.2)
+        p.clfusion("publish2", "publish", "--data", str(icub.book_test), *FAST)
+        assert p.finish("publish2") == 0
+        _wait_windows(p, "learn", 10)
+        p.stop("learn")
+    records = _records(p.out("learn"))
+    assert len(records) == 10
+    assert all(r["learning"] == "book" for r in records[:6])
+    assert all(r["label"] != "book" for r in records[:6])  # the old model cannot say book
+    after = [r["label"] for r in records[6:]]
+    assert after.count("book") >= 3, after
+    assert "book" in Model.load(model).learned_classes
+    assert "book" not in Model.load(icub.model).learned_classes  # --out: the old one kept
+
+
+@needs_ros
+@pytest.mark.slow
+def test_recorded_bag_exports_a_folder_fit_accepts(icub, tmp_path):
+    """The pipeline test's bag becomes a manifest folder: one window per replayed grasp, its
+    label the replayed truth, its series the grasp's own readings; ``clfusion fit`` fits it."""
+    bag = getattr(icub, "bag", None)
+    if bag is None:
+        pytest.skip("needs the bag of test_pipeline_predicts_every_held_out_grasp")
+    out = tmp_path / "exported"
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    cli = [sys.executable, "-m", "clfusion.cli"]
+    done = subprocess.run(
+        [*cli, "ros", "export", str(bag), "--out", str(out)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    rows = list(csv.DictReader((out / "manifest.csv").read_text().splitlines()))
+    truths = _truths(icub.test)
+    assert len(rows) == 2 * len(truths)
+    for r in rows:
+        obj_trial = r["group"].split("_", 1)[1]
+        grasp = icub_grasp(obj_trial)
+        cols = slice(0, 9) if r["domain"] == "encoders" else slice(14, 74)
+        got = np.loadtxt(out / r["path"], delimiter=",", skiprows=1, ndmin=2)
+        np.testing.assert_array_equal(got, grasp[:, cols])
+        assert r["label"] == obj_trial.rsplit("_", 1)[0] and r["split"] == ""
+    fit = subprocess.run(
+        [
+            *cli,
+            "fit",
+            "--strategy",
+            "exfecam",
+            "--data",
+            str(out),
+            "--pretrain",
+            "shared",
+            "--out",
+            str(tmp_path / "m"),
+            "--quiet",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert fit.returncode == 0, fit.stderr
+    assert "learned encoders" in fit.stdout
+
+
+@pytest.fixture(scope="module")
+def digits(tmp_path_factory):
+    """A vision model of three digits (av-digits PNGs, shared pre-training) and a folder of
+    other images of those digits, five per group."""
+    import torch
+
+    from clfusion import Model
+
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("digits")
+    files = mnist_files(40, labels=[0, 1, 2])
+    lines = ["path,label,modality,group,split,domain"]
+    test = ["path,label,modality,group,split,domain"]
+    for i, (label, path) in enumerate(files):
+        k = i % 40
+        if k < 30:
+            split = "pretrain" if k < 15 else "train"
+            lines.append(f"{path},{label},vision,,{split},vision")
+        else:
+            test.append(f"{path},{label},vision,d{label}_{k // 35},,vision")
+    for folder, body in ((root / "train", lines), (root / "test", test)):
+        folder.mkdir()
+        rows = []
+        for ln in body[1:]:
+            src, rest = ln.split(",", 1)
+            os.symlink(src, folder / Path(src).name)
+            rows.append(f"{Path(src).name},{rest}")
+        (folder / "manifest.csv").write_text("\n".join([body[0], *rows]) + "\n")
+    model = Model.fit(
+        "exfecam", data=root / "train", pretrain_protocol="shared", cache=root / "cache"
+    )
+    return SimpleNamespace(model=model.save(root / "model"), test=root / "test")
+
+
+@needs_ros
+@pytest.mark.parametrize(
+    "fmt,encoding",
+    [
+        ("image", "bgr8"),
+        pytest.param("image", "mono8", marks=pytest.mark.slow),
+        pytest.param("image", "rgb8", marks=pytest.mark.slow),
+        pytest.param("compressed", "rgb8", marks=pytest.mark.slow),
+    ],
+)
+def test_camera_messages_classify_digits(digits, tmp_path, fmt, encoding):
+    """sensor_msgs/Image and CompressedImage of real digit images: each group of five frames
+    is one window, classified from its frames."""
+    topic = "/clfusion/vision" + ("/compressed" if fmt == "compressed" else "")
+    with roscore(tmp_path / "ros") as p:
+        p.clfusion(
+            "classify",
+            "classify",
+            "--model",
+            str(digits.model),
+            "--format",
+            f"vision={fmt}",
+            "--topic",
+            f"vision={topic}",
+        )
+        p.wait_for("classify", "ready")
+        p.clfusion(
+            "publish",
+            "publish",
+            "--data",
+            str(digits.test),
+            "--camera-rate",
+            "100",
+            "--gap",
+            "0.1",
+            "--format",
+            f"vision={fmt}",
+            "--encoding",
+            encoding,
+            "--topic",
+            f"vision={topic}",
+        )
+        assert p.finish("publish") == 0
+        truths = _truths(digits.test)
+        _wait_windows(p, "classify", len(truths))
+        p.stop("classify")
+    records = _records(p.out("classify"))
+    assert len(records) == len(truths) and all(r["samples"]["vision"] == 5 for r in records)
+    right = np.mean([r["label"] == t for r, t in zip(records, truths, strict=True)])
+    assert right >= 0.8, [(r["label"], t) for r, t in zip(records, truths, strict=True)]
