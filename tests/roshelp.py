@@ -15,9 +15,11 @@ import subprocess
 import sys
 import time
 from contextlib import contextmanager, suppress
+from importlib.util import find_spec
 from pathlib import Path
 
-ROS_AVAILABLE = Path("/usr/bin/roscore").exists()
+#: roscore on the machine and rospy importable here (``.ci/run`` makes both so)
+ROS_AVAILABLE = Path("/usr/bin/roscore").exists() and find_spec("rospy") is not None
 
 
 def free_port() -> int:
