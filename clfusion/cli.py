@@ -535,6 +535,11 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     try:
+        argv = sys.argv[1:] if argv is None else argv
+        if argv[:1] == ["ros"]:  # ROS remappings and private params are rospy's, not ours
+            from clfusion.ros.cli import strip_ros_args
+
+            argv = strip_ros_args(argv)
         args = build_parser().parse_args(argv)
         if args.command == "list":
             return cmd_list()

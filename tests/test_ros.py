@@ -431,3 +431,36 @@ def test_camera_messages_classify_digits(digits, tmp_path, fmt, encoding):
     assert len(records) == len(truths) and all(r["samples"]["vision"] == 5 for r in records)
     right = np.mean([r["label"] == t for r, t in zip(records, truths, strict=True)])
     assert right >= 0.8, [(r["label"], t) for r, t in zip(records, truths, strict=True)]
+
+
+@needs_ros
+@pytest.mark.slow
+def test_fixed_windows_without_actuation_from_a_ros_param(icub, tmp_path):
+    """No P3: windows last the ``~window`` ROS param (given as ``_window:=1.0``, as rosrun
+    passes private params), one per replayed grasp, each held 0.6 s."""
+    with roscore(tmp_path / "ros") as p:
+        p.clfusion("classify", "classify", "--model", str(icub.model), "_window:=1.0")
+        p.wait_for("classify", "ready")
+        p.clfusion(
+            "publish",
+            "publish",
+            "--data",
+            str(icub.test),
+            "--sensor-rate",
+            "100",
+            "--gap",
+            "0.3",
+            "--hold",
+            "0.6",
+            "--no-actuation",
+            "--groups",
+            "6",
+        )
+        assert p.finish("publish") == 0
+        _wait_windows(p, "classify", 6)
+        p.stop("classify")
+    records = _records(p.out("classify"))
+    assert len(records) == 6 and all(r["closed_by"] == "duration" for r in records)
+    assert all(50 <= r["samples"]["encoders"] <= 60 for r in records)
+    truths = _truths(icub.test)[:6]
+    assert np.mean([r["label"] == t for r, t in zip(records, truths, strict=True)]) >= 0.5

@@ -148,6 +148,12 @@ def add_commands(sub: Any) -> None:
         "--wait", type=float, default=10.0, help="seconds to wait for subscribers before replaying"
     )
     publish.add_argument(
+        "--hold",
+        type=_positive,
+        default=None,
+        help="each group lasts S seconds, its samples cycled (default: each sent once)",
+    )
+    publish.add_argument(
         "--subscribers", type=int, default=1, help="subscribers each topic waits for (default 1)"
     )
     record = rsub.add_parser("record", help="record topics under /clfusion to a ROS 1 bag")
@@ -190,6 +196,12 @@ def _ros_available() -> None:
             "python3-sensor-msgs python3-std-msgs ros-core) and make /usr/lib/python3/"
             "dist-packages visible to this Python (docs/ros.md)"
         ) from None
+
+
+def strip_ros_args(argv: list[str]) -> list[str]:
+    """The arguments without ROS's own (``_window:=2``, ``__name:=x``, ``from:=to``), which
+    ``rospy.init_node`` reads from ``sys.argv`` itself (as ``rospy.myargv`` does)."""
+    return [a for a in argv if ":=" not in a]
 
 
 def run(args: argparse.Namespace) -> int:

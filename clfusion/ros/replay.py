@@ -74,11 +74,16 @@ def read_groups(folder: Path, split: str | None, domains: list[str] | None) -> l
     return list(groups.values())
 
 
-def schedule(group: Group, rates: dict[str, float]) -> list[tuple[float, str, np.ndarray]]:
-    """``(offset s, domain, sample)`` of a group, merged in time order."""
+def schedule(
+    group: Group, rates: dict[str, float], hold: float | None = None
+) -> list[tuple[float, str, np.ndarray]]:
+    """``(offset s, domain, sample)`` of a group, merged in time order. With ``hold``, each
+    domain's samples are cycled to fill ``hold`` seconds at its rate (a grasp held for the
+    paper's 15 s cycle: 150 readings, 300 frames); otherwise each is sent once."""
     events = []
     for domain, (_, samples) in group.streams.items():
-        events += [(i / rates[domain], domain, s) for i, s in enumerate(samples)]
+        n = len(samples) if hold is None else max(1, round(hold * rates[domain]))
+        events += [(i / rates[domain], domain, samples[i % len(samples)]) for i in range(n)]
     return sorted(events, key=lambda e: e[0])
 
 
@@ -180,7 +185,7 @@ class Replayer:
     def _stream(self, group: Group) -> None:
         """Publish at absolute deadlines, so the rates hold however long a publish takes."""
         start = time.time()
-        for offset, domain, value in schedule(group, self.rates):
+        for offset, domain, value in schedule(group, self.rates, self.args.hold):
             delay = start + offset - time.time()
             if delay > 0:
                 time.sleep(delay)
