@@ -464,3 +464,14 @@ def test_fixed_windows_without_actuation_from_a_ros_param(icub, tmp_path):
     assert all(50 <= r["samples"]["encoders"] <= 60 for r in records)
     truths = _truths(icub.test)[:6]
     assert np.mean([r["label"] == t for r, t in zip(records, truths, strict=True)]) >= 0.5
+
+
+def test_a_domain_no_message_carries_is_refused_at_start(digits_npz, tmp_path, capsys):
+    """A model over feature vectors (or audio) has no ROS message type: one line, exit 2."""
+    from clfusion import Model
+    from clfusion.cli import main
+
+    path = Model.fit("exfecam", data=digits_npz).save(tmp_path / "m")
+    assert main(["ros", "classify", "--model", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "ros classify reads tactile and vision" in err and "\n" not in err

@@ -212,16 +212,16 @@ def run(args: argparse.Namespace) -> int:
         from clfusion.ros import bag
 
         return bag.export(args)
+    if args.ros_command in ("classify", "learn"):
+        return _listen(args)
     _ros_available()
     if args.ros_command == "publish":
         from clfusion.ros import replay
 
         return replay.run(args)
-    if args.ros_command == "record":
-        from clfusion.ros import bag
+    from clfusion.ros import bag  # record
 
-        return bag.record(args)
-    return _listen(args)
+    return bag.record(args)
 
 
 def _listen(args: argparse.Namespace) -> int:
@@ -231,7 +231,8 @@ def _listen(args: argparse.Namespace) -> int:
 
     limit_threads(args.threads)
     model = Model.load(args.model)
-    node.check_model(model)
+    node.check_model(model)  # before any ROS call: a model the node cannot serve is one line
+    _ros_available()
     learning = None
     if args.ros_command == "learn":
         if (args.duration is None) == (args.windows is None):

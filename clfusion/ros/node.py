@@ -9,6 +9,7 @@ the others (``silent`` in the JSON). Message formats and JSON: ``docs/ros.md``.
 
 from __future__ import annotations
 
+import copy
 import json
 import sys
 import tempfile
@@ -221,14 +222,16 @@ class ClassifierNode:
         modality_of = {n: p.modality for n, p in self.model.domains.items()}
         named = [(w, plan.label, f"{plan.label}_ros{i}") for i, w in enumerate(plan.recorded)]
         started = time.time()
+        updated = copy.deepcopy(self.model)  # a failed learn leaves the running model as it was
         try:
             with tempfile.TemporaryDirectory(prefix="clfusion-ros-learn-") as tmp:
                 write_windows(Path(tmp), named, modality_of)
-                self.model.learn(tmp)
-            path = self.model.save(plan.out)
+                updated.learn(tmp)
+            path = updated.save(plan.out)
         except ClfusionError as exc:
-            rospy.logerr(f"clfusion: learning {plan.label} failed, model unchanged on disk: {exc}")
+            rospy.logerr(f"clfusion: learning {plan.label} failed, model unchanged: {exc}")
             return
+        self.model = updated
         info = {
             "learned": plan.label,
             "windows": len(plan.recorded),

@@ -1,0 +1,283 @@
+"""Message-to-prediction latency of ``clfusion ros classify`` at the paper's rates.
+
+A private roscore (127.0.0.1, a free port), the classifier (one thread), the replay
+publisher (``ros publish``, 10 Hz sensor, 20 Hz camera, 0.2 Hz actuation, each grasp held
+``--hold`` s: 150 readings and 300 frames at the paper's 15 s) and this script's own listener
+node run as separate processes. Reported:
+
+* ``latency_listener_ms``: at the listener, from the arrival of the command that opens the
+  finger (the end of a window) to the arrival of that window's prediction: what a robot
+  waiting for the answer sees;
+* ``latency_node_ms``: the node's own ``latency_ms`` (end of window to publication);
+* ``baseline_ms``: the same work without ROS, in this process: ``predict_window`` on a window
+  of as many readings and frames (the median of ``--repeats``), and the ratio of the node's
+  median latency to it (ROS and queueing overhead);
+* windows processed (predictions against grasps replayed) and messages dropped (sent by the
+  publisher, not received by the node), per domain.
+
+No vendored data set pairs a camera with touch, so the model's two domains are paired by
+class for timing only: iCub ``encoders`` grasps of an object with av-digits images of a digit
+(``c0`` = blue_bear + 0, ...). The accuracy of that pairing means nothing; the timing does.
+
+    OMP_NUM_THREADS=1 python perf/ros_latency.py --windows 8 --hold 15 --out perf/ros-latency.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+AV = ROOT / "benchmarks" / "data" / "av_digits"
+#: (class, iCub object, digit): learned pairs, then pre-training-only pairs
+PAIRS = [("c0", "blue_bear", "0"), ("c1", "empty_coke", "1"), ("c2", "med_coke", "2")]
+PRETRAIN = [("p0", "none", "3"), ("p1", "lotion", "4"), ("p2", "monkey_toy", "5")]
+
+
+def build_data(folder: Path, trials: range, split: str, pairs: list, per_group: int = 5) -> None:
+    """A manifest folder: per trial and pair one group, its encoders CSV and ``per_group``
+    digit images (symbolic links to the vendored PNGs)."""
+    from clfusion_benchmarks.icub_grasp import load_grasps
+
+    g = load_grasps()
+    bounds = np.concatenate([[0], np.cumsum(g["steps"])])
+    with open(AV / "manifest.csv", newline="") as fh:
+        images = [r for r in csv.DictReader(fh) if r["modality"] == "vision"]
+    (folder / "encoders").mkdir(parents=True, exist_ok=True)
+    (folder / "vision").mkdir(exist_ok=True)
+    lines = ["path,label,modality,group,split,domain"]
+    for cls, obj, digit in pairs:
+        mine = [r["path"] for r in images if r["label"] == digit]
+        for k, trial in enumerate(trials):
+            (i,) = np.flatnonzero((g["object"] == obj) & (g["trial"] == trial))
+            series = g["encoders"][bounds[i] : bounds[i + 1]]
+            rel = f"encoders/{obj}_{trial}.csv"
+            body = "\n".join(",".join(repr(float(v)) for v in row) for row in series)
+            (folder / rel).write_text(",".join(f"c{j}" for j in range(9)) + "\n" + body + "\n")
+            group = f"{cls}_{trial}"
+            lines.append(f"{rel},{cls},tactile,{group},{split},encoders")
+            for src in mine[k * per_group : (k + 1) * per_group]:
+                dst = folder / "vision" / Path(src).name
+                if not dst.exists():
+                    os.symlink(AV / src, dst)
+                lines.append(f"vision/{dst.name},{cls},vision,{group},{split},vision")
+    (folder / "manifest.csv").write_text("\n".join(lines) + "\n")
+
+
+def fit_model(root: Path) -> Path:
+    from clfusion import Model
+
+    build_data(root / "train", range(1, 13), "train", PAIRS)
+    build_data(root / "pre", range(1, 13), "pretrain", PRETRAIN)
+    merged = (root / "train" / "manifest.csv").read_text() + "".join(
+        (root / "pre" / "manifest.csv").read_text().splitlines(True)[1:]
+    )
+    for sub in ("encoders", "vision"):
+        for f in (root / "pre" / sub).iterdir():
+            if not (root / "train" / sub / f.name).exists():
+                shutil.move(str(f), root / "train" / sub / f.name)
+    (root / "train" / "manifest.csv").write_text(merged)
+    model = Model.fit("exfecam", data=root / "train", cache=root / "cache")
+    return model.save(root / "model")
+
+
+def baseline(model_path: Path, hold: float, rates: tuple[float, float], repeats: int) -> float:
+    """Median seconds of ``predict_window`` on a window of a held grasp, without ROS."""
+    from clfusion import Model
+    from clfusion.ros.replay import read_groups, schedule
+    from clfusion.ros.windows import Window, predict_window
+
+    model = Model.load(model_path)
+    group = read_groups(model_path.parent / "replay", None, None)[0]
+    window = Window(0, 0.0)
+    for _, domain, value in schedule(group, {"encoders": rates[0], "vision": rates[1]}, hold):
+        window.add(domain, value, 300)
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        predict_window(model, window, list(model.domains))
+        times.append(time.perf_counter() - t)
+    return float(np.median(times))
+
+
+class Listener:
+    """This script's node: arrival times of opening commands and of predictions."""
+
+    def __init__(self) -> None:
+        import rospy
+        from std_msgs.msg import Float32, String
+
+        rospy.init_node("clfusion_latency", anonymous=True, disable_signals=True)
+        self.opened: list[float] = []
+        self.predicted: list[tuple[float, dict]] = []
+        self.closed = False
+        self.lock = threading.Lock()
+        rospy.Subscriber("/clfusion/actuation", Float32, self._actuation, queue_size=100)
+        rospy.Subscriber("/clfusion/prediction", String, self._prediction, queue_size=100)
+
+    def _actuation(self, msg) -> None:
+        t = time.time()
+        with self.lock:
+            if msg.data > 0.5:
+                self.closed = True
+            elif self.closed:
+                self.closed = False
+                self.opened.append(t)
+
+    def _prediction(self, msg) -> None:
+        t = time.time()
+        with self.lock:
+            self.predicted.append((t, json.loads(msg.data)))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        os.kill(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+
+
+def run(args: argparse.Namespace, root: Path) -> dict:
+    model = fit_model(root)
+    build_data(root / "replay", range(15, 15 + -(-args.windows // len(PAIRS))), "test", PAIRS)
+    port = _free_port()
+    os.environ.update(
+        ROS_MASTER_URI=f"http://127.0.0.1:{port}",
+        ROS_IP="127.0.0.1",
+        ROS_HOME=str(root / "ros"),
+        ROS_LOG_DIR=str(root / "ros" / "log"),
+    )
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+    cli = [sys.executable, "-m", "clfusion.cli", "ros"]
+    procs: list[subprocess.Popen] = []
+
+    def start(argv: list[str], name: str) -> subprocess.Popen:
+        with open(root / f"{name}.out", "w") as out, open(root / f"{name}.err", "w") as err:
+            proc = subprocess.Popen(argv, stdout=out, stderr=err, env=env, start_new_session=True)
+        procs.append(proc)
+        return proc
+
+    try:
+        start(["roscore", "-p", str(port)], "roscore")
+        _wait(lambda: _port_open(port), 30, "roscore")
+        node = start([*cli, "classify", "--model", str(model), "--threads", "1"], "classify")
+        _wait(lambda: "ready" in (root / "classify.err").read_text(), 120, "classifier")
+        listener = Listener()
+        pub = start(
+            [
+                *cli,
+                "publish",
+                "--data",
+                str(root / "replay"),
+                "--hold",
+                str(args.hold),
+                "--subscribers",
+                "2",
+                "--gap",
+                "1.0",
+            ],
+            "publish",
+        )
+        pub.wait(args.windows * (args.hold + 4) + 60)
+        _wait(lambda: len(listener.predicted) >= args.windows, 30 + args.hold, "predictions")
+        _stop(node)
+        sent = json.loads((root / "publish.out").read_text())["replayed"]["sent"]
+        summary = [
+            json.loads(ln)
+            for ln in (root / "classify.out").read_text().splitlines()
+            if ln.startswith('{"summary"')
+        ][0]["summary"]
+    finally:
+        for proc in reversed(procs):
+            _stop(proc)
+    lat_l = [1000 * (t - o) for (t, _), o in zip(listener.predicted, listener.opened, strict=False)]
+    lat_n = [r["latency_ms"] for _, r in listener.predicted]
+    base = baseline(model, args.hold, (10.0, 20.0), args.repeats)
+    samples = listener.predicted[0][1]["samples"] if listener.predicted else {}
+    return {
+        "threads": 1,
+        "hold_s": args.hold,
+        "rates_hz": {"sensor": 10.0, "camera": 20.0, "actuation": 0.2},
+        "windows_replayed": args.windows,
+        "windows_predicted": len(listener.predicted),
+        "samples_per_window": samples,
+        "sent": sent,
+        "received": summary["received"],
+        "dropped": {d: sent[d] - summary["received"].get(d, 0) for d in sent},
+        "latency_listener_ms": _stats(lat_l),
+        "latency_node_ms": _stats(lat_n),
+        "baseline_ms": round(1000 * base, 2),
+        "node_over_baseline": round(float(np.median(lat_n)) / (1000 * base), 3) if lat_n else None,
+    }
+
+
+def _stats(values: list[float]) -> dict:
+    if not values:
+        return {}
+    return {
+        "median": round(float(np.median(values)), 2),
+        "p99": round(float(np.percentile(values, 99)), 2),
+        "n": len(values),
+    }
+
+
+def _port_open(port: int) -> bool:
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+            return True
+    except OSError:
+        return False
+
+
+def _wait(ready, timeout: float, what: str) -> None:
+    deadline = time.time() + timeout
+    while not ready():
+        if time.time() > deadline:
+            raise SystemExit(f"ros_latency: {what} not ready within {timeout:g} s")
+        time.sleep(0.1)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--windows", type=int, default=8, help="grasps replayed")
+    parser.add_argument("--hold", type=float, default=15.0, help="seconds per grasp (paper 15)")
+    parser.add_argument("--repeats", type=int, default=5, help="baseline repeats")
+    parser.add_argument("--out", type=Path, default=None, help="JSON file to write")
+    args = parser.parse_args()
+    from clfusion.threads import limit_threads
+
+    limit_threads(1)
+    with tempfile.TemporaryDirectory(prefix="clfusion-ros-latency-") as tmp:
+        result = run(args, Path(tmp))
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.out is not None:
+        from clfusion.files import atomic_write
+
+        atomic_write(args.out, text + "\n")
+
+
+if __name__ == "__main__":
+    main()
