@@ -197,6 +197,8 @@ def run(args: argparse.Namespace, root: Path) -> dict:
                 "2",
                 "--gap",
                 "1.0",
+                "--groups",
+                str(args.windows),
             ],
             "publish",
         )

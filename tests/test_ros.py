@@ -117,7 +117,7 @@ def icub(tmp_path_factory):
 
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("icub")
-    plan = {o: ("pretrain", range(1, 11)) for o in ("none", "monkey_toy", "lotion")}
+    plan = {o: ("pretrain", range(1, 7)) for o in ("none", "monkey_toy", "lotion")}
     plan.update({o: ("train", range(1, 13)) for o in KNOWN})
     icub_manifest(root / "train", plan)
     model = Model.fit("exfecam", data=root / "train", cache=root / "cache")
@@ -146,6 +146,7 @@ def _summary(text: str) -> dict:
 
 
 @needs_ros
+@pytest.mark.slow  # the icub fixture pre-trains two tactile extractors (~25 s)
 def test_pipeline_predicts_every_held_out_grasp(icub, tmp_path):
     """roscore, the classifier, a recorder and the replay publisher as four processes: every
     replayed grasp gives one prediction on /clfusion/prediction, most of them right."""
@@ -195,6 +196,7 @@ def _wait_windows(p, name: str, n: int, timeout: float = 30.0) -> None:
 
 
 @needs_ros
+@pytest.mark.slow  # the icub fixture pre-trains two tactile extractors (~25 s)
 def test_silent_domain_is_reported_and_the_other_predicts(icub, tmp_path):
     with roscore(tmp_path / "ros") as p:
         p.clfusion("classify", "classify", "--model", str(icub.model))
@@ -223,6 +225,7 @@ def test_silent_domain_is_reported_and_the_other_predicts(icub, tmp_path):
 
 
 @needs_ros
+@pytest.mark.slow  # the icub fixture pre-trains two tactile extractors (~25 s)
 def test_malformed_messages_are_counted_and_skipped(icub, tmp_path):
     with roscore(tmp_path / "ros") as p:
         p.clfusion("classify", "classify", "--model", str(icub.model), "--format", "taxels=csv")
