@@ -12,6 +12,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -188,8 +189,6 @@ def test_pipeline_predicts_every_held_out_grasp(icub, tmp_path):
 
 
 def _wait_windows(p, name: str, n: int, timeout: float = 30.0) -> None:
-    import time
-
     deadline = time.time() + timeout
     while len(_records(p.out(name))) < n and time.time() < deadline:
         time.sleep(0.1)
@@ -281,9 +280,9 @@ def test_learn_a_new_object_then_classify_it(icub, tmp_path):
         p.clfusion("publish", "publish", "--data", str(icub.book), *FAST)
         assert p.finish("publish") == 0
         _wait_windows(p, "learn", 6)
-        deadline = __import__("time").time() + 60
-        while '"learned"' not in p.out("learn") and __import__("time").time() < deadline:
-            __import__("time").sleep(0.2)
+        deadline = time.time() + 60
+        while '"learned"' not in p.out("learn") and time.time() < deadline:
+            time.sleep(0.2)
         p.clfusion("publish2", "publish", "--data", str(icub.book_test), *FAST)
         assert p.finish("publish2") == 0
         _wait_windows(p, "learn", 10)

@@ -2,8 +2,9 @@
 
 Listing plugins loads every built-in strategy, modality, benchmark and report module, so each
 of them must keep its heavy imports (torch, the audio and image decoders, plotting, SciPy's
-and scikit-learn's numerics, Optuna) inside the functions that need them. Checked in a fresh
-process, by module names rather than by timing, so the test means the same on a busy machine.
+and scikit-learn's numerics, Optuna; rospy and rosbags, used by the ``ros`` commands only)
+inside the functions that need them. Checked in a fresh process, by module names rather than
+by timing, so the test means the same on a busy machine.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ HEAVY = (
     "sklearn",
     "scipy",
     "optuna",
+    "rospy",
+    "rosbags",
 )
 
 PROBE = """
