@@ -477,3 +477,15 @@ def test_a_domain_no_message_carries_is_refused_at_start(digits_npz, tmp_path, c
     assert main(["ros", "classify", "--model", str(path)]) == 2
     err = capsys.readouterr().err.strip()
     assert "ros classify reads tactile and vision" in err and "\n" not in err
+
+
+@needs_ros
+def test_no_master_is_one_line_not_a_wait(tmp_path):
+    """rospy waits for a master forever; the commands say there is none and exit 1."""
+    from roshelp import free_port, ros_env
+
+    env = ros_env(tmp_path, free_port())  # nothing listens there
+    cmd = [sys.executable, "-m", "clfusion.cli", "ros", "record", "--out", str(tmp_path / "b")]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1 and "no ROS master at http://127.0.0.1:" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1

@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from clfusion.errors import UsageError
+from clfusion.errors import ClfusionError, UsageError
 
 #: the paper's values (duplicated from :mod:`clfusion.ros.node`, which this module does not
 #: import, so the parser stays light)
@@ -196,6 +196,11 @@ def _ros_available() -> None:
             "python3-sensor-msgs python3-std-msgs ros-core) and make /usr/lib/python3/"
             "dist-packages visible to this Python (docs/ros.md)"
         ) from None
+    import rosgraph
+
+    if not rosgraph.is_master_online():  # rospy would wait for it forever
+        uri = rosgraph.get_master_uri()
+        raise ClfusionError(f"no ROS master at {uri} (start roscore, or set ROS_MASTER_URI)")
 
 
 def strip_ros_args(argv: list[str]) -> list[str]:
