@@ -146,17 +146,14 @@ def _summary(text: str) -> dict:
     return s["summary"]
 
 
-@needs_ros
-@pytest.mark.slow  # the icub fixture pre-trains two tactile extractors (~25 s)
-def test_pipeline_predicts_every_held_out_grasp(icub, tmp_path):
-    """roscore, the classifier, a recorder and the replay publisher as four processes: every
-    replayed grasp gives one prediction on /clfusion/prediction, most of them right."""
-    from rosbags.rosbag1 import Reader
-    from rosbags.typesys import Stores, get_typestore
-
-    bag = tmp_path / "run.bag"
+@pytest.fixture(scope="module")
+def pipeline(icub, tmp_path_factory):
+    """roscore, the classifier, a recorder and the replay publisher of the held-out grasps
+    as four processes; what they printed, and the bag."""
+    root = tmp_path_factory.mktemp("pipeline")
+    bag = root / "run.bag"
     topics = "/clfusion/encoders,/clfusion/taxels,/clfusion/actuation,/clfusion/replay/truth,"
-    with roscore(tmp_path / "ros") as p:
+    with roscore(root / "ros") as p:
         p.clfusion("classify", "classify", "--model", str(icub.model))
         p.clfusion(
             "record", "record", "--out", str(bag), "--topics", topics + "/clfusion/prediction"
@@ -168,16 +165,27 @@ def test_pipeline_predicts_every_held_out_grasp(icub, tmp_path):
         _wait_windows(p, "classify", len(_truths(icub.test)))
         p.stop("classify")
         p.stop("record")
+    return SimpleNamespace(classify=p.out("classify"), publish=p.out("publish"), bag=bag)
+
+
+@needs_ros
+@pytest.mark.slow  # the icub fixture pre-trains two tactile extractors (~25 s)
+def test_pipeline_predicts_every_held_out_grasp(icub, pipeline):
+    """Every replayed grasp gives one prediction on /clfusion/prediction (read back from the
+    recorded bag), most of them right, and no message is dropped."""
+    from rosbags.rosbag1 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
     truths = _truths(icub.test)
-    records = _records(p.out("classify"))
+    records = _records(pipeline.classify)
     assert len(records) == len(truths)
     assert all(r["closed_by"] == "actuation" and not r["silent"] for r in records)
     right = np.mean([r["label"] == t for r, t in zip(records, truths, strict=True)])
     assert right >= 0.75, [(r["label"], t) for r, t in zip(records, truths, strict=True)]
-    sent = json.loads(p.out("publish"))["replayed"]["sent"]
-    assert _summary(p.out("classify"))["received"] == sent  # nothing dropped
+    sent = json.loads(pipeline.publish)["replayed"]["sent"]
+    assert _summary(pipeline.classify)["received"] == sent  # nothing dropped
     store = get_typestore(Stores.ROS1_NOETIC)
-    with Reader(bag) as reader:
+    with Reader(pipeline.bag) as reader:
         on_topic = [
             json.loads(store.deserialize_ros1(raw, c.msgtype).data)
             for c, _, raw in reader.messages()
@@ -185,7 +193,6 @@ def test_pipeline_predicts_every_held_out_grasp(icub, tmp_path):
         ]
     assert [r["label"] for r in on_topic] == [r["label"] for r in records]
     assert set(on_topic[0]) >= {"label", "scores", "unknown", "domains", "samples", "latency_ms"}
-    icub.bag = bag
 
 
 def _wait_windows(p, name: str, n: int, timeout: float = 30.0) -> None:
@@ -299,12 +306,10 @@ def test_learn_a_new_object_then_classify_it(icub, tmp_path):
 
 @needs_ros
 @pytest.mark.slow
-def test_recorded_bag_exports_a_folder_fit_accepts(icub, tmp_path):
-    """The pipeline test's bag becomes a manifest folder: one window per replayed grasp, its
-    label the replayed truth, its series the grasp's own readings; ``clfusion fit`` fits it."""
-    bag = getattr(icub, "bag", None)
-    if bag is None:
-        pytest.skip("needs the bag of test_pipeline_predicts_every_held_out_grasp")
+def test_recorded_bag_exports_a_folder_fit_accepts(icub, pipeline, tmp_path):
+    """The pipeline's bag becomes a manifest folder: one window per replayed grasp, its label
+    the replayed truth, its series the grasp's own readings; ``clfusion fit`` fits it."""
+    bag = pipeline.bag
     out = tmp_path / "exported"
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     cli = [sys.executable, "-m", "clfusion.cli"]
