@@ -494,3 +494,31 @@ def test_no_master_is_one_line_not_a_wait(tmp_path):
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
     assert done.returncode == 1 and "no ROS master at http://127.0.0.1:" in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
+
+
+def test_windows_written_as_a_manifest_read_back_unchanged(tmp_path):
+    """``write_windows`` (``ros learn`` and ``ros export``): the folder benchmark reads the
+    same series and frames back, one group per window."""
+    import cv2
+
+    from clfusion import registry
+    from clfusion.ros.windows import Window, write_windows
+
+    grasp = icub_grasp("lotion_4")[:, :9]
+    [(_, path)] = mnist_files(1, labels=[3])
+    frame = cv2.cvtColor(cv2.imread(str(path), cv2.IMREAD_UNCHANGED), cv2.COLOR_GRAY2RGB)
+    frame[:, :, 0] //= 2  # not gray: the channel order is checked
+    other = icub_grasp("lotion_5")[:, :9]
+    windows = [
+        (Window(0, 0.0, samples={"enc": list(grasp), "cam": [frame, 255 - frame]}), "lotion", "g0"),
+        (Window(1, 1.0, samples={"enc": list(other), "cam": [frame]}), "lotion", "g1"),
+    ]
+    assert write_windows(tmp_path / "w", windows, {"enc": "tactile", "cam": "vision"}) == 5
+    source = registry.lookup("benchmarks", "folder").build(tmp_path / "w")
+    enc, cam = sorted(source.domains, key=lambda d: d.name != "enc")
+    assert list(enc.groups) == ["g0", "g1"] and list(cam.groups) == ["g0", "g0", "g1"]
+    tactile, vision = (registry.lookup("modalities", m) for m in ("tactile", "vision"))
+    np.testing.assert_array_equal(tactile.load(enc.items[0]), grasp)
+    np.testing.assert_array_equal(tactile.load(enc.items[1]), other)
+    np.testing.assert_array_equal(vision.load(cam.items[0]), frame)
+    np.testing.assert_array_equal(vision.load(cam.items[1]), 255 - frame)

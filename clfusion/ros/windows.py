@@ -201,7 +201,11 @@ def write_windows(
                 continue
             for i, image in enumerate(samples):
                 rel = f"{domain}/{group}_{i:04d}.png"
-                bgr = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+                bgr = (
+                    image
+                    if image.ndim == 2
+                    else np.ascontiguousarray(image[:, :, _BGR[image.shape[2]]])
+                )
                 cv2.imwrite(str(folder / rel), bgr)
                 rows.append((rel, label, modality, group, split, domain))
     buf = io.StringIO()
@@ -210,6 +214,10 @@ def write_windows(
     writer.writerows(rows)
     (folder / "manifest.csv").write_text(buf.getvalue())
     return len(rows)
+
+
+#: channel order of an RGB(A) frame as OpenCV writes it (BGR(A))
+_BGR = {3: [2, 1, 0], 4: [2, 1, 0, 3]}
 
 
 def _series_csv(series: np.ndarray) -> str:
