@@ -298,6 +298,7 @@ def test_learn_a_new_object_then_classify_it(icub, tmp_path):
     assert len(records) == 10
     assert all(r["learning"] == "book" for r in records[:6])
     assert all(r["label"] != "book" for r in records[:6])  # the old model cannot say book
+    assert sum(r["unknown"] for r in records[:6]) >= 3  # and mostly flags it unknown
     after = [r["label"] for r in records[6:]]
     assert after.count("book") >= 3, after
     assert "book" in Model.load(model).learned_classes
