@@ -523,3 +523,29 @@ def test_windows_written_as_a_manifest_read_back_unchanged(tmp_path):
     np.testing.assert_array_equal(tactile.load(enc.items[1]), other)
     np.testing.assert_array_equal(vision.load(cam.items[0]), frame)
     np.testing.assert_array_equal(vision.load(cam.items[1]), 255 - frame)
+
+
+def test_replay_groups_in_manifest_order_with_video_frames(tmp_path):
+    """``ros publish`` reads a grasp's CSV as readings and a video as its frames (10 per s),
+    groups in the order the manifest first names them."""
+    from test_video import write_clip
+
+    from clfusion.ros.replay import read_groups, schedule
+
+    [(_, path)] = mnist_files(1, labels=[5])
+    import cv2
+
+    write_clip(tmp_path / "clip.avi", cv2.imread(str(path), cv2.IMREAD_UNCHANGED), seconds=2.0)
+    icub_manifest(tmp_path, {"lotion": ("test", range(2, 3)), "book": ("test", range(1, 2))})
+    lines = (tmp_path / "manifest.csv").read_text().splitlines()
+    lines.append("clip.avi,book,vision,book_1,test,camera")
+    (tmp_path / "manifest.csv").write_text("\n".join(lines) + "\n")
+    lotion, book = read_groups(tmp_path, "test", None)
+    assert (lotion.name, book.name, book.label) == ("lotion_2", "book_1", "book")
+    readings = book.streams["encoders"][1]
+    np.testing.assert_array_equal(np.stack(readings), icub_grasp("book_1")[:, :9])
+    frames = book.streams["camera"][1]
+    assert len(frames) == 20 and frames[0].shape == (48, 64, 3)
+    events = schedule(book, {"encoders": 10.0, "taxels": 10.0, "camera": 20.0}, hold=3.0)
+    assert sum(d == "camera" for _, d, _ in events) == 60  # cycled to fill 3 s at 20 Hz
+    assert [t for t, _, _ in events] == sorted(t for t, _, _ in events)
