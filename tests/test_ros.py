@@ -528,13 +528,12 @@ def test_windows_written_as_a_manifest_read_back_unchanged(tmp_path):
 def test_replay_groups_in_manifest_order_with_video_frames(tmp_path):
     """``ros publish`` reads a grasp's CSV as readings and a video as its frames (10 per s),
     groups in the order the manifest first names them."""
+    import cv2
     from test_video import write_clip
 
     from clfusion.ros.replay import read_groups, schedule
 
     [(_, path)] = mnist_files(1, labels=[5])
-    import cv2
-
     write_clip(tmp_path / "clip.avi", cv2.imread(str(path), cv2.IMREAD_UNCHANGED), seconds=2.0)
     icub_manifest(tmp_path, {"lotion": ("test", range(2, 3)), "book": ("test", range(1, 2))})
     lines = (tmp_path / "manifest.csv").read_text().splitlines()
