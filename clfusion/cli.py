@@ -252,6 +252,9 @@ def build_parser() -> argparse.ArgumentParser:
     from clfusion import model_cli
 
     model_cli.add_commands(sub, _param)
+    from clfusion.ros import cli as ros_cli
+
+    ros_cli.add_commands(sub)
     parser.commands = sub.choices  # type: ignore[attr-defined]  # --config resolves against them
     tune = sub.add_parser("tune", help="search strategy parameters with Optuna (validation split)")
     tune.add_argument("--strategy", required=True, help="a registered strategy name")
@@ -630,6 +633,11 @@ def _config_noise(value: Any) -> list[tuple[str, float]]:
 
 def main(argv: list[str] | None = None) -> int:
     try:
+        argv = sys.argv[1:] if argv is None else argv
+        if argv[:1] == ["ros"]:  # ROS remappings and private params are rospy's, not ours
+            from clfusion.ros.cli import strip_ros_args
+
+            argv = strip_ros_args(argv)
         args, options = parse_args(argv)
         if args.command == "list":
             return cmd_list()
@@ -637,6 +645,10 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_report(args)
         if args.command == "tune":
             return cmd_tune(args)
+        if args.command == "ros":
+            from clfusion.ros import cli as ros_cli
+
+            return ros_cli.run(args)
         if args.command in ("fit", "predict", "learn", "merge"):
             from clfusion import model_cli
 
