@@ -1,7 +1,7 @@
 """Speed and memory of clfusion, every figure a ratio measured in this process.
 
 Usage: ``python perf/run.py [--threads 1] [--only SECTION,...] [--baseline fecam] [--repeats 5]
-[--batch-size 32]``; sections: strategies, scoring, learning, startup, capacity, bench,
+[--batch-size 32] [--strategies all]``; sections: strategies, scoring, learning, startup, capacity, bench,
 plot
 (see perf/README.md).
 """
@@ -154,29 +154,40 @@ def capacity_section(args: argparse.Namespace) -> None:
     import scoring
 
     budget = 24 * 2**30
-    print("\ncapacity: exFeCAM bytes per (domain, class), and classes in 24 GiB (with the")
-    print("scorer's stacked copy), against a dense float64 scatter and inverse (16 D^2 bytes)")
+    print("\ncapacity: exFeCAM bytes per (domain, class), saved state and held after a")
+    print("prediction (with the scorer's stacked factors), against a dense float64 scatter and")
+    print("inverse (16 D^2 bytes); classes that fit in 24 GiB as held")
     for dim, rows in ((196, 30), (384, 30), (384, 1_000), (1_024, 100), (1_024, 2_000)):
         r = scoring.bytes_per_class(dim, rows)
         dense = 16 * dim * dim
         print(
-            f"  D={dim} rows={rows}: {r['kept'] / 1e3:.0f} kB ({r['kept'] / dense:.3f}x dense), "
-            f"{int(budget // r['with_stack'])} classes in 24 GiB (dense: {budget // dense})"
+            f"  D={dim} rows={rows}: saved {r['saved'] / 1e3:.0f} kB ({r['saved'] / dense:.3f}x "
+            f"dense), held {r['held'] / 1e3:.0f} kB ({r['held'] / dense:.3f}x), "
+            f"{int(budget // r['held'])} classes in 24 GiB (dense: {budget // dense})"
         )
 
 
 def bench_section(args: argparse.Namespace) -> None:
     import endtoend
 
-    rows = endtoend.bench_split(["fecam", "exfecam"], seeds=3)
-    base = rows[0]
-    print("\nend to end: clfusion bench on av-digits, 3 seeds, cold extractor cache (pre-training")
-    print("and extraction are shared by the strategies), seconds and x the first strategy")
+    names = None if args.strategies == "all" else args.strategies.split(",")
+    phases, rows = endtoend.bench_split(names, seeds=3)
+    print("\nend to end: clfusion bench on av-digits, 3 seeds, cold extractor cache; wall and CPU")
+    print("seconds. Preparation (shared by every strategy and seed):")
+    for phase in ("decode", "preprocess", "pretraining", "extraction", "prepare"):
+        wall, cpu = phases.get(phase, (0.0, 0.0))
+        label = "prepare, in all" if phase == "prepare" else phase
+        print(f"  {label:<16}{wall:>7.2f} s wall {cpu:>7.2f} s CPU")
+    print(f"  {'strategy':<14}{'learning s':>11}{'CPU':>7}{'evaluation s':>14}{'CPU':>7}{'A_D':>8}")
+    total_w, total_c = phases["prepare"]
     for r in rows:
-        cells = []
-        for key in ("pretraining_s", "extraction_s", "learning_s", "evaluation_s"):
-            cells.append(f"{key[:-2]} {r[key]:.2f} s ({r[key] / max(base[key], 1e-9):.2f}x)")
-        print(f"  {r['strategy']:<10}" + ", ".join(cells))
+        print(
+            f"  {r['strategy']:<14}{r['learning_s']:>11.2f}{r['learning_cpu_s']:>7.2f}"
+            f"{r['evaluation_s']:>14.2f}{r['evaluation_cpu_s']:>7.2f}{r['A_D']:>8.2f}"
+        )
+        total_w += r["learning_s"] + r["evaluation_s"]
+        total_c += r["learning_cpu_s"] + r["evaluation_cpu_s"]
+    print(f"  in all (without start-up): {total_w:.1f} s wall, {total_c:.1f} s CPU")
 
 
 def plot_section(args: argparse.Namespace) -> None:
@@ -209,6 +220,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--avalanche-rows", type=int, default=10_000)
+    parser.add_argument(
+        "--strategies", default="all", help="bench section: strategies (comma-separated, or all)"
+    )
     args = parser.parse_args()
     limit_threads(args.threads)
     print(f"threads: {args.threads} (torch and BLAS)")
