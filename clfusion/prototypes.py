@@ -156,6 +156,18 @@ class RunningMoments:
         return out
 
 
+def unique_nbytes(arrays: list[np.ndarray]) -> int:
+    """Bytes of memory the arrays hold, each buffer counted once: a view counts the whole
+    array it looks into (that memory stays allocated while the view lives), once."""
+    held: dict[int, int] = {}
+    for arr in arrays:
+        root = arr
+        while isinstance(root.base, np.ndarray):
+            root = root.base
+        held[id(root)] = root.nbytes
+    return int(sum(held.values()))
+
+
 @functools.cache
 def upper_indices(dim: int) -> tuple[np.ndarray, np.ndarray]:
     """``np.triu_indices(dim)``, made once per dimension (every update packs with it)."""
@@ -400,7 +412,9 @@ class PrototypeScorer:
 
     Each inverse is kept factored, ``W diag(signs) W^T`` (:func:`inverse_factor`), with ``W``
     in ``dtype``: float32 halves the memory and doubles the speed of scoring, float64 keeps a
-    reference implementation's digits. :meth:`inverse` gives the product back.
+    reference implementation's digits. :meth:`inverse` gives the product back. Once a domain
+    is stacked for scoring, its classes' factors are views into the stack, so the factors are
+    held once, not twice (:meth:`workspace` lists what is held, :func:`unique_nbytes` counts it).
     """
 
     def __init__(self, field: str = "mean", dtype: type = np.float64) -> None:
@@ -463,11 +477,29 @@ class PrototypeScorer:
         shifts = [-(m @ w.astype(np.float64)) for m, w in zip(unit, padded, strict=True)]
         weights = np.vstack([weights, np.concatenate(shifts)[None]]).astype(self.dtype)
         signs = np.stack([np.pad(f[1], (0, rank - len(f[1]))) for f in factors])
+        self._share(domain, cls, weights, rank)
         if all(len(f) == 2 for f in factors):
             return cls, means, weights, signs
         zeros = np.zeros(means.shape[1])
         inv_diag = np.stack([f[2] if len(f) > 2 else zeros for f in factors])
         return cls, means, weights, signs, inv_diag, unit
+
+    def _share(self, domain: str, cls: np.ndarray, weights: np.ndarray, rank: int) -> None:
+        """Make each class's ``W`` a view of its columns in the stacked ``weights`` (the
+        last row is the shifts), so the separate copies are freed."""
+        table = self.factors[domain]
+        dim = weights.shape[0] - 1
+        for j, c in enumerate(cls):
+            factor = table[int(c)]
+            width = factor[0].shape[1]
+            view = weights[:dim, j * rank : j * rank + width]
+            table[int(c)] = (view, *factor[1:])
+
+    def workspace(self) -> list[np.ndarray]:
+        """Every array held for prediction: the factors and the stacked copies (views of
+        one another once stacked, see :func:`unique_nbytes`)."""
+        held = [a for table in self.factors.values() for f in table.values() if f for a in f]
+        return held + [a for stacked in self._stacked.values() for a in stacked]
 
     def distances(self, X: np.ndarray, domain: str) -> tuple[np.ndarray, np.ndarray]:
         """Mahalanobis distances to the domain's classes, and those classes."""
@@ -489,16 +521,18 @@ class PrototypeScorer:
         dist, cls = self.distances(transform(X), domain)
         return class_scores(-dist, cls, self.classes())
 
-    def state(self) -> dict[str, dict[str, np.ndarray]]:
+    def state(self, factors: bool = True) -> dict[str, dict[str, np.ndarray]]:
         """Per domain, ``{field}|{class}`` for each mean and ``{field}|{class}|factor`` and
-        ``|signs`` for each factored inverse (for :func:`~clfusion.strategy.flatten_state`)."""
+        ``|signs`` for each factored inverse (for :func:`~clfusion.strategy.flatten_state`);
+        ``factors=False``: the means only, for a strategy that rebuilds the inverses from
+        statistics it saves itself."""
         out: dict[str, dict[str, np.ndarray]] = {}
         for domain, table in self.means.items():
             fields = out.setdefault(domain, {})
             for cls, mean in table.items():
                 fields[f"{self.field}|{cls}"] = mean
                 factor = self.factors[domain][cls]
-                if factor is not None:
+                if factor is not None and factors:
                     fields[f"{self.field}|{cls}|factor"] = factor[0]
                     fields[f"{self.field}|{cls}|signs"] = factor[1]
                     if len(factor) > 2:

@@ -180,8 +180,9 @@ def scoring_thin(n: int, n_cls: int, dim: int, rows_per_class: int, repeats: int
 
 
 def bytes_per_class(dim: int, rows_per_class: int) -> dict:
-    """Bytes an exFeCAM class keeps between experiences (``memory_bytes``) and with the
-    scorer's stacked copy made at the first prediction, at ``dim`` and rows per class."""
+    """Bytes an exFeCAM class keeps, at ``dim`` and rows per class: ``saved`` (its state,
+    what ``save`` writes: the moments and means) and ``held`` (``memory_bytes`` after a
+    prediction: the state and the scorer's float32 factors, held once in the stacked copy)."""
     from clfusion_strategies.exfecam import ExFeCAM
 
     n_cls = 2
@@ -190,6 +191,5 @@ def bytes_per_class(dim: int, rows_per_class: int) -> dict:
     model = ExFeCAM().partial_fit(X[take], y[take], "d")
     model.end_experience("d")
     model.scorer_.distances(tukey(X[:2], 0.5), "d")
-    stacked = sum(a.nbytes for a in model.scorer_._stacked["d"])
-    kept = model.memory_bytes()
-    return {"kept": kept / n_cls, "with_stack": (kept + stacked) / n_cls}
+    saved = sum(a.nbytes for a in model.state_arrays().values())
+    return {"saved": saved / n_cls, "held": model.memory_bytes() / n_cls}

@@ -85,6 +85,7 @@ from clfusion.prototypes import (
     shrink_published,
     shrink_to_identity,
     tukey,
+    unique_nbytes,
 )
 from clfusion.strategy import Strategy, check_features, check_labels, flatten_state, parse_state
 
@@ -425,7 +426,11 @@ class ExFeCAM(Strategy):
 
     # -- state ----------------------------------------------------------------------------
     def state_arrays(self) -> dict[str, np.ndarray]:
-        domains = self.scorer_.state()
+        """The learned statistics; in ``exact`` mode without the inverses' factors, which
+        :meth:`load_state_arrays` rebuilds from the moments (the same arithmetic as
+        :meth:`finalise`, so the same predictions): the saved state is the moments, means and
+        counts only, a quarter of a dense float64 scatter and inverse per class at most."""
+        domains = self.scorer_.state(factors=self.mode != "exact")
         for (domain, cls), moments in self.moments_.items():
             fields = domains.setdefault(domain, {})
             for name, value in moments.state().items():
@@ -446,6 +451,16 @@ class ExFeCAM(Strategy):
                     self.moments_[(domain, int(cls))] = moments
                 elif field == "cov":
                     self.paper_[(domain, int(cls))] = (fields[f"mean|{cls}"].copy(), value.copy())
+        if self.mode == "exact":  # the factors are not saved (nor trusted where they were)
+            self._dirty.update(self.moments_)
+            self.finalise()
+
+    def memory_bytes(self) -> int:
+        """Bytes held: the saved state (:meth:`state_arrays`) and the prediction workspace
+        (the float32 factors, held once, as views of the scorer's stacked copy once a domain
+        has been scored), each buffer counted once."""
+        arrays = [*self.state_arrays().values(), *self.scorer_.workspace()]
+        return unique_nbytes(arrays)
 
     def merge(self, other: Strategy) -> None:
         """Exact mode: per (domain, class), Chan et al.'s pairwise merge of the two running

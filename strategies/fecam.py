@@ -56,6 +56,7 @@ from clfusion.prototypes import (
     sample_covariance,
     shrink_official,
     tukey,
+    unique_nbytes,
 )
 from clfusion.strategy import Strategy, check_features, check_labels, flatten_state, parse_state
 
@@ -157,6 +158,12 @@ class FeCAM(Strategy):
         for domain, fields in self.ncm_.state().items():
             domains.setdefault(domain, {}).update(fields)
         return flatten_state(domains, {TASKS_KEY: np.array([tasks], dtype=np.int64)})
+
+    def memory_bytes(self) -> int:
+        """Bytes held: the saved state and the scorers' stacked copies (the factors are views
+        of them once a domain has been scored), each buffer counted once."""
+        arrays = [*self.state_arrays().values(), *self.scorer_.workspace(), *self.ncm_.workspace()]
+        return unique_nbytes(arrays)
 
     def merge(self, other: Strategy) -> None:
         """The union of the two models' prototypes, where no (domain, class) is in both: a

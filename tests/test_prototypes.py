@@ -476,3 +476,39 @@ def test_merged_moments_equal_the_moments_of_both_streams(rows):
     assert a.n == len(both)
     assert np.allclose(a.mean, both.mean(axis=0))
     assert np.allclose(a.covariance(), np.cov(both, rowvar=False))
+
+
+def test_more_rows_than_dimensions_save_a_quarter_and_hold_the_factors_once(tmp_path):
+    """A class with more rows than dimensions saves its moments only (a packed float64
+    triangle: a quarter of a dense float64 scatter and inverse); held for prediction, its
+    float32 factor is a view of the scorer's stacked copy, counted once in memory_bytes; a
+    reloaded model rebuilds the factors to the same predictions, bit for bit."""
+    from clfusion.strategy import load_strategy
+
+    d, classes = 40, 3
+    X, y = _blobs(n_per_class=200, dim=d, classes=classes)
+    model = ExFeCAM().partial_fit(X, y, "d")
+    model.end_experience("d")
+    dense = classes * 16 * d * d
+    saved = sum(a.nbytes for a in model.state_arrays().values())
+    assert not any(name.endswith("|factor") and "mean" in name for name in model.state_arrays())
+    assert saved <= dense / 4 + classes * 16 * d  # the triangle's diagonal and the means
+    before = model.memory_bytes()
+    scores = model.decision_function(X, "d")  # stacks the domain for scoring
+    stacked = model.scorer_._stacked["d"][2]
+    for c in range(classes):
+        assert np.shares_memory(model.scorer_.factors["d"][c][0], stacked)
+    # the stack adds its shift row, stacked means, signs and classes, not a second factor
+    assert model.memory_bytes() <= before + classes * (4 * d + 8 * d + d + 8)
+    assert model.memory_bytes() <= dense / 2 + classes * 32 * d
+    model.save(tmp_path / "m.safetensors")
+    back = load_strategy(tmp_path / "m.safetensors", {"exfecam": ExFeCAM})
+    np.testing.assert_array_equal(back.decision_function(X, "d"), scores)
+
+
+def test_unique_nbytes_counts_a_buffer_once():
+    from clfusion.prototypes import unique_nbytes
+
+    big = np.zeros((10, 10))
+    assert unique_nbytes([big, big[:2], big[:, 3:]]) == big.nbytes
+    assert unique_nbytes([big, np.zeros(3)]) == big.nbytes + 24
