@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from clfusion import registry
+from clfusion.device import DEFAULT_DEVICE, current_device, use_device
 from clfusion.errors import ClfusionError, UsageError
 from clfusion.files import atomic_write
 from clfusion.threads import DEFAULT_THREADS, limit_threads
@@ -228,6 +229,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="add Gaussian noise of std SIGMA (units of the prepared input, 0-1 for tactile) to "
         "DOMAIN's train and test inputs, not its pre-training inputs",
     )
+    bench.add_argument(
+        "--device",
+        default=DEFAULT_DEVICE,
+        help="torch device of pre-training, extraction and the network baselines: cpu "
+        f"(default {DEFAULT_DEVICE}) or cuda[:N]; part of the extractor cache key (for a GPU) "
+        "and of results.json",
+    )
     bench.add_argument("--out", type=Path, default=None, help="output folder (default runs/...)")
     bench.add_argument(
         "--force",
@@ -422,6 +430,7 @@ def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str]
         raise UsageError("bench needs --strategy (or 'strategy' in --config)")
     _check_bench_args(args)
     loggers = observers.resolve(observers.parse(args.logger))
+    use_device(args.device)
     limit_threads(args.threads)
     jobs = comparison.plan_runs(args.strategy, args.ablate_layers, _bench_params(args))
     ssl = _ssl_config(args)
@@ -501,6 +510,7 @@ def _bench_one(
     recorded = cls.from_params(params).get_params()
     result = summarise(cls.name, bench_name, recorded, per_seed, prepared)
     result["threads"] = args.threads
+    result["device"] = current_device()
     if args.save_model:
         from clfusion.model_cli import save_bench_bundle
 

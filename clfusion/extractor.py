@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from clfusion.device import current_device
 from clfusion.errors import UsageError
 from clfusion.files import atomic_write, file_lock
 
@@ -86,17 +87,23 @@ class Extractor:
             )
         import torch
 
+        device = current_device()
         out = []
         self.blocks.eval()
-        with torch.no_grad():
-            for start in range(0, len(X), batch_size):
-                h = torch.from_numpy(np.ascontiguousarray(X[start : start + batch_size]))
-                parts = []
-                for i, block in enumerate(self.blocks):
-                    h = block(h)
-                    if i >= self.n_blocks - layers:
-                        parts.append(_pool_to_budget(h))
-                out.append(torch.cat(parts, dim=1).numpy())
+        self.blocks.to(device)
+        try:
+            with torch.inference_mode():
+                for start in range(0, len(X), batch_size):
+                    h = torch.from_numpy(np.ascontiguousarray(X[start : start + batch_size]))
+                    h = h.to(device)
+                    parts = []
+                    for i, block in enumerate(self.blocks):
+                        h = block(h)
+                        if i >= self.n_blocks - layers:
+                            parts.append(_pool_to_budget(h))
+                    out.append(torch.cat(parts, dim=1).cpu().numpy())
+        finally:
+            self.blocks.to("cpu")
         return np.concatenate(out).astype(np.float32)
 
 
@@ -118,6 +125,8 @@ def _cache_key(
             "torch": torch.__version__.split("+")[0],
             # the split of floating-point sums across threads changes the trained weights
             "threads": torch.get_num_threads(),
+            # so does a GPU's (the CPU keys of caches made before --device stay valid)
+            **({} if current_device() == "cpu" else {"device": current_device()}),
         },
         sort_keys=True,
         default=str,
@@ -210,17 +219,18 @@ def _train(
 
     settings = modality.training()
     epochs, batch_size, lr = settings.epochs, settings.batch_size, settings.lr
-    model = nn.Sequential(*blocks, head)
+    device = current_device()
+    model = nn.Sequential(*blocks, head).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     loss_fn = nn.CrossEntropyLoss()
-    Xt = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32))
-    yt = torch.from_numpy(np.asarray(y, dtype=np.int64))
+    Xt = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32)).to(device)
+    yt = torch.from_numpy(np.asarray(y, dtype=np.int64)).to(device)
     gen = torch.Generator().manual_seed(seed)
     acc = 0.0
     bar = tqdm(range(epochs), desc=f"pre-train {modality.name}", disable=not progress, leave=False)
     for _ in bar:
         model.train()
-        order = torch.randperm(len(Xt), generator=gen)
+        order = torch.randperm(len(Xt), generator=gen).to(device)
         correct = 0
         total_loss = 0.0
         for start in range(0, len(Xt), batch_size):
@@ -237,4 +247,5 @@ def _train(
         acc = 100.0 * correct / len(Xt)
         bar.set_postfix(loss=f"{total_loss / len(Xt):.3f}", acc=f"{acc:.1f}%")
     model.eval()
+    model.to("cpu")  # kept, cached and copied on the CPU whatever the device
     return acc

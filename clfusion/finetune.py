@@ -23,9 +23,10 @@ from urllib.parse import quote, unquote
 import numpy as np
 
 from clfusion import registry
+from clfusion.device import current_device
 from clfusion.errors import DataError
 from clfusion.extractor import Extractor, _pool_to_budget
-from clfusion.fusion_net import _linear, _one_thread
+from clfusion.fusion_net import _back_to_cpu, _linear, _one_thread
 from clfusion.modality import dry_run
 
 
@@ -93,6 +94,11 @@ class FineTuned:
         for m in self.modules():
             m.train(mode)
 
+    def to(self, device: str) -> None:
+        """Move the blocks and head to ``device`` (:mod:`clfusion.device`)."""
+        for m in self.modules():
+            m.to(device)
+
     def fit(
         self, X: np.ndarray, y: np.ndarray, *, epochs: int, lr: float, minibatch: int, gen: Any
     ) -> None:
@@ -100,16 +106,18 @@ class FineTuned:
         import torch
         from torch.nn.functional import cross_entropy
 
+        device = current_device()
         row_of = {c: i for i, c in enumerate(self.classes)}
-        Xt = torch.as_tensor(np.ascontiguousarray(X, dtype=np.float32))
-        yt = torch.as_tensor([row_of[int(c)] for c in y], dtype=torch.long)
+        Xt = torch.as_tensor(np.ascontiguousarray(X, dtype=np.float32)).to(device)
+        yt = torch.as_tensor([row_of[int(c)] for c in y], dtype=torch.long).to(device)
+        self.to(device)
         opt = torch.optim.Adam([p for m in self.modules() for p in m.parameters()], lr=lr)
         dropout_seed = int(torch.randint(2**31 - 1, (1,), generator=gen))
-        with _one_thread(), torch.random.fork_rng(devices=[]):
+        with _one_thread(), torch.random.fork_rng(devices=[]), _back_to_cpu(self):
             torch.manual_seed(dropout_seed)
             self.train()
             for _ in range(int(epochs)):
-                order = torch.randperm(len(yt), generator=gen)
+                order = torch.randperm(len(yt), generator=gen).to(device)
                 for start in range(0, len(order), int(minibatch)):
                     idx = order[start : start + int(minibatch)]
                     if len(idx) < 2:  # batch norm cannot train on a single sample
@@ -124,12 +132,14 @@ class FineTuned:
         """Scores ``(n, len(classes))`` in eval mode (batch norm's running statistics)."""
         import torch
 
+        device = current_device()
         self.train(False)
+        self.to(device)
         out = []
-        with torch.no_grad(), _one_thread():
+        with torch.no_grad(), _one_thread(), _back_to_cpu(self):
             for start in range(0, len(X), batch_size):
                 x = torch.as_tensor(np.ascontiguousarray(X[start : start + batch_size]))
-                out.append(self.head(self.body(x.float())).numpy())
+                out.append(self.head(self.body(x.to(device).float())).cpu().numpy())
         return np.concatenate(out).astype(np.float64)
 
     # -- state ----------------------------------------------------------------------------

@@ -30,6 +30,7 @@ from urllib.parse import quote, unquote
 
 import numpy as np
 
+from clfusion.device import current_device
 from clfusion.errors import DataError, UsageError
 from clfusion.params import LAYERS, OPTIONAL_SEED, POSITIVE, POSITIVE_INT
 from clfusion.strategy import (
@@ -60,6 +61,16 @@ def _one_thread() -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(before)
+
+
+@contextmanager
+def _back_to_cpu(net: Any) -> Iterator[None]:
+    """Move ``net`` (anything with ``to(device)``) back to the CPU at the end, on error too:
+    networks are kept, grown and saved on the CPU whatever ``--device`` trains them on."""
+    try:
+        yield
+    finally:
+        net.to("cpu")
 
 
 def _linear(n_in: int, n_out: int, gen: Any) -> Any:
@@ -149,14 +160,19 @@ class FusionNet:
         layers = (*self.proj.values(), self.first, self.middle, self.head)
         return [m for m in layers if m is not None]
 
+    def to(self, device: str) -> None:
+        """Move every layer to ``device`` (:mod:`clfusion.device`)."""
+        for m in self.modules():
+            m.to(device)
+
     def fuse(self, parts: dict[str, Any]) -> Any:
         """Fused input of rows that have the slots in ``parts`` (same rows in every part)."""
         import torch
 
-        n = next(iter(parts.values())).shape[0]
+        first = next(iter(parts.values()))
         if self.fusion == "add":
             return sum(self.proj[d](x) for d, x in parts.items()) / len(parts)
-        fused = torch.zeros(n, sum(self.slots.values()))
+        fused = torch.zeros(first.shape[0], sum(self.slots.values()), device=first.device)
         start = 0
         for domain, dim in self.slots.items():
             if domain in parts:
@@ -184,22 +200,30 @@ class FusionNet:
             for domain, X in parts.items():
                 self.add_domain(domain, X.shape[1])
             self.add_classes(sorted(np.unique(y).tolist()))
+        device = current_device()
         row_of = {c: i for i, c in enumerate(self.classes)}
-        Xs = [{d: torch.as_tensor(X, dtype=torch.float32) for d, X in p.items()} for p, _ in blocks]
-        ys = [torch.as_tensor([row_of[int(c)] for c in y], dtype=torch.long) for _, y in blocks]
+        Xs = [
+            {d: torch.as_tensor(X, dtype=torch.float32).to(device) for d, X in p.items()}
+            for p, _ in blocks
+        ]
+        ys = [
+            torch.as_tensor([row_of[int(c)] for c in y], dtype=torch.long).to(device)
+            for _, y in blocks
+        ]
         block_of = torch.cat([torch.full((len(y),), b, dtype=torch.long) for b, y in enumerate(ys)])
         row_in = torch.cat([torch.arange(len(y)) for y in ys])
+        self.to(device)
         params = [p for m in self.modules() for p in m.parameters()]
         opt = torch.optim.Adam(params, lr=lr)
         n, minibatch = len(block_of), int(minibatch)
-        with _one_thread():
+        with _one_thread(), _back_to_cpu(self):
             for _ in range(int(epochs)):
                 order = torch.randperm(n, generator=self.gen)
                 for start in range(0, n, minibatch):
                     idx = order[start : start + minibatch]
                     logits, targets = [], []
                     for b in torch.unique(block_of[idx]).tolist():
-                        rows = row_in[idx[block_of[idx] == b]]
+                        rows = row_in[idx[block_of[idx] == b]].to(device)
                         logits.append(self.forward({d: x[rows] for d, x in Xs[b].items()}))
                         targets.append(ys[b][rows])
                     loss = cross_entropy(torch.cat(logits), torch.cat(targets))
@@ -211,11 +235,13 @@ class FusionNet:
         """Output scores ``(n, len(classes))`` of rows that have the slots of ``parts``."""
         import torch
 
-        with torch.no_grad(), _one_thread():
+        device = current_device()
+        self.to(device)
+        with torch.no_grad(), _one_thread(), _back_to_cpu(self):
             out = self.forward(
-                {d: torch.as_tensor(X, dtype=torch.float32) for d, X in parts.items()}
+                {d: torch.as_tensor(X, dtype=torch.float32).to(device) for d, X in parts.items()}
             )
-        return out.numpy().astype(np.float64)
+        return out.cpu().numpy().astype(np.float64)
 
     # -- state ----------------------------------------------------------------------------
     def arrays(self, prefix: str = "net") -> dict[str, np.ndarray]:
