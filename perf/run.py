@@ -1,9 +1,8 @@
 """Speed and memory of clfusion, every figure a ratio measured in this process.
 
 Usage: ``python perf/run.py [--threads 1] [--only SECTION,...] [--baseline fecam] [--repeats 5]
-[--batch-size 32] [--strategies all]``; sections: strategies, scoring, learning, startup, capacity, bench,
-plot
-(see perf/README.md).
+[--batch-size 32] [--strategies all]``; sections: strategies, scoring, learning, startup,
+capacity, bench, plot (see perf/README.md).
 """
 
 from __future__ import annotations
