@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -197,6 +198,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="replace the results of an earlier run in --out (refused otherwise)",
     )
     bench.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its last finished experience (after a crash or "
+        "kill; same arguments as the run it continues; a checkpoint is written after every "
+        "experience)",
+    )
+    bench.add_argument(
         "--save-model",
         action="store_true",
         help="also write the last seed's strategy state as model.safetensors and a model "
@@ -322,8 +330,11 @@ def print_table(result: dict[str, Any]) -> None:
 
 
 def _write_json(path: Path, obj: Any) -> None:
-    """Write to a temporary file then rename, so a crash never leaves half a results file."""
-    atomic_write(path, json.dumps(obj, indent=2, allow_nan=True))
+    """results.json: strict JSON (``null`` for NaN), written atomically
+    (:mod:`clfusion.results`)."""
+    from clfusion import results
+
+    results.write(path, obj)
 
 
 def _refuse_earlier_run(out: Path, force: bool) -> None:
@@ -368,8 +379,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
     bench_name, benchmark = _benchmark(args)
     single = len(jobs) == 1 and args.ablate_layers is None
     tag = jobs[0][0] if single else ("all" if args.strategy.strip() == "all" else "compare")
+    if args.resume and args.out is None:
+        raise UsageError("--resume needs --out: the folder of the run to continue")
     out = args.out or Path("runs") / f"{bench_name}-{tag}-{time.strftime('%Y%m%d-%H%M%S')}"
-    _refuse_earlier_run(out, args.force)
+    resuming = args.resume and any(_checkpoint_path(out / lb).exists() for lb, *_ in jobs)
+    resuming = resuming or (args.resume and _checkpoint_path(out).exists())
+    if not resuming:
+        _refuse_earlier_run(out, args.force)
+    for label, cls, params, _ in jobs if resuming else ():  # refuse other arguments first
+        _bench_checkpoint(args, cls, params, out if single else out / label, check_only=True)
     source = benchmark.build(args.data)
     _check_ssl_on(source, ssl)
     prepared = prepare(
@@ -400,7 +418,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
         print(f"\nwrote {out / 'results.json'}")
     else:
         _write_comparison(out, bench_name, args.seeds, results, labels)
+    for label, *_ in jobs:  # the run is complete: its checkpoints have done their work
+        shutil.rmtree(_checkpoint_path(out if single else out / label), ignore_errors=True)
     return 0
+
+
+def _checkpoint_path(folder: Path) -> Path:
+    """Where one strategy's run in ``folder`` keeps its checkpoint (:mod:`clfusion.resume`)."""
+    return folder / ".checkpoint"
 
 
 def _bench_one(
@@ -418,9 +443,9 @@ def _bench_one(
     from clfusion import comparison
     from clfusion.runner import run_seed, summarise
 
-    per_seed, model = [], None
     run_info = {"strategy": cls.name, "benchmark": bench_name, "out": folder}
-    for seed in range(args.seeds):
+    checkpoint, per_seed, current, model = _bench_checkpoint(args, cls, params, folder)
+    for seed in range(len(per_seed), args.seeds):
         model = comparison.seeded(cls, params, seed)
         per_seed.append(
             run_seed(
@@ -432,8 +457,11 @@ def _bench_one(
                 progress=not args.quiet,
                 run_info=run_info,
                 ssl=ssl,
+                checkpoint=lambda p, done=list(per_seed): _save_progress(checkpoint, done, p),
+                resumed=current if current and current["seed"] == seed else None,
             )
         )
+        _save_progress(checkpoint, per_seed, None, model.state_arrays())
     recorded = cls.from_params(params).get_params()
     result = summarise(cls.name, bench_name, recorded, per_seed, prepared)
     result["threads"] = args.threads
@@ -445,6 +473,48 @@ def _bench_one(
         if bundle is not None:
             print(f"wrote the model bundle {bundle}", file=sys.stderr)
     return result
+
+
+def _bench_checkpoint(
+    args: argparse.Namespace,
+    cls: type,
+    params: dict[str, Any],
+    folder: Path,
+    check_only: bool = False,
+) -> tuple[Any, list[dict], dict | None, Any]:
+    """One strategy's checkpoint, and with ``--resume`` what it holds: the seeds done, the
+    current seed's progress and (all seeds done) the last seed's strategy for ``--save-model``."""
+    from clfusion import comparison
+    from clfusion.resume import Checkpoint, settings_of
+
+    settings = {**settings_of(args), "strategy": cls.name, "params": params}
+    checkpoint = Checkpoint(_checkpoint_path(folder), settings)
+    loaded = checkpoint.load() if args.resume else None
+    if check_only:
+        return checkpoint, [], None, None
+    if loaded is None:
+        checkpoint.remove()  # a fresh run: an old checkpoint here is not continued
+        return checkpoint, [], None, None
+    progress, arrays = loaded
+    per_seed, current = list(progress["per_seed"]), progress.get("current")
+    if current is not None:
+        current = {**current, "arrays": arrays}
+    model = None
+    if per_seed and len(per_seed) >= args.seeds:
+        model = comparison.seeded(cls, params, args.seeds - 1)
+        model.load_state_arrays(arrays)
+    return checkpoint, per_seed, current, model
+
+
+def _save_progress(
+    checkpoint: Any, per_seed: list[dict], current: dict | None, arrays: Any = None
+) -> None:
+    """Write the checkpoint: the seeds done and the current seed's progress (its strategy's
+    arrays travel in ``current["arrays"]``, or ``arrays`` when a seed has just ended)."""
+    if current is not None:
+        current = dict(current)
+        arrays = current.pop("arrays")
+    checkpoint.save({"per_seed": per_seed, "current": current}, arrays)
 
 
 def _write_comparison(

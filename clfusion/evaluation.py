@@ -48,6 +48,22 @@ class Evaluator:
         self.start: float | None = None
         self.seconds = 0.0
 
+    def state(self) -> dict[str, Any]:
+        """What it has measured so far, as JSON (NaN as ``None``): a checkpoint's share
+        (:mod:`clfusion.resume`), with the stream seconds elapsed."""
+        elapsed = time.perf_counter() - self.start if self.start is not None else 0.0
+        matrix = np.where(np.isnan(self.matrix), None, self.matrix).tolist()
+        return {"matrix": matrix, "a_t": self.a_t, "fused_a_t": self.fused_a_t, "seconds": elapsed}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`state`: the stream clock resumes at the elapsed seconds."""
+        self.matrix = np.array(state["matrix"], dtype=float)
+        self.a_t = {k: [np.nan if v is None else v for v in vs] for k, vs in state["a_t"].items()}
+        self.fused_a_t = {
+            k: [np.nan if v is None else v for v in vs] for k, vs in state["fused_a_t"].items()
+        }
+        self.start = time.perf_counter() - float(state["seconds"])
+
     def _mine(self, run: dict) -> bool:
         """Whether a hook call belongs to this evaluator's run (another run may be observed
         by the same plugin manager)."""

@@ -121,8 +121,11 @@ class Model:
         progress: bool = False,
         cache: Path | None = None,
         unknown_quantile: float = UNKNOWN_QUANTILE,
+        checkpoint: Any = None,
     ) -> Model:
-        """Pre-train and learn (module docstring); ``data`` is a manifest folder or .npz."""
+        """Pre-train and learn (module docstring); ``data`` is a manifest folder or .npz.
+        ``checkpoint`` (a :class:`clfusion.resume.Checkpoint`) is written after each domain
+        is learned and, where it exists, continued from (see :meth:`_learn`)."""
         source = _source(benchmark, data)
         return cls.fit_source(
             strategy,
@@ -132,6 +135,7 @@ class Model:
             progress=progress,
             cache=cache,
             unknown_quantile=unknown_quantile,
+            checkpoint=checkpoint,
         )
 
     @classmethod
@@ -145,6 +149,7 @@ class Model:
         progress: bool = False,
         cache: Path | None = None,
         unknown_quantile: float = UNKNOWN_QUANTILE,
+        checkpoint: Any = None,
     ) -> Model:
         """:meth:`fit` on a :class:`~clfusion.source.Source` already built."""
         from clfusion.runner import source_pretrain_plan
@@ -163,7 +168,7 @@ class Model:
             part, X, y = _fit_domain(dom, modality, can, held, progress, cache)
             model.domains[dom.name] = part
             learned.append((dom.name, model._features(dom.name, X), y))
-        model.learned = model._learn(learned)
+        model.learned = model._learn(learned, checkpoint)
         model.history.append({"fit": source.name, "pretrain": plan.protocol})
         model.pretrain_classes = [source.classes[c] for c in plan.classes]
         return model
@@ -283,15 +288,27 @@ class Model:
         width = self.layers if part.extractor.blocks is not None else 1
         return part.extractor.features(X, width)
 
-    def _learn(self, learned: list[tuple[str, np.ndarray, np.ndarray]]) -> dict[str, Any]:
+    def _learn(
+        self, learned: list[tuple[str, np.ndarray, np.ndarray]], checkpoint: Any = None
+    ) -> dict[str, Any]:
         """Learn each domain's rows class by class (the stream's order: domains, then
-        classes), then calibrate the unknown cut of every class that got rows."""
-        for name, F, y in learned:
+        classes), then calibrate the unknown cut of every class that got rows.
+
+        Each domain is one experience: with a ``checkpoint``, the strategy's state is saved
+        after each, and the domains a saved checkpoint holds are restored, not relearned (the
+        extractors come from the cache, the cuts are recomputed: both are deterministic)."""
+        done = self._resume(checkpoint)
+        for i, (name, F, y) in enumerate(learned):
+            if i < done:
+                continue
             for c in np.unique(y):
                 rows = F[y == c]
                 for b in range(0, len(rows), BATCH):
                     self.strategy.partial_fit(rows[b : b + BATCH], y[y == c][b : b + BATCH], name)
             self.strategy.end_experience(name)
+            if checkpoint is not None:
+                state = {"done": i + 1, "strategy": self.strategy.resume_state()}
+                checkpoint.save(state, self.strategy.state_arrays())
         for name, F, y in learned:
             self.cuts.setdefault(name, {}).update(self._calibrate(name, F, y))
         return {
@@ -301,6 +318,16 @@ class Model:
             },
             "memory_bytes": int(self.strategy.memory_bytes()),
         }
+
+    def _resume(self, checkpoint: Any) -> int:
+        """How many domains ``checkpoint`` has learned; the strategy restored to them."""
+        loaded = checkpoint.load() if checkpoint is not None else None
+        if loaded is None:
+            return 0
+        state, arrays = loaded
+        self.strategy.load_state_arrays(arrays)
+        self.strategy.restore_resume_state(state.get("strategy") or {})
+        return int(state["done"])
 
     def _calibrate(self, domain: str, F: np.ndarray, y: np.ndarray) -> dict[int, float]:
         """Per class, the unknown cut from out-of-sample scores: two folds (alternate rows of

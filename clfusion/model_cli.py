@@ -34,6 +34,12 @@ def add_commands(sub: Any, param_type: Any) -> None:
         help="share of each class's held-out training rows not flagged unknown (default "
         f"{UNKNOWN_QUANTILE}; lower flags more rows, of known classes too)",
     )
+    fit.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue a fit of --out that was killed, from its last learned domain (same "
+        "arguments; a checkpoint .OUT.checkpoint beside --out is written after each domain)",
+    )
     fit.add_argument("--quiet", action="store_true", help="no progress bars")
     predict = sub.add_parser("predict", help="classify the files of a manifest folder")
     predict.add_argument("--model", type=Path, required=True)
@@ -63,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
     from clfusion.model import Model
 
     if args.command == "fit":
+        checkpoint = _fit_checkpoint(args)
         model = Model.fit(
             args.strategy,
             benchmark=args.benchmark,
@@ -71,8 +78,10 @@ def run(args: argparse.Namespace) -> int:
             pretrain_protocol=args.pretrain,
             progress=not args.quiet,
             unknown_quantile=args.unknown_quantile,
+            checkpoint=checkpoint,
         )
         _report_learned(model, model.save(args.out))
+        checkpoint.remove()
         return 0
     if args.command == "learn":
         model = Model.load(args.model)
@@ -84,6 +93,18 @@ def run(args: argparse.Namespace) -> int:
         _report_learned(model, model.save(args.out))
         return 0
     return _predict(Model.load(args.model), args.data, args.out, args.domain)
+
+
+def _fit_checkpoint(args: argparse.Namespace) -> Any:
+    """``fit``'s checkpoint, beside the model folder (which is only swapped in at the end);
+    without ``--resume`` an old one is discarded and the fit starts afresh."""
+    from clfusion.resume import Checkpoint, settings_of
+
+    out = Path(args.out)
+    checkpoint = Checkpoint(out.with_name(f".{out.name}.checkpoint"), settings_of(args))
+    if not args.resume:
+        checkpoint.remove()
+    return checkpoint
 
 
 def _report_learned(model: Any, path: Path) -> None:

@@ -347,6 +347,8 @@ def run_seed(
     run_info: dict | None = None,
     progress: bool = True,
     ssl: SSLConfig | None = None,
+    checkpoint: Any = None,
+    resumed: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Replay the stream once for ``seed`` and return that seed's measurements.
 
@@ -360,6 +362,13 @@ def run_seed(
     :func:`prepare`, which all seeds share), and each experience's unlabeled rows are offered
     to ``strategy.partial_fit_unlabeled`` after all its labeled batches, before
     ``end_experience``.
+
+    Resuming (:mod:`clfusion.resume`): ``checkpoint(progress, strategy)`` is called after
+    every experience with the seed's progress (:func:`seed_progress`); ``resumed``, such a
+    progress with ``resumed["arrays"]`` the strategy's saved state, continues the seed after
+    its last learned experience. The stream is replayed from its seed, the learned
+    experiences skipped (their hooks are not called again), so the rest of the run sees
+    exactly what an uninterrupted one would.
     """
     hook = registry.get_plugin_manager().hook
     domains, hidden = _seed_domains(strategy, prepared, seed, ssl)
@@ -370,6 +379,7 @@ def run_seed(
     routing = ssl.unlabeled if hidden else "pool"
     stream = experiences(domains, plan, seed, hidden=hidden, routing=routing)
     evaluator = Evaluator(run, domains, plan, prepared.n_classes, seed)
+    ctx["resume"] = _restore(strategy, evaluator, resumed, checkpoint)
     with _registered(evaluator):
         ssl_rows = _replay(stream, len(plan), evaluator, ctx, batch_size, progress)
         hook.clfusion_after_stream(**ctx)
@@ -413,14 +423,46 @@ def _replay(
 
     hook = registry.get_plugin_manager().hook
     desc = f"{ctx['run'].get('strategy')} seed {ctx['run']['seed']}"
-    ssl_rows: list[dict] = []
+    done, ssl_rows, save = ctx.pop("resume")
     for exp in tqdm(stream, total=total, desc=desc, disable=not progress, leave=False):
+        if exp.index < done:  # learned before the interruption: replayed, not relearned
+            continue
         at = {**ctx, "experience": exp.as_dict(), "exp": exp}
         hook.clfusion_before_experience(**at)
         ssl_rows += _learn(ctx["strategy"], exp, batch_size)
         hook.clfusion_after_training_experience(**at)
+        if save is not None:
+            save(seed_progress(ctx["run"]["seed"], exp.index + 1, evaluator, ssl_rows, ctx))
         hook.clfusion_after_experience(metrics=evaluator.metrics(exp.index), **at)
     return ssl_rows
+
+
+def seed_progress(
+    seed: int, done: int, evaluator: Evaluator, ssl_rows: list[dict], ctx: dict
+) -> dict[str, Any]:
+    """One seed's progress after ``done`` experiences, as a checkpoint stores it (JSON)."""
+    strategy = ctx["strategy"]
+    return {
+        "seed": seed,
+        "done": done,
+        "evaluator": evaluator.state(),
+        "ssl_rows": ssl_rows,
+        "strategy": strategy.resume_state(),
+        "arrays": strategy.state_arrays(),
+    }
+
+
+def _restore(
+    strategy: Any, evaluator: Evaluator, resumed: dict[str, Any] | None, checkpoint: Any
+) -> tuple[int, list[dict], Any]:
+    """``(experiences done, ssl rows so far, checkpoint callback)`` for :func:`_replay`, the
+    strategy and the evaluator brought back to ``resumed`` first."""
+    if not resumed or not resumed.get("done"):
+        return 0, [], checkpoint
+    strategy.load_state_arrays(resumed["arrays"])
+    strategy.restore_resume_state(resumed.get("strategy") or {})
+    evaluator.restore(resumed["evaluator"])
+    return int(resumed["done"]), list(resumed.get("ssl_rows") or []), checkpoint
 
 
 def _learn(strategy: Any, exp: Experience, batch_size: int) -> list[dict]:

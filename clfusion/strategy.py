@@ -268,6 +268,16 @@ class Strategy(metaclass=_Checked):
     def load_state_arrays(self, arrays: dict[str, np.ndarray]) -> None:
         """Restore what :meth:`state_arrays` returned."""
 
+    def resume_state(self) -> dict[str, Any]:
+        """What a checkpoint needs beyond :meth:`state_arrays` to continue learning exactly
+        as an uninterrupted run would (a random generator's state), as JSON; called at the end
+        of an experience (:mod:`clfusion.resume`). Default: nothing."""
+        return {}
+
+    def restore_resume_state(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`resume_state` returned (after :meth:`load_state_arrays`)."""
+        return None
+
     def merge(self, other: Strategy) -> None:
         """Add ``other``'s learned state to this one's, as if one learner had seen the rows
         of both (same class indices, features from the same extractors). Only a strategy

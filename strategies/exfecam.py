@@ -447,6 +447,14 @@ class ExFeCAM(Strategy):
                 elif field == "cov":
                     self.paper_[(domain, int(cls))] = (fields[f"mean|{cls}"].copy(), value.copy())
 
+    def resume_state(self) -> dict[str, Any]:
+        """The reservoir's generator: it draws across experiences (module docstring)."""
+        return {"rng": self._rng.bit_generator.state}
+
+    def restore_resume_state(self, state: dict[str, Any]) -> None:
+        if "rng" in state:
+            self._rng.bit_generator.state = state["rng"]
+
     def merge(self, other: Strategy) -> None:
         """Exact mode: per (domain, class), Chan et al.'s pairwise merge of the two running
         moments, so the result equals one learner that saw the rows of both."""

@@ -91,3 +91,24 @@ def digits_npz(tmp_path_factory) -> Path:
         split=np.concatenate([split_p, np.array(sv)]),
     )
     return path
+
+
+@pytest.fixture(scope="session", autouse=True)
+def results_are_validated():
+    """Every results.json the suite writes in this process is checked against the shipped
+    schema as it is written (a subprocess's are checked by the test that starts it): the
+    writer is wrapped, so a file that does not fit fails the test that wrote it."""
+    from clfusion import results
+
+    written: list[Path] = []
+    original = results.write
+
+    def write_and_validate(path, result):
+        out = original(path, result)
+        results.validate(out)
+        written.append(Path(out))
+        return out
+
+    results.write = write_and_validate
+    yield written
+    results.write = original

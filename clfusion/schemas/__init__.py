@@ -1,0 +1,1 @@
+"""The JSON Schemas clfusion ships (package data): ``results.schema.json``."""
