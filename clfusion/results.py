@@ -77,9 +77,7 @@ def validate(source: str | Path | dict[str, Any]) -> dict[str, Any]:
     if error is not None:
         message = " ".join(error.message.split())
         message = message if len(message) <= 200 else message[:197] + "..."
-        raise DataError(
-            f"{where}: {error.json_path}: {message} (results schema {SCHEMA_VERSION})"
-        )
+        raise DataError(f"{where}: {error.json_path}: {message} (results schema {SCHEMA_VERSION})")
     return data
 
 
