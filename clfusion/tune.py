@@ -26,8 +26,13 @@ concurrent writers fail with "database is locked" under load.
 ``--trials N`` is the number of completed trials the study should hold: a resumed study runs
 only the missing ones, and trial numbers continue. Concurrent workers each stop once the study
 has N completed trials, so up to K-1 extra trials may finish. A trial that fails (or is
-interrupted) is recorded as FAIL and does not count; a process killed outright leaves its trial
-RUNNING in the storage, where it is ignored.
+interrupted) is recorded as FAIL and does not count. A worker killed outright (SIGKILL, out of
+memory, power) cannot record anything: its trial stays RUNNING until a worker on the same
+machine next starts or asks for a trial, which finds that the process named by the trial's
+``worker`` attribute (``host:pid``) no longer runs, marks the trial FAIL and queues its
+parameters once more as a new trial (user attribute ``retry_of``; a retried trial is not
+retried again). A RUNNING trial of another machine is left alone (it may be alive); it never
+counts as complete. See ``docs/reliability.md``.
 """
 
 from __future__ import annotations
@@ -419,6 +424,12 @@ class Worker:
         )
         try:
             while done < job.trials:
+                for number in reap_dead_trials(study):
+                    print(
+                        f"clfusion: trial {number} was left RUNNING by a killed worker: marked "
+                        "FAIL, its parameters queued again",
+                        file=sys.stderr,
+                    )
                 trial = study.ask(dists)
                 trial.set_user_attr("worker", who)
                 try:
@@ -441,6 +452,44 @@ class Worker:
         finally:
             bar.close()
         return mine
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` of this machine runs (a zombie, killed but not yet reaped by
+    its parent, does not)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True
+    return stat.rpartition(")")[2].split()[0] != "Z"
+
+
+def reap_dead_trials(study: Any) -> list[int]:
+    """Mark FAIL every RUNNING trial whose worker process on this machine has died (module
+    docstring), queue each one's parameters again unless it was itself a retry, and return
+    the numbers of the trials failed."""
+    from optuna.trial import TrialState
+
+    host = socket.gethostname()
+    reaped = []
+    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        name, _, pid = str(trial.user_attrs.get("worker", "")).rpartition(":")
+        if name != host or not pid.isdigit() or _alive(int(pid)):
+            continue
+        try:
+            study.tell(trial.number, state=TrialState.FAIL)
+        except (RuntimeError, ValueError):  # another worker reaped it first
+            continue
+        reaped.append(trial.number)
+        if "retry_of" not in trial.user_attrs:
+            study.enqueue_trial(trial.params, user_attrs={"retry_of": trial.number})
+    return reaped
 
 
 def run_worker(

@@ -334,3 +334,45 @@ def test_a_study_resumed_with_another_thread_count_is_refused(tmp_path):
     tune.open_study(job, 0)  # the same settings resume
     with pytest.raises(UsageError, match="other settings.*threads"):
         tune.open_study(dataclasses.replace(job, threads=2), 0)
+
+
+@pytest.mark.slow
+def test_a_trial_of_a_killed_worker_is_failed_and_retried(digits_npz, tmp_path, capsys):
+    """A real worker process killed with SIGKILL mid-trial leaves its trial RUNNING; the next
+    start on this machine marks it FAIL and runs its parameters again as a new trial."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "tune"
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    argv = _tune_argv(digits_npz, out, 3, "--storage", url, "--study", "s")
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "CLFUSION_CACHE": str(tmp_path / "cache")}
+    proc = subprocess.Popen([sys.executable, "-m", "clfusion.cli", *argv], env=env,
+                            stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL)  # fmt: skip
+    running, end = [], time.monotonic() + 120
+    while not running and time.monotonic() < end and proc.poll() is None:
+        time.sleep(0.05)
+        try:
+            study = optuna.load_study(study_name="s", storage=url)
+        except Exception:  # the study is not created yet
+            continue
+        running = [
+            t for t in study.trials if t.state.name == "RUNNING" and "worker" in t.user_attrs
+        ]
+    proc.send_signal(signal.SIGKILL)
+    assert proc.wait(60) == -signal.SIGKILL and running
+    killed = running[0].number
+    study = optuna.load_study(study_name="s", storage=url)
+    assert study.trials[killed].state.name == "RUNNING"  # nobody could record its end
+    code, _, err = _run(capsys, *argv)
+    assert code == 0 and f"trial {killed} was left RUNNING by a killed worker" in err
+    trials = optuna.load_study(study_name="s", storage=url).trials
+    assert trials[killed].state.name == "FAIL"
+    retry = [t for t in trials if t.user_attrs.get("retry_of") == killed]
+    assert len(retry) == 1 and retry[0].state.name == "COMPLETE"
+    assert retry[0].params == trials[killed].params
+    assert not [t for t in trials if t.state.name == "RUNNING"]
+    assert len([t for t in trials if t.state.name == "COMPLETE"]) == 3
