@@ -179,7 +179,7 @@ class BundleReader:
         return self.path / name
 
     def has(self, name: str) -> bool:
-        return name in self.manifest["files"]
+        return isinstance(name, str) and name in self.manifest["files"]
 
     def json(self, name: str) -> Any:
         file = self._need(name)
@@ -201,6 +201,6 @@ class BundleReader:
         return arrays, meta
 
     def _need(self, name: str) -> Path:
-        if name not in self.manifest["files"]:
+        if not isinstance(name, str) or name not in self.manifest["files"]:
             raise DataError(f"{self.path / MANIFEST}: does not list {name}, which the model needs")
         return self._file(name)

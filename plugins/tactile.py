@@ -252,8 +252,21 @@ class TactileModality(ModalityBase):
         if state is not None:
             lo = np.asarray(state["min"], dtype=np.float64)
             span = np.asarray(state["max"], dtype=np.float64) - lo
-            out = (out - lo) / np.where(span > 0, span, 1.0)
-        return np.ascontiguousarray(out.transpose(0, 2, 1), dtype=np.float32)
+            with np.errstate(over="ignore", invalid="ignore"):
+                out = (out - lo) / np.where(span > 0, span, 1.0)
+        with np.errstate(over="ignore", invalid="ignore"):
+            prepared = np.ascontiguousarray(out.transpose(0, 2, 1), dtype=np.float32)
+        # finite float64 values can still leave float32's range (1e300 in a CSV), or overflow
+        # when scaled: refused here, never handed to the network as infinities
+        finite = np.isfinite(prepared).reshape(len(prepared), -1).all(axis=1)
+        if not finite.all():
+            raise SampleError(
+                self.name,
+                int(np.flatnonzero(~finite)[0]),
+                "values too large to prepare (beyond float32's range of about 3.4e38 once "
+                "resampled and scaled)",
+            )
+        return prepared
 
     # -- network -------------------------------------------------------------------------
     def build_network(

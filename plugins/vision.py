@@ -206,7 +206,11 @@ class VisionModality(ModalityBase):
             raise DataError(f"cannot read image {path}: {reason}") from exc
         if data.size == 0:
             raise DataError(f"cannot read image {path}: file is empty")
-        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+        try:
+            image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+        except cv2.error as exc:  # a header OpenCV refuses (e.g. an absurd width) raises
+            reason = " ".join(str(exc).rpartition("error:")[2].split()) or "cv2.error"
+            raise DataError(f"cannot read image {path}: OpenCV refused it ({reason})") from None
         if image is None or image.size == 0:
             raise DataError(f"cannot read image {path}: not an image OpenCV can decode")
         if image.ndim == 3 and image.shape[2] == 3:
