@@ -296,6 +296,9 @@ def check_relative(cell: str, at: str) -> str:
     raw = cell.strip()
     if not raw:
         raise DataError(f"{at}: empty path")
+    if any(ord(ch) < 32 or ord(ch) == 127 for ch in raw):
+        # a line break or NUL in a path cell is a broken CSV (a stray quote), not a file name
+        raise DataError(f"{at}: path {raw!r} holds a control character (a stray quote?)")
     if (
         PurePosixPath(raw).is_absolute()
         or PureWindowsPath(raw).is_absolute()

@@ -523,24 +523,20 @@ class Model:
     def load(cls, path: str | Path) -> Model:
         """Read a bundle; every file is checked before any is used (:mod:`clfusion.bundle`)."""
         bundle = BundleReader(path)
-        info = bundle.json("model.json")
         where = bundle.path / "model.json"
-        try:
-            classes = [str(c) for c in info["classes"]]
-            strategy_info = info["strategy"]
-            entries = list(info["domains"])
-            history = list(info.get("history", []))
-        except (KeyError, TypeError) as exc:
-            raise DataError(f"{where}: not a clfusion model description ({exc})") from None
-        strategy_cls = registry.strategies().get(strategy_info.get("name"))
+        info = _description(bundle.json("model.json"), where)
+        classes, strategy_info, entries, history = (
+            info["classes"], info["strategy"], info["domains"], info["history"]
+        )  # fmt: skip
+        strategy_cls = registry.strategies().get(strategy_info["name"])
         if strategy_cls is None:
-            raise DataError(
-                f"{where}: strategy {strategy_info.get('name')!r} is not installed here"
-            )
+            raise DataError(f"{where}: strategy {strategy_info['name']!r} is not installed here")
         try:
-            strategy = strategy_cls.from_params(strategy_info.get("params", {}))
+            strategy = strategy_cls.from_params(strategy_info["params"])
         except ClfusionError as exc:
             raise DataError(f"{where}: {exc}") from None
+        except TypeError as exc:  # a parameter value of a type the strategy cannot take
+            raise DataError(f"{where}: strategy parameters do not fit ({exc})") from None
         arrays, meta = bundle.arrays("strategy.safetensors")
         try:
             strategy.load_state_arrays(arrays)
@@ -548,7 +544,7 @@ class Model:
             raise DataError(
                 f"{bundle.path / 'strategy.safetensors'}: cannot restore ({exc})"
             ) from None
-        learned_with = json.loads(meta.get("extractors", "{}"))
+        learned_with = _json_object(meta.get("extractors", "{}"), bundle.path / STRATEGY_FILE)
         domains = {}
         for entry in entries:
             part = _load_part(bundle, entry)
@@ -559,14 +555,10 @@ class Model:
                     "learned with"
                 )
             domains[part.name] = part
-        cut_domains, _ = parse_state(bundle.arrays("unknown.safetensors")[0])
-        cuts = {
-            name: {int(c): float(v) for c, v in zip(a["classes"], a["cuts"], strict=True)}
-            for name, a in cut_domains.items()
-        }
+        cuts = _read_cuts(bundle)
         model = cls(strategy, classes, domains, cuts, history)
-        model.pretrain_classes = [str(c) for c in info.get("pretrain_classes", [])]
-        model.unknown_quantile = float(info.get("unknown_quantile", UNKNOWN_QUANTILE))
+        model.pretrain_classes = info["pretrain_classes"]
+        model.unknown_quantile = info["unknown_quantile"]
         fitted = [h.get("pretrain") for h in history if isinstance(h, dict) and "fit" in h]
         model.pretrain_protocol = str(
             info.get("pretrain_protocol") or next(iter(fitted), None) or "disjoint"
@@ -675,6 +667,76 @@ def _fit_domain(
     return part, X, dom.labels[used]
 
 
+STRATEGY_FILE = "strategy.safetensors"
+#: bounds of what a bundle's domain entry may declare (far above any real sensor's input)
+MAX_INPUT_VALUES = 1 << 26
+MAX_PRETRAIN_CLASSES = 100_000
+
+
+def _description(info: Any, where: Path) -> dict[str, Any]:
+    """``model.json`` checked for the types :meth:`Model.load` relies on (a damaged or
+    hand-edited file is one ``DataError``, never a ``TypeError`` deep inside loading)."""
+
+    def bad(what: str) -> DataError:
+        return DataError(f"{where}: not a clfusion model description ({what})")
+
+    if not isinstance(info, dict):
+        raise bad("not a JSON object")
+    for key, kind in (("classes", list), ("strategy", dict), ("domains", list)):
+        if not isinstance(info.get(key), kind):
+            raise bad(f"{key!r} must be a {kind.__name__}")
+    strategy = info["strategy"]
+    if not isinstance(strategy.get("name"), str) or not isinstance(
+        strategy.get("params", {}), dict
+    ):
+        raise bad("'strategy' must hold a name and a params object")
+    if not all(isinstance(e, dict) for e in info["domains"]):
+        raise bad("every entry of 'domains' must be an object")
+    history, pretrain = info.get("history", []), info.get("pretrain_classes", [])
+    if not isinstance(history, list) or not isinstance(pretrain, list):
+        raise bad("'history' and 'pretrain_classes' must be lists")
+    quantile = info.get("unknown_quantile", UNKNOWN_QUANTILE)
+    if isinstance(quantile, bool) or not isinstance(quantile, (int, float)):
+        raise bad("'unknown_quantile' must be a number")
+    if not 0.0 < quantile <= 1.0:
+        raise bad(f"'unknown_quantile' must be in (0, 1], got {quantile!r}")
+    return {
+        **info,
+        "classes": [str(c) for c in info["classes"]],
+        "strategy": {"name": strategy["name"], "params": strategy.get("params", {})},
+        "history": history,
+        "pretrain_classes": [str(c) for c in pretrain],
+        "unknown_quantile": float(quantile),
+    }
+
+
+def _json_object(text: Any, where: Path) -> dict[str, Any]:
+    """A JSON object stored as a string (safetensors metadata), or a ``DataError``."""
+    try:
+        value = json.loads(text)
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"{where}: damaged metadata ({exc})") from None
+    if not isinstance(value, dict):
+        raise DataError(f"{where}: damaged metadata (not a JSON object)")
+    return value
+
+
+def _read_cuts(bundle: BundleReader) -> dict[str, dict[int, float]]:
+    """The unknown cuts per domain and class, from ``unknown.safetensors``."""
+    where = bundle.path / "unknown.safetensors"
+    try:
+        cut_domains, _ = parse_state(bundle.arrays("unknown.safetensors")[0])
+        return {
+            name: {
+                int(c): float(v)
+                for c, v in zip(a["classes"].ravel(), a["cuts"].ravel(), strict=True)
+            }
+            for name, a in cut_domains.items()
+        }
+    except (KeyError, ValueError, TypeError) as exc:
+        raise DataError(f"{where}: not the model's unknown cuts ({exc})") from None
+
+
 def _load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
     import torch
 
@@ -685,6 +747,11 @@ def _load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
         n_pre = int(entry["n_pretrain_classes"])
     except (KeyError, TypeError, ValueError) as exc:
         raise DataError(f"{where}: a domain entry is incomplete ({exc})") from None
+    # sizes a damaged file could make absurd: checked before any array or network is built
+    if not shape or min(shape) < 1 or int(np.prod(shape, dtype=object)) > MAX_INPUT_VALUES:
+        raise DataError(f"{where}: domain {name!r}: input_shape {list(shape)} is not usable")
+    if not 0 <= n_pre <= MAX_PRETRAIN_CLASSES:
+        raise DataError(f"{where}: domain {name!r}: n_pretrain_classes {n_pre} is not usable")
     modality = registry.modalities().get(modality_name)
     if modality is None:
         raise DataError(f"{where}: domain {name!r} needs modality {modality_name!r}, not installed")

@@ -25,6 +25,9 @@ from clfusion.errors import DataError, UsageError
 from clfusion.files import atomic_write
 from clfusion.params import Constraint
 
+#: the largest feature magnitude :func:`check_features` accepts (float32's largest value)
+FEATURE_MAX = float(np.finfo(np.float32).max)
+
 
 def check_features(X: Any, *, n_features: int | None = None, what: str = "X") -> np.ndarray:
     """Validate a 2-D finite float batch at the edge, once, with one clear message."""
@@ -35,6 +38,10 @@ def check_features(X: Any, *, n_features: int | None = None, what: str = "X") ->
         raise DataError(f"{what} has no samples")
     if not np.all(np.isfinite(arr)):
         raise DataError(f"{what} contains NaN or infinite values")
+    # features come from float32 extractors; a larger magnitude is no feature, and squaring
+    # it overflows the float64 statistics into inf and NaN scores
+    if np.abs(arr).max() > FEATURE_MAX:
+        raise DataError(f"{what} holds values beyond float32's range (about 3.4e38)")
     if n_features is not None and arr.shape[1] != n_features:
         raise DataError(
             f"{what} has {arr.shape[1]} features, this domain was learned with {n_features}"

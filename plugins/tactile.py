@@ -45,6 +45,9 @@ HEAD_HIDDEN = 256
 LEAKY_SLOPE = 0.01
 
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
 def _is_number(text: str) -> bool:
     try:
         float(text)
@@ -110,6 +113,8 @@ def read_csv(path: Path) -> np.ndarray:
                 raise DataError(f"{where}: {cell!r} is not a number") from None
             if not math.isfinite(value):
                 raise DataError(f"{where}: {cell!r} is not a finite number")
+            if abs(value) > FLOAT32_MAX:
+                raise DataError(f"{where}: {cell!r} is beyond float32's range (about 3.4e38)")
             values[r, c] = value
     return values
 
@@ -151,6 +156,14 @@ def _as_series(raw: Any) -> np.ndarray:
     if not np.all(np.isfinite(series)):
         step, channel = (int(v[0]) for v in np.nonzero(~np.isfinite(series)))
         raise ValueError(f"non-finite value at time step {step}, channel {channel}")
+    # the network runs in float32: a larger magnitude is no sensor reading, and would
+    # become an infinite input (or an infinite scaling span) on the way there
+    if np.abs(series).max() > FLOAT32_MAX:
+        step, channel = (int(v[0]) for v in np.nonzero(np.abs(series) > FLOAT32_MAX))
+        raise ValueError(
+            f"value {series[step, channel]:g} at time step {step}, channel {channel} is "
+            "beyond float32's range (about 3.4e38)"
+        )
     return series
 
 

@@ -202,10 +202,7 @@ def test_manifest_loader(manifest_folder, header, rows, encoding, raw):
 
     COUNTS["manifest"] += 1
     before = digest(manifest_folder)
-    if raw is None:
-        data = _csv_text(header, rows).encode(encoding, errors="replace")
-    else:
-        data = raw
+    data = _csv_text(header, rows).encode(encoding, errors="replace") if raw is None else raw
     (manifest_folder / "manifest.csv").write_bytes(data)
     source = outcome(load_folder, manifest_folder, registered_modalities())
     if source is not None:

@@ -1,0 +1,107 @@
+"""The defects the fuzzing (``tests/test_fuzz.py``) found, one plain test each, so they stay
+fixed whatever examples hypothesis draws next (``docs/reliability.md`` lists them)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from clfusion import registry
+from clfusion.bundle import MANIFEST, sha256
+from clfusion.errors import DataError
+from clfusion.model import Model
+
+
+def test_an_image_header_opencv_refuses_is_a_data_error(tmp_path):
+    data = bytearray(cv2.imencode(".bmp", np.zeros((8, 8, 3), np.uint8))[1].tobytes())
+    data[20] = 0x7F  # the width field: now far beyond OpenCV's limit
+    path = tmp_path / "x.bmp"
+    path.write_bytes(bytes(data))
+    with pytest.raises(DataError, match="OpenCV refused it") as info:
+        registry.lookup("modalities", "vision").load(path)
+    assert "\n" not in str(info.value)
+
+
+def test_tactile_values_beyond_float32_are_refused_not_made_infinite(tmp_path):
+    tactile = registry.lookup("modalities", "tactile")
+    path = tmp_path / "t.csv"
+    path.write_text("a,b\n1,2\n1e300,3\n")
+    with pytest.raises(DataError, match=r"row 3, column 1 \(a\): '1e300' is beyond float32"):
+        tactile.load(path)
+    np.save(tmp_path / "t.npy", np.array([[1.0, 2.0], [-1e300, 3.0]]))
+    with pytest.raises(DataError, match="beyond float32"):
+        tactile.load(tmp_path / "t.npy")
+    with pytest.raises(DataError, match="beyond float32"):  # an array handed over directly
+        tactile.prepare([np.array([[1e39, 0.5], [2.0, 0.5]])], None)
+    state = {"min": np.array([0.0, 0.0]), "max": np.array([1e-300, 1.0])}
+    with pytest.raises(DataError, match="beyond float32"):  # finite, but infinite once scaled
+        tactile.prepare([np.array([[1e30, 0.5], [2.0, 0.5]])], state)
+
+
+@pytest.fixture(scope="module")
+def good_bundle(tmp_path_factory):
+    rng = np.random.default_rng(0)
+    folder = tmp_path_factory.mktemp("bundle")
+    X = rng.normal(size=(40, 3)).astype(np.float32) + np.repeat(np.arange(2), 20)[:, None]
+    np.savez(folder / "d.npz", X=X, y=np.repeat(np.arange(2), 20), split=np.full(40, "train"))
+    Model.fit("exfecam", data=folder / "d.npz").save(folder / "good")
+    return folder / "good"
+
+
+def _edited(good, tmp_path, edit):
+    """A copy of the good bundle with ``model.json`` edited and the checksums recomputed."""
+    work = tmp_path / "edited"
+    shutil.copytree(good, work)
+    info = json.loads((work / "model.json").read_text())
+    edit(info)
+    (work / "model.json").write_text(json.dumps(info))
+    manifest = json.loads((work / MANIFEST).read_text())
+    manifest["files"]["model.json"] = sha256(work / "model.json")
+    (work / MANIFEST).write_text(json.dumps(manifest))
+    return work
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda i: i["domains"][0].update(prepare=[None]), "does not list"),
+        (lambda i: i.update(strategy=[]), "'strategy' must be a dict"),
+        (lambda i: i.update(strategy=None), "'strategy' must be a dict"),
+        (lambda i: i["strategy"].update(params=[]), "a name and a params object"),
+        (lambda i: i["strategy"].update(name=["exfecam"]), "a name and a params object"),
+        (lambda i: i.update(pretrain_classes=3), "must be lists"),
+        (lambda i: i.update(unknown_quantile="high"), "must be a number"),
+        (lambda i: i["domains"][0].update(input_shape=[10**12]), "input_shape"),
+        (lambda i: i["domains"][0].update(n_pretrain_classes=10**12), "n_pretrain_classes"),
+        (lambda i: i["domains"].append(7), "every entry of 'domains'"),
+    ],
+)
+def test_a_resealed_bundle_with_wrong_types_is_a_data_error(good_bundle, tmp_path, edit, message):
+    work = _edited(good_bundle, tmp_path, edit)
+    with pytest.raises(DataError, match=message) as info:
+        Model.load(work)
+    assert "\n" not in str(info.value)
+
+
+def test_a_path_cell_with_a_line_break_is_one_line(tmp_path):
+    from clfusion.data import load_folder, registered_modalities
+
+    (tmp_path / "manifest.csv").write_text('path,label,modality\n"0\n0",1,audio\n')
+    with pytest.raises(DataError, match="control character") as info:
+        load_folder(tmp_path, registered_modalities())
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("name", ["fecam", "exfecam", "fetril"])
+def test_features_beyond_float32_are_refused_not_scored_nan(name):
+    strategy = registry.lookup("strategies", name)()
+    huge = np.full((2, 4), 1e308)
+    with pytest.raises(DataError, match="beyond float32"):
+        strategy.partial_fit(huge, np.array([0, 0]), "a")
+    strategy.partial_fit(np.eye(4)[:2] * 3e38, np.array([0, 1]), "a")  # float32's range: fine
+    strategy.end_experience("a")
+    assert not np.isnan(strategy.decision_function(np.zeros((1, 4)), "a")).any()
