@@ -64,8 +64,11 @@ class BundleWriter:
         self.tmp.mkdir()
         self.files: list[str] = []
 
-    def json(self, name: str, obj: Any) -> None:
-        self._write(name, lambda p: p.write_text(json.dumps(obj, indent=1, sort_keys=True)))
+    def json(self, name: str, obj: Any, *, sort_keys: bool = True) -> None:
+        """Write ``obj`` as JSON; ``sort_keys=False`` keeps the order of its keys where that
+        order means something (the stream order of a checkpoint's domains)."""
+        text = json.dumps(obj, indent=1, sort_keys=sort_keys)
+        self._write(name, lambda p: p.write_text(text))
 
     def arrays(self, name: str, arrays: dict[str, np.ndarray], meta: dict | None = None) -> None:
         from safetensors.numpy import save_file

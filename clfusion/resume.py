@@ -56,7 +56,9 @@ class Checkpoint:
         """Replace the checkpoint by ``progress`` and the strategy's ``arrays``, atomically."""
         writer = BundleWriter(self.path)
         try:
-            writer.json(STATE, {"settings": self.settings, "progress": strict(progress)})
+            # unsorted: dict order is stream order (domains), which the results keep
+            state = {"settings": self.settings, "progress": strict(progress)}
+            writer.json(STATE, state, sort_keys=False)
             if arrays:
                 writer.arrays(STRATEGY, arrays)
             writer.commit()

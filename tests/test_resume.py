@@ -27,11 +27,24 @@ from clfusion.resume import Checkpoint
 TIMING = ("seconds", "prepare_seconds")
 
 
-def comparable(result: dict) -> dict:
-    """results.json without its timing fields."""
+def comparable(result: dict) -> str:
+    """results.json without its timing fields, as text: key order counts (it is the stream
+    order of the domains)."""
     out = {k: v for k, v in result.items() if k not in TIMING}
     out["per_seed"] = [{k: v for k, v in r.items() if k != "seconds"} for r in result["per_seed"]]
-    return out
+    return json.dumps(out)
+
+
+@pytest.fixture(scope="module")
+def unsorted_npz(digits_npz, tmp_path_factory):
+    """``digits.npz`` with its first domain renamed ``zpixels``: the stream order (zpixels,
+    voice) is then not alphabetical, as a checkpoint that sorted its keys would make it."""
+    with np.load(digits_npz) as data:
+        arrays = dict(data)
+    arrays["domain"] = np.where(arrays["domain"] == "pixels", "zpixels", arrays["domain"])
+    path = tmp_path_factory.mktemp("unsorted") / "digits.npz"
+    np.savez(path, **arrays)
+    return path
 
 
 def _bench_args(data: Path, out: Path, strategy: str, seeds: int = 2) -> list[str]:
@@ -65,8 +78,9 @@ def _interrupt_after(monkeypatch, n: int) -> None:
     ["exfecam", "fecam", "fetril", pytest.param("naive-concat", marks=pytest.mark.slow)],
 )
 def test_an_interrupted_bench_resumes_to_the_same_results(
-    digits_npz, tmp_path, capsys, monkeypatch, strategy, one_thread
+    unsorted_npz, tmp_path, capsys, monkeypatch, strategy, one_thread
 ):
+    digits_npz = unsorted_npz
     whole = tmp_path / "whole"
     assert main(_bench_args(digits_npz, whole, strategy)) == 0
     expected = json.loads((whole / "results.json").read_text())
@@ -80,6 +94,7 @@ def test_an_interrupted_bench_resumes_to_the_same_results(
     assert not (cut / "results.json").exists() and (cut / ".checkpoint").is_dir()
     assert main([*_bench_args(digits_npz, cut, strategy), "--resume"]) == 0
     resumed = json.loads((cut / "results.json").read_text())
+    assert resumed["domains"] == ["zpixels", "voice"]
     assert comparable(resumed) == comparable(expected)
     assert not (cut / ".checkpoint").exists()  # a finished run leaves no checkpoint behind
 
@@ -162,7 +177,8 @@ def _env(tmp_path: Path) -> dict:
 
 
 @pytest.mark.slow
-def test_a_sigkilled_bench_resumes_to_the_same_results(digits_npz, tmp_path):
+def test_a_sigkilled_bench_resumes_to_the_same_results(unsorted_npz, tmp_path):
+    digits_npz = unsorted_npz
     env = _env(tmp_path)
     argv = _bench_args(digits_npz, tmp_path / "whole", "exfecam", seeds=3)
     assert subprocess.run([sys.executable, "-m", "clfusion.cli", *argv], env=env).returncode == 0
