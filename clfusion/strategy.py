@@ -36,11 +36,13 @@ def check_features(X: Any, *, n_features: int | None = None, what: str = "X") ->
         raise DataError(f"{what} must be 2-D (samples x features), got shape {arr.shape}")
     if arr.shape[0] == 0:
         raise DataError(f"{what} has no samples")
+    if arr.shape[1] == 0:
+        raise DataError(f"{what} has 0 features per sample")
     if not np.all(np.isfinite(arr)):
         raise DataError(f"{what} contains NaN or infinite values")
     # features come from float32 extractors; a larger magnitude is no feature, and squaring
     # it overflows the float64 statistics into inf and NaN scores
-    if np.abs(arr).max() > FEATURE_MAX:
+    if arr.size and np.abs(arr).max() > FEATURE_MAX:
         raise DataError(f"{what} holds values beyond float32's range (about 3.4e38)")
     if n_features is not None and arr.shape[1] != n_features:
         raise DataError(

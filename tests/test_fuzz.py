@@ -548,6 +548,13 @@ BATCH = st.one_of(
         ),
     ),
 )
+#: any batch, with as many valid labels as it has rows (reaches the checks past the labels)
+LABELLED = BATCH.flatmap(
+    lambda X: st.tuples(
+        st.just(X),
+        hnp.arrays(np.int64, len(X) if X.ndim else 0, elements=st.integers(0, 3)),
+    )
+)
 LABELS = st.one_of(
     hnp.arrays(np.int64, st.integers(0, 8), elements=st.integers(-3, 5)),
     hnp.arrays(np.float64, st.integers(0, 8)),
@@ -560,7 +567,8 @@ LABELS = st.one_of(
     name=st.sampled_from(["exfecam", "fecam", "fetril"]),
     steps=st.lists(
         st.tuples(
-            st.one_of(GOOD, GOOD, GOOD, st.tuples(BATCH, LABELS)), st.sampled_from(["a", "é|x"])
+            st.one_of(GOOD, GOOD, GOOD, st.tuples(BATCH, LABELS), LABELLED),
+            st.sampled_from(["a", "é|x"]),
         ),
         max_size=4,
     ),

@@ -105,3 +105,13 @@ def test_features_beyond_float32_are_refused_not_scored_nan(name):
     strategy.partial_fit(np.eye(4)[:2] * 3e38, np.array([0, 1]), "a")  # float32's range: fine
     strategy.end_experience("a")
     assert not np.isnan(strategy.decision_function(np.zeros((1, 4)), "a")).any()
+
+
+@pytest.mark.parametrize("name", ["fecam", "exfecam", "fetril"])
+def test_a_batch_of_zero_features_is_a_data_error(name):
+    strategy = registry.lookup("strategies", name)()
+    with pytest.raises(DataError, match="0 features"):  # was ZeroDivisionError, ValueError
+        strategy.partial_fit(np.zeros((2, 0)), np.array([0, 1]), "a")
+    strategy.partial_fit(np.zeros((1, 4)), np.array([0]), "a")
+    with pytest.raises(DataError, match="0 features"):
+        strategy.partial_fit(np.zeros((1, 0)), np.array([0]), "a")
