@@ -31,8 +31,12 @@ memory, power) cannot record anything: its trial stays RUNNING until a worker on
 machine next starts or asks for a trial, which finds that the process named by the trial's
 ``worker`` attribute (``host:pid``) no longer runs, marks the trial FAIL and queues its
 parameters once more as a new trial (user attribute ``retry_of``; a retried trial is not
-retried again). A RUNNING trial of another machine is left alone (it may be alive); it never
-counts as complete. See ``docs/reliability.md``.
+retried again). In a database storage (``sqlite://``, ``postgresql://``) every worker also
+records a heartbeat while it runs a trial (:func:`heartbeat`), so a trial of a worker killed on
+another machine is failed once its heartbeat is ``GRACE_S`` seconds old, and retried once
+(Optuna's ``RetryHeartbeatStaleTrialCallback``). In the journal file a RUNNING trial of another
+machine is left alone (it may be alive); it never counts as complete. See
+``docs/reliability.md``.
 """
 
 from __future__ import annotations
@@ -43,6 +47,10 @@ import math
 import os
 import socket
 import sys
+import threading
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -229,7 +237,7 @@ def open_storage(url: str | None, out: Path) -> tuple[Any, str]:
             parsed = parsed.set(drivername="postgresql+psycopg2")
             url = parsed.render_as_string(hide_password=False)
     try:
-        return optuna.storages.RDBStorage(url), shown
+        return _rdb_storage(url), shown
     except ImportError as exc:
         raise UsageError(
             f"--storage {shown}: database driver missing ({exc}); for PostgreSQL install "
@@ -238,6 +246,56 @@ def open_storage(url: str | None, out: Path) -> tuple[Any, str]:
     except Exception as exc:  # connection refused, unknown database, bad credentials
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise UsageError(f"--storage {shown}: cannot open the study storage: {first}") from None
+
+
+#: database storages: a worker records a heartbeat every HEARTBEAT_S seconds while it runs a
+#: trial; a RUNNING trial without one for GRACE_S seconds (its worker killed, on any machine)
+#: is failed by the next worker to ask for a trial, and its parameters retried once
+HEARTBEAT_S = 60
+GRACE_S = 180
+
+
+def _rdb_storage(url: str) -> Any:
+    import optuna
+
+    with warnings.catch_warnings():  # heartbeats are "experimental" in Optuna since 2.8
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        return optuna.storages.RDBStorage(
+            url,
+            heartbeat_interval=HEARTBEAT_S,
+            grace_period=GRACE_S,
+            heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(
+                max_retry=1
+            ),
+        )
+
+
+@contextmanager
+def heartbeat(storage: Any, study: Any, trial: Any) -> Iterator[None]:
+    """While the block runs, record ``trial``'s heartbeat every ``HEARTBEAT_S`` seconds in a
+    storage that keeps heartbeats (Optuna drives this only inside ``study.optimize``; clfusion
+    runs an ask-and-tell loop, so it beats itself). Elsewhere (journal file) a no-op."""
+    interval = getattr(storage, "get_heartbeat_interval", lambda: None)()
+    if not interval:
+        yield
+        return
+    study_id = storage.get_study_id_from_name(study.study_name)
+    trial_id = storage.get_trial_id_from_study_id_trial_number(study_id, trial.number)
+    stop = threading.Event()
+
+    def beat() -> None:
+        while True:
+            storage.record_heartbeat(trial_id)
+            if stop.wait(interval):
+                return
+
+    thread = threading.Thread(target=beat, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
 
 
 # -- the work of one worker -------------------------------------------------------------------
@@ -430,11 +488,14 @@ class Worker:
                         "FAIL, its parameters queued again",
                         file=sys.stderr,
                     )
-                trial = study.ask(dists)
+                with warnings.catch_warnings():  # clfusion beats itself: see heartbeat()
+                    warnings.filterwarnings("ignore", message="Heartbeat of storage")
+                    trial = study.ask(dists)
                 trial.set_user_attr("worker", who)
                 try:
                     params = {**job.fixed, **trial.params}
-                    value, info = evaluate(self.strategy_cls, params, self.view, job)
+                    with heartbeat(_storage_of(study), study, trial):
+                        value, info = evaluate(self.strategy_cls, params, self.view, job)
                     for key, val in info.items():
                         trial.set_user_attr(key, val)
                 except BaseException:
@@ -476,8 +537,8 @@ def reap_dead_trials(study: Any) -> list[int]:
     the numbers of the trials failed."""
     from optuna.trial import TrialState
 
+    reaped = _fail_stale_heartbeats(study)
     host = socket.gethostname()
-    reaped = []
     for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         name, _, pid = str(trial.user_attrs.get("worker", "")).rpartition(":")
         if name != host or not pid.isdigit() or _alive(int(pid)):
@@ -487,9 +548,30 @@ def reap_dead_trials(study: Any) -> list[int]:
         except (RuntimeError, ValueError):  # another worker reaped it first
             continue
         reaped.append(trial.number)
-        if "retry_of" not in trial.user_attrs:
+        if "retry_of" not in trial.user_attrs and "failed_trial" not in trial.system_attrs:
             study.enqueue_trial(trial.params, user_attrs={"retry_of": trial.number})
     return reaped
+
+
+def _storage_of(study: Any) -> Any:
+    """The storage a study was opened on (Optuna keeps it as ``Study._storage``)."""
+    return study._storage
+
+
+def _fail_stale_heartbeats(study: Any) -> list[int]:
+    """Optuna's own check, in a database storage: RUNNING trials whose heartbeat is older
+    than ``GRACE_S`` are marked FAIL (and retried once by the storage's callback)."""
+    import optuna
+    from optuna.trial import TrialState
+
+    if not getattr(_storage_of(study), "get_heartbeat_interval", lambda: None)():
+        return []
+    running = {t.number for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        optuna.storages.fail_stale_trials(study)
+    failed = study.get_trials(deepcopy=False, states=(TrialState.FAIL,))
+    return sorted(t.number for t in failed if t.number in running)
 
 
 def run_worker(

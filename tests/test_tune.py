@@ -376,3 +376,27 @@ def test_a_trial_of_a_killed_worker_is_failed_and_retried(digits_npz, tmp_path, 
     assert retry[0].params == trials[killed].params
     assert not [t for t in trials if t.state.name == "RUNNING"]
     assert len([t for t in trials if t.state.name == "COMPLETE"]) == 3
+
+
+def test_a_database_trial_without_heartbeat_is_failed_and_retried(tmp_path, monkeypatch):
+    """A trial of a worker on another machine (not a process this one can look at) that
+    stopped beating is failed by the next reap, and its parameters are queued once more."""
+    import time
+
+    monkeypatch.setattr(tune, "HEARTBEAT_S", 1)
+    monkeypatch.setattr(tune, "GRACE_S", 1)
+    storage, _ = tune.open_storage(f"sqlite:///{tmp_path / 'db.sqlite'}", tmp_path)
+    study = optuna.create_study(storage=storage, study_name="s", direction="maximize")
+    dists = {"x": optuna.distributions.FloatDistribution(0.0, 1.0)}
+    with pytest.warns(UserWarning, match="Heartbeat"):
+        trial = study.ask(dists)
+    trial.set_user_attr("worker", "another-machine:1")
+    with tune.heartbeat(storage, study, trial):  # beats, then the worker "dies"
+        time.sleep(0.2)
+    assert tune.reap_dead_trials(study) == []  # beat 0.2 s ago: alive
+    time.sleep(2.5)
+    assert tune.reap_dead_trials(study) == [trial.number]
+    trials = study.get_trials(deepcopy=False)
+    assert trials[trial.number].state.name == "FAIL"
+    waiting = [t for t in trials if t.state.name == "WAITING"]
+    assert len(waiting) == 1 and waiting[0].params == trials[trial.number].params
