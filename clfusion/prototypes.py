@@ -172,10 +172,11 @@ def unpack_upper(packed: np.ndarray, dim: int) -> np.ndarray:
 
 
 def sample_covariance(X: np.ndarray) -> np.ndarray:
-    """``np.cov`` of rows, defined as zeros for a single row (np.cov would give NaN)."""
+    """``np.cov`` of rows, defined as zeros for a single row (np.cov would give NaN), and
+    always ``(d, d)`` (np.cov of one feature is a 0-d scalar)."""
     if X.shape[0] < 2:
         return np.zeros((X.shape[1], X.shape[1]))
-    return np.cov(X, rowvar=False)
+    return np.atleast_2d(np.cov(X, rowvar=False))
 
 
 def _diag_offdiag(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

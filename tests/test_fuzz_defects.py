@@ -115,3 +115,14 @@ def test_a_batch_of_zero_features_is_a_data_error(name):
     strategy.partial_fit(np.zeros((1, 4)), np.array([0]), "a")
     with pytest.raises(DataError, match="0 features"):
         strategy.partial_fit(np.zeros((1, 0)), np.array([0]), "a")
+
+
+@pytest.mark.parametrize("name", ["fecam", "exfecam", "fetril"])
+def test_one_feature_learns_and_predicts(name):
+    strategy = registry.lookup("strategies", name)()  # fecam: IndexError (np.cov gave a scalar)
+    strategy.partial_fit(np.array([[0.0], [0.2], [1.0], [1.2]]), np.array([0, 0, 1, 1]), "a")
+    strategy.end_experience("a")
+    # one feature: learned and scored without error (the normalisations these methods apply
+    # leave a single feature little to separate classes by, so accuracy is not asserted)
+    scores = strategy.decision_function(np.array([[0.1], [1.1]]), "a")
+    assert scores.shape == (2, 2) and not np.isnan(scores).any()
