@@ -29,6 +29,10 @@ POOL3: tuple[int, int] = (2, 2)
 HEAD_HIDDEN = 128
 
 
+#: the longest waveform :meth:`AudioModality.load` resamples to (about 17 min at 8 kHz)
+MAX_RESAMPLED = 1 << 23
+
+
 class AudioModality(ModalityBase):
     """Sound files (WAV, FLAC, OGG) classified by a 4-block CNN on log-mel spectrograms.
 
@@ -85,6 +89,15 @@ class AudioModality(ModalityBase):
         wave = data.mean(axis=1, dtype=np.float32)
         if not np.all(np.isfinite(wave)):
             raise DataError(f"cannot read audio {path}: contains NaN or infinite samples")
+        resampled = len(wave) * self.sample_rate / max(rate, 1)
+        if resampled > MAX_RESAMPLED:
+            # a damaged header (a rate of 1 Hz) would make a clip hours long: refused before
+            # the resampling allocates it
+            raise DataError(
+                f"cannot read audio {path}: {len(wave)} samples at {rate} Hz would be "
+                f"{resampled:.3g} samples at {self.sample_rate} Hz, over the limit of "
+                f"{MAX_RESAMPLED} (a damaged header, or a recording far longer than a clip)"
+            )
         if rate != self.sample_rate:
             import librosa
 

@@ -126,3 +126,20 @@ def test_one_feature_learns_and_predicts(name):
     # leave a single feature little to separate classes by, so accuracy is not asserted)
     scores = strategy.decision_function(np.array([[0.1], [1.1]]), "a")
     assert scores.shape == (2, 2) and not np.isnan(scores).any()
+
+
+def test_a_wav_header_with_a_tiny_sample_rate_is_refused_before_resampling(tmp_path):
+    import struct
+    from pathlib import Path
+
+    audio = registry.lookup("modalities", "audio")
+    root = Path(__file__).resolve().parents[1] / "benchmarks" / "data" / "av_digits" / "audio"
+    data = bytearray(sorted(root.glob("*.wav"))[0].read_bytes())
+    data[24:28] = struct.pack("<I", 1)  # the sample-rate field: 1 Hz (was 8000)
+    path = tmp_path / "x.wav"
+    path.write_bytes(bytes(data))
+    with pytest.raises(DataError, match="over the limit"):  # was: 19 million samples, 2 s
+        audio.load(path)
+    data[24:28] = struct.pack("<I", 1000)
+    path.write_bytes(bytes(data))
+    assert audio.load(path).ndim == 1  # a low rate within the limit still loads
