@@ -7,9 +7,10 @@ The outcome of every example must be a result or a one-line :class:`clfusion.err
 ClfusionError` (what the CLI prints and exits on): any other exception, an example over the
 deadline (a hang), a non-finite score or a file changed behind the caller's back fails.
 
-The default suite runs a few thousand examples (:data:`SCALE` 1); ``CLFUSION_FUZZ_LONG=1``
+The default suite runs 2,350 examples (:data:`SCALE` 1); ``CLFUSION_FUZZ_LONG=1``
 (what the ``fuzz``-marked :func:`test_the_long_fuzz_run` sets for a child pytest) multiplies
-every count by :data:`LONG_SCALE`, over 10,000 in all. Each property counts the examples it
+every count by :data:`LONG_SCALE`, 11,750 in all. Both are derandomised (the same examples on
+every run); ``CLFUSION_FUZZ_RANDOM=1`` draws new ones. Each property counts the examples it
 ran; with ``CLFUSION_FUZZ_COUNTS=FILE`` the counts are written there at the end.
 """
 
@@ -53,7 +54,9 @@ def fuzz(examples: int, deadline_ms: int = 3000):
         max_examples=examples * SCALE,
         deadline=deadline_ms,
         database=None,
-        derandomize=SCALE == 1,  # the default suite sees the same examples on every run
+        # the same examples on every run (CI stays reproducible); CLFUSION_FUZZ_RANDOM=1 draws
+        # new ones, to look for more defects
+        derandomize=not os.environ.get("CLFUSION_FUZZ_RANDOM"),
         suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
     )
 
@@ -602,7 +605,7 @@ def test_the_long_fuzz_run(tmp_path):
     done = subprocess.run(
         [sys.executable, "-m", "pytest", __file__, "-q", "-p", "no:cacheprovider",
          "-m", "not fuzz"],
-        env=env, capture_output=True, text=True, cwd=ROOT,
+        env=env, capture_output=True, text=True, cwd=ROOT, timeout=1200,
     )  # fmt: skip
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     total = sum(json.loads(counts.read_text()).values())
