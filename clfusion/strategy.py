@@ -31,6 +31,9 @@ from clfusion.errors import DataError, UsageError
 from clfusion.files import atomic_write
 from clfusion.params import Constraint
 
+#: the largest feature magnitude :func:`check_features` accepts (float32's largest value)
+FEATURE_MAX = float(np.finfo(np.float32).max)
+
 
 def check_features(X: Any, *, n_features: int | None = None, what: str = "X") -> np.ndarray:
     """Validate a 2-D finite float batch at the edge, once, with one clear message."""
@@ -39,8 +42,14 @@ def check_features(X: Any, *, n_features: int | None = None, what: str = "X") ->
         raise DataError(f"{what} must be 2-D (samples x features), got shape {arr.shape}")
     if arr.shape[0] == 0:
         raise DataError(f"{what} has no samples")
+    if arr.shape[1] == 0:
+        raise DataError(f"{what} has 0 features per sample")
     if not np.all(np.isfinite(arr)):
         raise DataError(f"{what} contains NaN or infinite values")
+    # features come from float32 extractors; a larger magnitude is no feature, and squaring
+    # it overflows the float64 statistics into inf and NaN scores
+    if arr.size and np.abs(arr).max() > FEATURE_MAX:
+        raise DataError(f"{what} holds values beyond float32's range (about 3.4e38)")
     if n_features is not None and arr.shape[1] != n_features:
         raise DataError(
             f"{what} has {arr.shape[1]} features, this domain was learned with {n_features}"
@@ -341,6 +350,16 @@ class Strategy(metaclass=_Checked):
     @abstractmethod
     def load_state_arrays(self, arrays: dict[str, np.ndarray]) -> None:
         """Restore what :meth:`state_arrays` returned."""
+
+    def resume_state(self) -> dict[str, Any]:
+        """What a checkpoint needs beyond :meth:`state_arrays` to continue learning exactly
+        as an uninterrupted run would (a random generator's state), as JSON; called at the end
+        of an experience (:mod:`clfusion.resume`). Default: nothing."""
+        return {}
+
+    def restore_resume_state(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`resume_state` returned (after :meth:`load_state_arrays`)."""
+        return None
 
     def merge(self, other: Strategy) -> None:
         """Add ``other``'s learned state to this one's, as if one learner had seen the rows

@@ -45,6 +45,9 @@ HEAD_HIDDEN = 256
 LEAKY_SLOPE = 0.01
 
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
 def _is_number(text: str) -> bool:
     try:
         float(text)
@@ -110,6 +113,8 @@ def read_csv(path: Path) -> np.ndarray:
                 raise DataError(f"{where}: {cell!r} is not a number") from None
             if not math.isfinite(value):
                 raise DataError(f"{where}: {cell!r} is not a finite number")
+            if abs(value) > FLOAT32_MAX:
+                raise DataError(f"{where}: {cell!r} is beyond float32's range (about 3.4e38)")
             values[r, c] = value
     return values
 
@@ -151,6 +156,14 @@ def _as_series(raw: Any) -> np.ndarray:
     if not np.all(np.isfinite(series)):
         step, channel = (int(v[0]) for v in np.nonzero(~np.isfinite(series)))
         raise ValueError(f"non-finite value at time step {step}, channel {channel}")
+    # the network runs in float32: a larger magnitude is no sensor reading, and would
+    # become an infinite input (or an infinite scaling span) on the way there
+    if np.abs(series).max() > FLOAT32_MAX:
+        step, channel = (int(v[0]) for v in np.nonzero(np.abs(series) > FLOAT32_MAX))
+        raise ValueError(
+            f"value {series[step, channel]:g} at time step {step}, channel {channel} is "
+            "beyond float32's range (about 3.4e38)"
+        )
     return series
 
 
@@ -252,8 +265,21 @@ class TactileModality(ModalityBase):
         if state is not None:
             lo = np.asarray(state["min"], dtype=np.float64)
             span = np.asarray(state["max"], dtype=np.float64) - lo
-            out = (out - lo) / np.where(span > 0, span, 1.0)
-        return np.ascontiguousarray(out.transpose(0, 2, 1), dtype=np.float32)
+            with np.errstate(over="ignore", invalid="ignore"):
+                out = (out - lo) / np.where(span > 0, span, 1.0)
+        with np.errstate(over="ignore", invalid="ignore"):
+            prepared = np.ascontiguousarray(out.transpose(0, 2, 1), dtype=np.float32)
+        # finite float64 values can still leave float32's range (1e300 in a CSV), or overflow
+        # when scaled: refused here, never handed to the network as infinities
+        finite = np.isfinite(prepared).reshape(len(prepared), -1).all(axis=1)
+        if not finite.all():
+            raise SampleError(
+                self.name,
+                int(np.flatnonzero(~finite)[0]),
+                "values too large to prepare (beyond float32's range of about 3.4e38 once "
+                "resampled and scaled)",
+            )
+        return prepared
 
     # -- network -------------------------------------------------------------------------
     def build_network(

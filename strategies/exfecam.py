@@ -462,6 +462,14 @@ class ExFeCAM(Strategy):
         arrays = [*self.state_arrays().values(), *self.scorer_.workspace()]
         return unique_nbytes(arrays)
 
+    def resume_state(self) -> dict[str, Any]:
+        """The reservoir's generator: it draws across experiences (module docstring)."""
+        return {"rng": self._rng.bit_generator.state}
+
+    def restore_resume_state(self, state: dict[str, Any]) -> None:
+        if "rng" in state:
+            self._rng.bit_generator.state = state["rng"]
+
     def merge(self, other: Strategy) -> None:
         """Exact mode: per (domain, class), Chan et al.'s pairwise merge of the two running
         moments, so the result equals one learner that saw the rows of both."""
