@@ -31,6 +31,7 @@ nav:
       - Experiments: experiments.md
       - Plugins and hooks: plugins.md
       - The bundle format: bundle.md
+      - Reliability: reliability.md
       - results.json and config.json: results.md
       - CLI reference: cli.md
       - API reference: api.md

@@ -404,6 +404,16 @@ def _write_json(path: Path, obj: Any) -> None:
     results.write(path, obj)
 
 
+def _write_config(path: Path, options: dict[str, Any]) -> None:
+    """config.json: the resolved options as strict JSON, readable again by ``--config``."""
+    import json
+
+    from clfusion import results
+    from clfusion.files import atomic_write
+
+    atomic_write(path, json.dumps(results.strict(options), indent=2, allow_nan=False) + "\n")
+
+
 def _refuse_earlier_run(out: Path, force: bool) -> None:
     """A run never silently replaces another: ``--out`` holding results needs ``--force``."""
     earlier = sorted(out.glob("results.json")) + sorted(out.glob("*/results.json"))
@@ -476,7 +486,7 @@ def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str]
         check_ablation(prepared, comparison.ablation_values(args.ablate_layers))
     results, labels = [], []
     record = provenance.collect(argv, options, prepared)
-    _write_json(out / "config.json", options)
+    _write_config(out / "config.json", options)
     for label, cls, params, ablation in jobs:
         folder = out if single else out / label
         with observers.observing(loggers):

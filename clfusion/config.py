@@ -17,7 +17,7 @@ from typing import Any
 from clfusion.errors import UsageError
 
 #: options never read from or written to a config: where a run goes is the new run's choice
-NOT_CONFIG = {"help", "config", "out", "force", "command"}
+NOT_CONFIG = {"help", "config", "out", "force", "resume", "command"}
 
 
 def read(path: Path) -> dict[str, Any]:

@@ -53,6 +53,8 @@ def test_extra_top_level_keys_are_allowed_declared_ones_are_strict(digits_npz, t
             "--experiences", "2", "--quiet", "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     data = json.loads((out / "results.json").read_text())
-    results.validate({**data, "provenance": {"git": "abc"}})
+    results.validate({**data, "my_tool": {"git": "abc"}})
+    with pytest.raises(DataError, match="provenance"):
+        results.validate({**data, "provenance": {"git": "abc"}})
     with pytest.raises(DataError, match="memory_bytes"):
         results.validate({**data, "memory_bytes": -1})

@@ -25,6 +25,8 @@ from clfusion.resume import Checkpoint
 
 #: fields that measure time, the only ones allowed to differ after a resume
 TIMING = ("seconds", "prepare_seconds")
+#: provenance that names the moment and the command line (``--resume`` is on it), nothing else
+WHEN = ("timestamp", "command")
 
 
 def comparable(result: dict) -> str:
@@ -32,6 +34,8 @@ def comparable(result: dict) -> str:
     order of the domains)."""
     out = {k: v for k, v in result.items() if k not in TIMING}
     out["per_seed"] = [{k: v for k, v in r.items() if k != "seconds"} for r in result["per_seed"]]
+    if "provenance" in out:
+        out["provenance"] = {k: v for k, v in out["provenance"].items() if k not in WHEN}
     return json.dumps(out)
 
 
