@@ -237,6 +237,14 @@ def build_parser() -> argparse.ArgumentParser:
         f"(default {DEFAULT_DEVICE}) or cuda[:N]; part of the extractor cache key (for a GPU) "
         "and of results.json",
     )
+    bench.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="with several strategies: run that many of them at once, each in a process of its "
+        "own with --threads threads, costliest first, after one shared preparation; results "
+        "are identical to --jobs 1 (keep jobs x threads within the cores)",
+    )
     bench.add_argument("--out", type=Path, default=None, help="output folder (default runs/...)")
     bench.add_argument(
         "--force",
@@ -439,6 +447,8 @@ def _bench_params(args: argparse.Namespace) -> dict[str, Any]:
 def _check_bench_args(args: argparse.Namespace) -> None:
     if min(args.seeds, args.experiences or 1, args.batch_size, args.threads) < 1:
         raise UsageError("--seeds, --experiences, --batch-size and --threads must be at least 1")
+    if args.jobs < 1:
+        raise UsageError("--jobs must be at least 1")
     if len(args.noise) > 1:
         raise UsageError("--noise may be given once (one noisy domain per run)")
 
@@ -447,7 +457,7 @@ def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str]
     """Prepare the benchmark once, run every planned strategy over every seed, write each
     run's results.json (and bundle) and the resolved options (``config.json``), then the
     table or the comparison."""
-    from clfusion import comparison, observers, provenance
+    from clfusion import comparison, observers, parallel, provenance
     from clfusion.runner import check_ablation, prepare
 
     if args.strategy is None:
@@ -487,14 +497,15 @@ def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str]
     results, labels = [], []
     record = provenance.collect(argv, options, prepared)
     _write_config(out / "config.json", options)
-    for label, cls, params, ablation in jobs:
-        folder = out if single else out / label
-        with observers.observing(loggers):
-            result = _bench_one(args, bench_name, source, prepared, cls, params, folder, ssl)
+    runs = [(label, cls, params, out if single else out / label) for label, cls, params, _ in jobs]
+    context = (args, bench_name, source, prepared, ssl, loggers)
+    for (label, *_), ablation, result in zip(
+        jobs, [job[3] for job in jobs], parallel.run_all(runs, context, args.jobs), strict=True
+    ):
         if ablation is not None:
             result["ablation"] = ablation
         result["provenance"] = record
-        _write_json(folder / "results.json", result)
+        _write_json((out if single else out / label) / "results.json", result)
         results.append(result)
         labels.append(label)
         if not single:
@@ -507,6 +518,16 @@ def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str]
     for label, *_ in jobs:  # the run is complete: its checkpoints have done their work
         shutil.rmtree(_checkpoint_path(out if single else out / label), ignore_errors=True)
     return 0
+
+
+def bench_run(context: tuple, cls: type, params: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """One strategy's run of a bench, observed by the run's loggers (:mod:`clfusion.parallel`
+    calls it here or in a worker process)."""
+    from clfusion import observers
+
+    args, bench_name, source, prepared, ssl, loggers = context
+    with observers.observing(loggers):
+        return _bench_one(args, bench_name, source, prepared, cls, params, folder, ssl)
 
 
 def _checkpoint_path(folder: Path) -> Path:

@@ -164,6 +164,9 @@ class Strategy(metaclass=_Checked):
     fuses_domains: ClassVar[bool] = False
     #: True if it learns from prepared inputs and the pre-trained extractors.
     uses_inputs: ClassVar[bool] = False
+    #: Rough cost of one run, against a prototype strategy's 1: ``bench --jobs`` starts the
+    #: costliest runs first, so that no long run is left alone at the end.
+    relative_cost: ClassVar[float] = 1.0
     #: How many intra-layer blocks ``k`` of each extractor the strategy learns from (the
     #: features of the last ``k`` blocks); the runner reads ``strategy.layers``. A strategy
     #: with a ``layers`` parameter stores it under this name; others learn from the last block.

@@ -48,6 +48,7 @@ class Joint(Strategy):
     """
 
     name = "joint"
+    relative_cost = 23  # CPU s of a 3-seed av-digits run, one thread (exfecam: <1)
     description = "upper bound: each modality's extractor fine-tuned, retrained on all data"
     uses_inputs = True
     parameter_constraints = TRAINING_CONSTRAINTS

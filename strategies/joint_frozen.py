@@ -21,6 +21,7 @@ class JointFrozen(FusionNetStrategy):
     """Offline retraining on all data so far; parameters as :class:`FusionNetStrategy`'s."""
 
     name = "joint-frozen"
+    relative_cost = 31  # CPU s of a 3-seed av-digits run, one thread (exfecam: <1)
     description = "replay bound: 3-layer net on frozen features, retrained on all rows so far"
     fusion = "concat"
 

@@ -17,6 +17,7 @@ class NaiveAdd(FusionNetStrategy):
     """Fine-tuned fused-feature network; ``common`` is the projection size."""
 
     name = "naive-add"
+    relative_cost = 11  # CPU s of a 3-seed av-digits run, one thread (exfecam: <1)
     description = "no CL: 3-layer net on summed projected features, fine-tuned per experience"
     fusion = "add"
     fuses_domains = True

@@ -19,6 +19,7 @@ class NaiveConcat(FusionNetStrategy):
     """Fine-tuned fused-feature network; parameters as :class:`FusionNetStrategy`'s."""
 
     name = "naive-concat"
+    relative_cost = 9  # CPU s of a 3-seed av-digits run, one thread (exfecam: <1)
     description = "no CL: 3-layer net on concatenated features, fine-tuned per experience"
     fusion = "concat"
     fuses_domains = True
