@@ -8,6 +8,7 @@ data); tracebacks are for bugs only.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import shutil
 import sys
@@ -470,16 +471,7 @@ def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str]
     ssl = _ssl_config(args)
     bench_name, benchmark = _benchmark(args)
     single = len(jobs) == 1 and args.ablate_layers is None
-    tag = jobs[0][0] if single else ("all" if args.strategy.strip() == "all" else "compare")
-    if args.resume and args.out is None:
-        raise UsageError("--resume needs --out: the folder of the run to continue")
-    out = args.out or Path("runs") / f"{bench_name}-{tag}-{time.strftime('%Y%m%d-%H%M%S')}"
-    resuming = args.resume and any(_checkpoint_path(out / lb).exists() for lb, *_ in jobs)
-    resuming = resuming or (args.resume and _checkpoint_path(out).exists())
-    if not resuming:
-        _refuse_earlier_run(out, args.force)
-    for label, cls, params, _ in jobs if resuming else ():  # refuse other arguments first
-        _bench_checkpoint(args, cls, params, out if single else out / label, check_only=True)
+    out = _bench_out(args, bench_name, jobs, single)
     source = benchmark.build(args.data)
     _check_ssl_on(source, ssl)
     prepared = prepare(
@@ -494,45 +486,62 @@ def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str]
         print(note, file=sys.stderr)
     if args.ablate_layers is not None:
         check_ablation(prepared, comparison.ablation_values(args.ablate_layers))
-    results, labels = [], []
     record = provenance.collect(argv, options, prepared)
     _write_config(out / "config.json", options)
-    runs = [(label, cls, params, out if single else out / label) for label, cls, params, _ in jobs]
-    context = (args, bench_name, source, prepared, ssl, loggers)
-    for (label, *_), ablation, result in zip(
-        jobs, [job[3] for job in jobs], parallel.run_all(runs, context, args.jobs), strict=True
-    ):
+    folders = {label: out if single else out / label for label, *_ in jobs}
+    tasks = [
+        functools.partial(_observed, loggers, _bench_one, args, bench_name, source, prepared,
+                          cls, params, folders[label], ssl)  # fmt: skip
+        for label, cls, params, _ in jobs
+    ]
+    costs = [cls.relative_cost for _, cls, _, _ in jobs]
+    results = parallel.run_all(tasks, costs, args.jobs)
+    for (label, _, _, ablation), result in zip(jobs, results, strict=True):
         if ablation is not None:
             result["ablation"] = ablation
         result["provenance"] = record
-        _write_json((out if single else out / label) / "results.json", result)
-        results.append(result)
-        labels.append(label)
+        _write_json(folders[label] / "results.json", result)
         if not single:
             print(f"{label}: A_D {result['A_D']['mean']:.2f}", file=sys.stderr)
+    labels = [label for label, *_ in jobs]
     if single:
         print_table(results[0])
         print(f"\nwrote {out / 'results.json'}")
     else:
         _write_comparison(out, bench_name, args.seeds, results, labels)
-    for label, *_ in jobs:  # the run is complete: its checkpoints have done their work
-        shutil.rmtree(_checkpoint_path(out if single else out / label), ignore_errors=True)
+    for folder in folders.values():  # the run is complete: its checkpoints have done their work
+        shutil.rmtree(_checkpoint_path(folder), ignore_errors=True)
     return 0
 
 
-def bench_run(context: tuple, cls: type, params: dict[str, Any], folder: Path) -> dict[str, Any]:
-    """One strategy's run of a bench, observed by the run's loggers (:mod:`clfusion.parallel`
-    calls it here or in a worker process)."""
-    from clfusion import observers
-
-    args, bench_name, source, prepared, ssl, loggers = context
-    with observers.observing(loggers):
-        return _bench_one(args, bench_name, source, prepared, cls, params, folder, ssl)
+def _bench_out(args: argparse.Namespace, bench_name: str, jobs: list, single: bool) -> Path:
+    """The run's folder, checked before any work: an earlier run there is refused without
+    ``--force``, and ``--resume`` with arguments other than its checkpoint's."""
+    tag = jobs[0][0] if single else ("all" if args.strategy.strip() == "all" else "compare")
+    if args.resume and args.out is None:
+        raise UsageError("--resume needs --out: the folder of the run to continue")
+    out = args.out or Path("runs") / f"{bench_name}-{tag}-{time.strftime('%Y%m%d-%H%M%S')}"
+    resuming = args.resume and any(_checkpoint_path(out / lb).exists() for lb, *_ in jobs)
+    resuming = resuming or (args.resume and _checkpoint_path(out).exists())
+    if not resuming:
+        _refuse_earlier_run(out, args.force)
+    for label, cls, params, _ in jobs if resuming else ():  # refuse other arguments first
+        _bench_checkpoint(args, cls, params, out if single else out / label, check_only=True)
+    return out
 
 
 def _checkpoint_path(folder: Path) -> Path:
     """Where one strategy's run in ``folder`` keeps its checkpoint (:mod:`clfusion.resume`)."""
     return folder / ".checkpoint"
+
+
+def _observed(loggers: list[Any], run: Any, *args: Any) -> dict[str, Any]:
+    """``run(*args)`` with the run's loggers on the lifecycle hooks (in this process or in a
+    ``--jobs`` worker)."""
+    from clfusion import observers
+
+    with observers.observing(loggers):
+        return run(*args)
 
 
 def _bench_one(

@@ -116,27 +116,13 @@ class Model:
         *,
         benchmark: str | None = None,
         data: str | Path | None = None,
-        params: dict[str, Any] | None = None,
-        pretrain_protocol: str = "disjoint",
-        progress: bool = False,
-        cache: Path | None = None,
-        unknown_quantile: float = UNKNOWN_QUANTILE,
-        checkpoint: Any = None,
+        **options: Any,
     ) -> Model:
-        """Pre-train and learn (module docstring); ``data`` is a manifest folder or .npz.
-        ``checkpoint`` (a :class:`clfusion.resume.Checkpoint`) is written after each domain
-        is learned and, where it exists, continued from (see :meth:`_learn`)."""
-        source = _source(benchmark, data)
-        return cls.fit_source(
-            strategy,
-            source,
-            params=params,
-            pretrain_protocol=pretrain_protocol,
-            progress=progress,
-            cache=cache,
-            unknown_quantile=unknown_quantile,
-            checkpoint=checkpoint,
-        )
+        """Pre-train and learn (module docstring); ``data`` is a manifest folder or .npz,
+        ``benchmark`` a registered benchmark. The other keywords are :meth:`fit_source`'s
+        (``params``, ``pretrain_protocol``, ``progress``, ``cache``, ``unknown_quantile``,
+        ``checkpoint``)."""
+        return cls.fit_source(strategy, _source(benchmark, data), **options)
 
     @classmethod
     def fit_source(
@@ -151,7 +137,9 @@ class Model:
         unknown_quantile: float = UNKNOWN_QUANTILE,
         checkpoint: Any = None,
     ) -> Model:
-        """:meth:`fit` on a :class:`~clfusion.source.Source` already built."""
+        """:meth:`fit` on a :class:`~clfusion.source.Source` already built. ``checkpoint`` (a
+        :class:`clfusion.resume.Checkpoint`) is written after each domain is learned and,
+        where it exists, continued from (see :meth:`_learn`)."""
         from clfusion.runner import source_pretrain_plan
 
         if not 0.0 < unknown_quantile <= 1.0:

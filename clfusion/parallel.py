@@ -7,50 +7,40 @@ one strategy at a time. The workers are forked after preparation, so the decoded
 pre-trained extractors and the features are shared copy-on-write, never re-made or sent.
 Each run is the same computation as in the serial loop (same seeds, same thread count), so
 results are identical; only the order the runs finish in changes, and results are returned in
-plan order. Runs start costliest first (``Strategy.relative_cost``), the classic
+the order given. Runs start costliest first (``Strategy.relative_cost``), the classic
 longest-processing-time rule, so that a long run does not start last.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 from typing import Any
 
-#: (label, strategy class, parameters, output folder) of one run
-Run = tuple[str, type, dict[str, Any], Path]
-
-#: what the forked workers inherit: the bench's shared context (set only while a pool runs)
-_CONTEXT: tuple | None = None
+#: the runs the forked workers inherit (set only while a pool runs): a worker is sent an index
+_TASKS: list[Callable[[], Any]] = []
 
 
-def run_all(runs: list[Run], context: tuple, jobs: int) -> list[dict[str, Any]]:
-    """The result of every run, in the order given; ``jobs`` of them at a time."""
-    from clfusion.cli import bench_run
-
-    if jobs <= 1 or len(runs) <= 1:
-        return [bench_run(context, cls, params, folder) for _, cls, params, folder in runs]
-    global _CONTEXT
-    _CONTEXT = context
-    order = schedule(runs)
+def run_all(tasks: list[Callable[[], Any]], costs: list[float], jobs: int) -> list[Any]:
+    """What each task returns, in the order given; ``jobs`` of them at a time."""
+    if jobs <= 1 or len(tasks) <= 1:
+        return [task() for task in tasks]
+    _TASKS[:] = tasks
     fork = multiprocessing.get_context("fork")  # inherit the prepared data, copy-on-write
     try:
-        with ProcessPoolExecutor(max_workers=min(jobs, len(runs)), mp_context=fork) as pool:
-            futures = {i: pool.submit(_worker, runs[i][1:]) for i in order}
-            return [futures[i].result() for i in range(len(runs))]
+        with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=fork) as pool:
+            futures = {i: pool.submit(_worker, i) for i in schedule(costs)}
+            return [futures[i].result() for i in range(len(tasks))]
     finally:
-        _CONTEXT = None
+        _TASKS.clear()
 
 
-def schedule(runs: list[Run]) -> list[int]:
-    """The runs' indices in the order they start: costliest first, ties in plan order."""
-    return sorted(range(len(runs)), key=lambda i: -float(runs[i][1].relative_cost))
+def schedule(costs: list[float]) -> list[int]:
+    """The tasks' indices in the order they start: costliest first, ties in the order given."""
+    return sorted(range(len(costs)), key=lambda i: -float(costs[i]))
 
 
-def _worker(run: tuple[type, dict[str, Any], Path]) -> dict[str, Any]:
-    """In a forked worker: one run on the inherited context."""
-    from clfusion.cli import bench_run
-
-    cls, params, folder = run
-    return bench_run(_CONTEXT, cls, params, folder)
+def _worker(index: int) -> Any:
+    """In a forked worker: one inherited task."""
+    return _TASKS[index]()

@@ -38,23 +38,11 @@ def test_jobs_give_the_serial_results(digits_npz, tmp_path):
     assert table.index("fecam") < table.index("exfecam") < table.index("fetril")  # plan order
 
 
-def test_costliest_runs_start_first(monkeypatch):
-    started = []
-
-    class Cheap:
-        relative_cost = 1.0
-
-    class Dear:
-        relative_cost = 30.0
-
-    def fake_run(context, cls, params, folder):
-        started.append(cls.__name__)
-        return {"who": cls.__name__}
-
-    monkeypatch.setattr("clfusion.cli.bench_run", fake_run)
-    runs = [("a", Cheap, {}, None), ("b", Dear, {}, None)]
-    assert parallel.run_all(runs, (), 1) == [{"who": "Cheap"}, {"who": "Dear"}]
-    assert parallel.schedule(runs) == [1, 0]
+def test_costliest_runs_start_first():
+    assert parallel.schedule([1.0, 30.0, 9.0, 30.0]) == [1, 3, 2, 0]  # ties in order given
+    tasks = [lambda: "cheap", lambda: "dear"]
+    assert parallel.run_all(tasks, [1.0, 30.0], 1) == ["cheap", "dear"]
+    assert parallel.run_all(tasks, [1.0, 30.0], 2) == ["cheap", "dear"]  # forked, plan order
 
 
 def test_jobs_below_one_are_refused(digits_npz, tmp_path, capsys):

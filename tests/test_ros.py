@@ -170,6 +170,22 @@ def pipeline(icub, tmp_path_factory):
 
 @needs_ros
 @pytest.mark.slow  # the icub fixture pre-trains two tactile extractors (~25 s)
+def _replay(p, model, data, classify=(), publish=(), windows: int = 6) -> None:
+    """Start the classifier on ``model``, replay the first ``windows`` groups of ``data`` and
+    wait for their predictions (the classifier is left running)."""
+    p.clfusion("classify", "classify", "--model", str(model), *classify)
+    p.wait_for("classify", "ready")
+    p.clfusion("publish", "publish", "--data", str(data), *publish, "--groups", str(windows))
+    assert p.finish("publish") == 0
+    _wait_windows(p, "classify", windows)
+
+
+def _right_share(records: list[dict], data) -> float:
+    """The share of predictions that name the replayed group's class, in replay order."""
+    truths = _truths(data)[: len(records)]
+    return float(np.mean([r["label"] == t for r, t in zip(records, truths, strict=True)]))
+
+
 def test_pipeline_predicts_every_held_out_grasp(icub, pipeline):
     """Every replayed grasp gives one prediction on /clfusion/prediction (read back from the
     recorded bag), most of them right, and no message is dropped."""
@@ -205,28 +221,13 @@ def _wait_windows(p, name: str, n: int, timeout: float = 30.0) -> None:
 @pytest.mark.slow  # the icub fixture pre-trains two tactile extractors (~25 s)
 def test_silent_domain_is_reported_and_the_other_predicts(icub, tmp_path):
     with roscore(tmp_path / "ros") as p:
-        p.clfusion("classify", "classify", "--model", str(icub.model))
-        p.wait_for("classify", "ready")
-        p.clfusion(
-            "publish",
-            "publish",
-            "--data",
-            str(icub.test),
-            *FAST,
-            "--domains",
-            "encoders",
-            "--groups",
-            "6",
-        )
-        assert p.finish("publish") == 0
-        _wait_windows(p, "classify", 6)
+        _replay(p, icub.model, icub.test, publish=(*FAST, "--domains", "encoders"))
         p.stop("classify")
     records = _records(p.out("classify"))
     assert len(records) == 6
     assert all(r["domains"] == ["encoders"] and r["silent"] == ["taxels"] for r in records)
     assert all(r["samples"]["taxels"] == 0 and r["samples"]["encoders"] > 0 for r in records)
-    truths = _truths(icub.test)[:6]
-    assert np.mean([r["label"] == t for r, t in zip(records, truths, strict=True)]) >= 0.5
+    assert _right_share(records, icub.test) >= 0.5
     assert "domain taxels silent" in p.err("classify")
 
 
@@ -234,23 +235,8 @@ def test_silent_domain_is_reported_and_the_other_predicts(icub, tmp_path):
 @pytest.mark.slow  # the icub fixture pre-trains two tactile extractors (~25 s)
 def test_malformed_messages_are_counted_and_skipped(icub, tmp_path):
     with roscore(tmp_path / "ros") as p:
-        p.clfusion("classify", "classify", "--model", str(icub.model), "--format", "taxels=csv")
-        p.wait_for("classify", "ready")
-        p.clfusion(
-            "publish",
-            "publish",
-            "--data",
-            str(icub.test),
-            *FAST,
-            "--groups",
-            "6",
-            "--format",
-            "taxels=csv",
-            "--malformed-every",
-            "3",
-        )
-        assert p.finish("publish") == 0
-        _wait_windows(p, "classify", 6)
+        publish = (*FAST, "--format", "taxels=csv", "--malformed-every", "3")
+        _replay(p, icub.model, icub.test, classify=("--format", "taxels=csv"), publish=publish)
         assert p.procs["classify"].poll() is None  # still running
         p.stop("classify")
     replayed = json.loads(p.out("publish"))["replayed"]
@@ -447,31 +433,13 @@ def test_fixed_windows_without_actuation_from_a_ros_param(icub, tmp_path):
     """No P3: windows last the ``~window`` ROS param (given as ``_window:=1.0``, as rosrun
     passes private params), one per replayed grasp, each held 0.6 s."""
     with roscore(tmp_path / "ros") as p:
-        p.clfusion("classify", "classify", "--model", str(icub.model), "_window:=1.0")
-        p.wait_for("classify", "ready")
-        p.clfusion(
-            "publish",
-            "publish",
-            "--data",
-            str(icub.test),
-            "--sensor-rate",
-            "100",
-            "--gap",
-            "0.3",
-            "--hold",
-            "0.6",
-            "--no-actuation",
-            "--groups",
-            "6",
-        )
-        assert p.finish("publish") == 0
-        _wait_windows(p, "classify", 6)
+        publish = ("--sensor-rate", "100", "--gap", "0.3", "--hold", "0.6", "--no-actuation")
+        _replay(p, icub.model, icub.test, classify=("_window:=1.0",), publish=publish)
         p.stop("classify")
     records = _records(p.out("classify"))
     assert len(records) == 6 and all(r["closed_by"] == "duration" for r in records)
     assert all(50 <= r["samples"]["encoders"] <= 60 for r in records)
-    truths = _truths(icub.test)[:6]
-    assert np.mean([r["label"] == t for r, t in zip(records, truths, strict=True)]) >= 0.5
+    assert _right_share(records, icub.test) >= 0.5
 
 
 def test_a_domain_no_message_carries_is_refused_at_start(digits_npz, tmp_path, capsys):
