@@ -10,6 +10,7 @@ energies (domain ``voice``, one group per speaker).
 from __future__ import annotations
 
 import itertools
+import os
 from pathlib import Path
 
 import numpy as np
@@ -112,3 +113,20 @@ def results_are_validated():
     results.write = write_and_validate
     yield written
     results.write = original
+
+
+#: ids of the tests that skipped in this session (``CLFUSION_NO_SKIPS=1`` turns any into a fail)
+SKIPPED: list[str] = []
+
+
+def pytest_runtest_logreport(report):
+    if report.skipped:
+        SKIPPED.append(report.nodeid)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Where everything a test needs is installed (``.ci/run`` sets ``CLFUSION_NO_SKIPS=1``),
+    a skipped test is a failure: a missing service must not pass as a green run."""
+    if SKIPPED and os.environ.get("CLFUSION_NO_SKIPS") == "1" and exitstatus == 0:
+        print(f"\nCLFUSION_NO_SKIPS=1: {len(SKIPPED)} test(s) skipped: {', '.join(SKIPPED[:5])}")
+        session.exitstatus = 1

@@ -131,6 +131,7 @@ def test_bench_on_a_real_manifest_folder(tmp_path, capsys, monkeypatch):
     assert code == 0 and err.count("loaded from cache") == 2
 
 
+@pytest.mark.slow  # pre-trains twice on a cold cache
 def test_same_seed_and_threads_give_identical_results(tmp_path, capsys, monkeypatch):
     """Two cold-cache runs with one seed and ``--threads 1`` pre-train, learn and score alike;
     the thread count is recorded."""

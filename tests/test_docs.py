@@ -12,7 +12,9 @@ A block is marked by an HTML comment on the line just above it (invisible in the
 * ``<!-- test: excerpt PATH -->``: must appear verbatim in the repository file ``PATH`` (a
   tutorial quoting ``examples/``);
 * ``<!-- test: slow -->``: run, but marked ``slow`` (it pre-trains an extractor or tunes), as
-  is every later block of its page that reads what it wrote.
+  is every later block of its page that reads what it wrote: a block of the default selection
+  runs the earlier blocks of its page that a selection left out, but never a slow one, so a
+  default block that needs a slow block's output fails instead of making the default slow.
 
 Blocks of other languages (``csv``, ``toml``, text) without a mark are shown, not run. Each
 python block runs as a script of its own (state passes between blocks through files)."""
@@ -103,6 +105,7 @@ def test_doc_block(block: Block, folder: Path) -> None:
         return
     for earlier in blocks():  # those a -k or -m selection left out run first, in order
         runs = not (earlier.mark or "").startswith("no-run") and earlier.id not in DONE
+        runs = runs and (earlier.mark != "slow" or block.mark == "slow")
         if runs and earlier.page == block.page and earlier.line < block.line:
             _execute(earlier, folder)
     _execute(block, folder)

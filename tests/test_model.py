@@ -71,6 +71,8 @@ def _run_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
 
 
+@pytest.mark.slow  # a CLI process that imports torch and decodes real files (the fast
+# round trip of every strategy's bundle is tests/test_bundle_round_trip.py)
 def test_fresh_process_predicts_as_the_model_in_memory(fitted, tmp_path):
     model, path, test = fitted
     expected = model.predict(test)

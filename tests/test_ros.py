@@ -168,8 +168,6 @@ def pipeline(icub, tmp_path_factory):
     return SimpleNamespace(classify=p.out("classify"), publish=p.out("publish"), bag=bag)
 
 
-@needs_ros
-@pytest.mark.slow  # the icub fixture pre-trains two tactile extractors (~25 s)
 def _replay(p, model, data, classify=(), publish=(), windows: int = 6) -> None:
     """Start the classifier on ``model``, replay the first ``windows`` groups of ``data`` and
     wait for their predictions (the classifier is left running)."""
@@ -186,6 +184,8 @@ def _right_share(records: list[dict], data) -> float:
     return float(np.mean([r["label"] == t for r, t in zip(records, truths, strict=True)]))
 
 
+@needs_ros
+@pytest.mark.slow  # the icub fixture pre-trains two tactile extractors (~25 s)
 def test_pipeline_predicts_every_held_out_grasp(icub, pipeline):
     """Every replayed grasp gives one prediction on /clfusion/prediction (read back from the
     recorded bag), most of them right, and no message is dropped."""
