@@ -11,9 +11,9 @@ from __future__ import annotations
 from importlib.resources import files
 from pathlib import Path
 
-from clfusion.data import load_manifest, registered_modalities
-from clfusion.hookspecs import hookimpl
-from clfusion.source import Source
+from clfusion.core.hookspecs import hookimpl
+from clfusion.core.source import Source
+from clfusion.experiment.data import load_manifest, registered_modalities
 
 
 def data_dir() -> Path:

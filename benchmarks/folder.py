@@ -1,7 +1,8 @@
 """The ``folder`` benchmark: bring your own data with ``--data PATH``.
 
 ``PATH`` is a folder with ``manifest.csv`` or a single ``.npz`` file (layouts in
-``docs/data.md``); all checking happens in :mod:`clfusion.data`, so every command that reads
+``docs/data.md``); all checking happens in :mod:`clfusion.experiment.data`, so every command that
+reads
 the folder reports the same errors, each naming its file and row.
 """
 
@@ -9,10 +10,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from clfusion.data import load_folder, registered_modalities
-from clfusion.errors import DataError
-from clfusion.hookspecs import hookimpl
-from clfusion.source import Source
+from clfusion.core.errors import DataError
+from clfusion.core.hookspecs import hookimpl
+from clfusion.core.source import Source
+from clfusion.experiment.data import load_folder, registered_modalities
 
 
 class FolderBenchmark:

@@ -36,10 +36,10 @@ from pathlib import Path
 
 import numpy as np
 
-from clfusion.data import class_sort_key
-from clfusion.errors import DataError
-from clfusion.hookspecs import hookimpl
-from clfusion.source import DomainData, Source
+from clfusion.core.errors import DataError
+from clfusion.core.hookspecs import hookimpl
+from clfusion.core.source import DomainData, Source
+from clfusion.experiment.data import class_sort_key
 
 ARCHIVE = "icub_grasp.npz"
 #: objects whose recordings the dataset's authors flag as unreliable

@@ -2,6 +2,6 @@
 
 import sys
 
-from clfusion.cli import main
+from clfusion.cli.main import main
 
 sys.exit(main())

@@ -9,8 +9,8 @@ import io
 from pathlib import Path
 from typing import Any, ClassVar
 
-from clfusion.files import atomic_write
-from clfusion.hookspecs import hookimpl
+from clfusion.core.files import atomic_write
+from clfusion.core.hookspecs import hookimpl
 
 COLUMNS = (
     "strategy", "seed", "experience", "domain", "domain_index", "classes", "a_t",

@@ -14,7 +14,7 @@ import os
 from pathlib import Path
 from typing import Any, ClassVar
 
-from clfusion.hookspecs import hookimpl
+from clfusion.core.hookspecs import hookimpl
 
 
 class MLflowLogger:

@@ -7,7 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, ClassVar
 
-from clfusion.hookspecs import hookimpl
+from clfusion.core.hookspecs import hookimpl
 
 
 class TensorBoardLogger:

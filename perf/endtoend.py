@@ -52,7 +52,8 @@ def _prepare(benchmark: str, layers: set[int], keep_inputs: bool, clock: Clock):
     """``runner.prepare`` from an empty extractor cache, its phases timed."""
     from unittest import mock
 
-    from clfusion import extractor, registry, runner
+    from clfusion.core import registry
+    from clfusion.experiment import extractor, runner
 
     patches = [
         mock.patch.object(runner, "load_domain", clock.wrap("decode", runner.load_domain)),
@@ -88,8 +89,9 @@ def bench_split(
 ) -> tuple[dict, list[dict]]:
     """Preparation phases ``{phase: (wall, cpu)}`` and per strategy (``None``: every
     registered one) ``strategy, learning_s, evaluation_s, *_cpu_s, A_D``."""
-    from clfusion import comparison, registry
-    from clfusion.runner import run_seed
+    from clfusion.core import registry
+    from clfusion.experiment import comparison
+    from clfusion.experiment.runner import run_seed
 
     installed = registry.strategies()
     names = list(installed) if strategies is None else strategies

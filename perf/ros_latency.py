@@ -268,7 +268,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="baseline repeats")
     parser.add_argument("--out", type=Path, default=None, help="JSON file to write")
     args = parser.parse_args()
-    from clfusion.threads import limit_threads
+    from clfusion.core.threads import limit_threads
 
     limit_threads(1)
     with tempfile.TemporaryDirectory(prefix="clfusion-ros-latency-") as tmp:
@@ -276,7 +276,7 @@ def main() -> None:
     text = json.dumps(result, indent=2)
     print(text)
     if args.out is not None:
-        from clfusion.files import atomic_write
+        from clfusion.core.files import atomic_write
 
         atomic_write(args.out, text + "\n")
 

@@ -13,9 +13,9 @@ import sys
 import tracemalloc
 from pathlib import Path
 
-from clfusion import registry
-from clfusion.errors import UsageError
-from clfusion.runner import prepare
+from clfusion.core import registry
+from clfusion.core.errors import UsageError
+from clfusion.experiment.runner import prepare
 
 
 def _time(fn, repeats: int) -> float:
@@ -210,7 +210,7 @@ SECTIONS = {
 
 
 def main() -> None:
-    from clfusion.threads import DEFAULT_THREADS, limit_threads
+    from clfusion.core.threads import DEFAULT_THREADS, limit_threads
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", default=",".join(SECTIONS), help="sections, comma-separated")

@@ -9,8 +9,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-
-from clfusion.prototypes import (
+from clfusion_strategies.common.prototypes import (
     PrototypeScorer,
     RunningMoments,
     definite_inverse_factor,
@@ -93,7 +92,7 @@ def avalanche(X: np.ndarray, means: np.ndarray, covs: list, scorer, repeats: int
     try:
         import importlib
 
-        from clfusion._compat import import_avalanche
+        from clfusion.interop.compat import import_avalanche
 
         import_avalanche()
         fecam = importlib.import_module("avalanche.models.fecam")

@@ -14,9 +14,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from clfusion.errors import DataError
-from clfusion.hookspecs import hookimpl
-from clfusion.modality import ModalityBase, dry_run
+from clfusion.core.errors import DataError
+from clfusion.core.hookspecs import hookimpl
+from clfusion.core.modality import ModalityBase, dry_run
 
 if TYPE_CHECKING:  # librosa, soundfile and torch are imported where used, not by `clfusion list`
     from torch import nn

@@ -14,9 +14,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from clfusion.errors import DataError
-from clfusion.hookspecs import hookimpl
-from clfusion.modality import ModalityBase
+from clfusion.core.errors import DataError
+from clfusion.core.hookspecs import hookimpl
+from clfusion.core.modality import ModalityBase
 
 if TYPE_CHECKING:
     from torch import nn

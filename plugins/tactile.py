@@ -11,7 +11,8 @@ test data never shapes the preprocessing.
 The extractor is the paper's Table 1 "domain 2" stack: three Conv1d -> BatchNorm1d ->
 LeakyReLU(0.01) blocks (512, 256, 128 channels), then a Flatten / Linear 256 + ReLU / Linear
 classes head used only for pre-training. LeakyReLU lets features go (slightly) negative;
-:func:`clfusion.prototypes.tukey` keeps the sign, so FeCAM's transform stays monotonic.
+:func:`clfusion_strategies.common.prototypes.tukey` keeps the sign, so FeCAM's transform stays
+monotonic.
 """
 
 from __future__ import annotations
@@ -26,9 +27,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from clfusion.errors import DataError, SampleError
-from clfusion.hookspecs import hookimpl
-from clfusion.modality import ModalityBase, dry_run
+from clfusion.core.errors import DataError, SampleError
+from clfusion.core.hookspecs import hookimpl
+from clfusion.core.modality import ModalityBase, dry_run
 
 if TYPE_CHECKING:  # torch is imported where the network is built, not by `clfusion list`
     from torch import nn

@@ -23,9 +23,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from clfusion.errors import DataError, UsageError
-from clfusion.hookspecs import hookimpl
-from clfusion.modality import ModalityBase, dry_run
+from clfusion.core.errors import DataError, UsageError
+from clfusion.core.hookspecs import hookimpl
+from clfusion.core.modality import ModalityBase, dry_run
 
 if TYPE_CHECKING:  # OpenCV and torch are imported where they are used, not by `clfusion list`
     from torch import nn

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from clfusion.hookspecs import hookimpl
-from clfusion.report_writer import experience_labels, matrices, safe_name, save_figure, structure
+from clfusion.core.hookspecs import hookimpl
+from clfusion.report.writer import experience_labels, matrices, safe_name, save_figure, structure
 
 
 @hookimpl

@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from clfusion.files import atomic_write
-from clfusion.hookspecs import hookimpl
+from clfusion.core.files import atomic_write
+from clfusion.core.hookspecs import hookimpl
 
 NOISY_COLOUR = "tab:orange"
 FUSED_COLOUR = "black"

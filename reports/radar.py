@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from clfusion.hookspecs import hookimpl
-from clfusion.report_writer import safe_name, save_figure, structure
+from clfusion.core.hookspecs import hookimpl
+from clfusion.report.writer import safe_name, save_figure, structure
 
 
 def per_position_over_domains(run: dict) -> np.ndarray:

@@ -8,7 +8,8 @@ summary. Three update modes:
   batch size or order. This is a lossless improvement of the paper's rule: it loses nothing
   to batching, and keeps less than a covariance per class: the scatter as a thin factor while
   the class has fewer rows than dimensions, else a packed triangle
-  (:class:`~clfusion.prototypes.RunningMoments`), and for prediction a float32 factor of the
+  (:class:`~clfusion_strategies.common.prototypes.RunningMoments`), and for prediction a float32
+  factor of the
   inverse, a diagonal plus a thin factor where the rows are under a third of the dimensions
   (:meth:`ExFeCAM._factor`).
 * ``paper``: the paper's rule: a new class stores the batch prototype, a seen class averages the
@@ -24,11 +25,13 @@ summary. Three update modes:
   ``beta``, ``gamma2``, ``shrinkage`` and ``floor`` are fixed by the mode and must be left
   unset.
 
-Covariance estimate (``exact``/``paper``): :func:`~clfusion.prototypes.shrink_definite`
+Covariance estimate (``exact``/``paper``):
+:func:`~clfusion_strategies.common.prototypes.shrink_definite`
 (FeCAM's shrinkage that cannot become indefinite on degenerate robot data), correlation
 normalisation, and with ``shrinkage="oas"`` (default) a blend of the result towards the
 identity by the OAS intensity of the class's sample correlation matrix and row count
-(:func:`~clfusion.prototypes.oas_intensity`). Where rows are few or most features are
+(:func:`~clfusion_strategies.common.prototypes.oas_intensity`). Where rows are few or most features
+are
 constant within the class, the sample correlations carry no information and the intensity
 reaches 1: the distance becomes nearest-class-mean's instead of falling below it; where rows
 are plentiful the intensity is small and FeCAM's gain is kept. The intensity needs only the
@@ -51,7 +54,8 @@ prototypes. The candidate class must be the row's nearest prototype among every 
 domain (a row of an earlier experience's class goes to that class, so it is rejected), and
 its distance to the candidate must not exceed the ``gate`` quantile of the *held-out*
 distances of the candidate's buffered rows: each half of the buffer is scored against the
-class's statistics without that half (:meth:`~clfusion.prototypes.RunningMoments.without`),
+class's statistics without that half
+(:meth:`~clfusion_strategies.common.prototypes.RunningMoments.without`),
 which is what an unseen row of the class looks like. The limits are computed once per
 experience, when the first unlabeled batch comes. ``gate=0`` is the paper's rule alone; the
 other modes have no streaming statistics to hold rows out of, so there the default is off.
@@ -63,11 +67,7 @@ from numbers import Real
 from typing import Any
 
 import numpy as np
-
-from clfusion.errors import UsageError
-from clfusion.hookspecs import hookimpl
-from clfusion.params import LAYERS, NON_NEGATIVE, SEED, Interval, Options
-from clfusion.prototypes import (
+from clfusion_strategies.common.prototypes import (
     PrototypeScorer,
     RunningMoments,
     correlation,
@@ -87,7 +87,17 @@ from clfusion.prototypes import (
     tukey,
     unique_nbytes,
 )
-from clfusion.strategy import Strategy, check_features, check_labels, flatten_state, parse_state
+
+from clfusion.core.errors import UsageError
+from clfusion.core.hookspecs import hookimpl
+from clfusion.core.params import LAYERS, NON_NEGATIVE, SEED, Interval, Options
+from clfusion.core.strategy import (
+    Strategy,
+    check_features,
+    check_labels,
+    flatten_state,
+    parse_state,
+)
 
 MODES = ("exact", "paper", "authors")
 #: the pseudo-label gate's quantile in ``exact`` mode (see the module docstring)
@@ -117,7 +127,7 @@ def processed_diagonal(
     """The diagonal part of :func:`process_covariance`'s result: the processed matrix is this
     diagonal plus the normalised, blended scatter and constant off-diagonal, whose rank is at
     most ``n + 1`` (where the eigenvalue floor did not clip; otherwise the rest is of full
-    rank and :func:`~clfusion.prototypes.diagonal_low_rank_factor` declines)."""
+    rank and :func:`~clfusion_strategies.common.prototypes.diagonal_low_rank_factor` declines)."""
     d = cov.shape[0]
     v1 = float(np.mean(np.diag(cov)))
     v2 = float((cov.sum() - np.trace(cov)) / (d * d - d)) if d > 1 else 0.0

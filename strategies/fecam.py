@@ -45,10 +45,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-
-from clfusion.hookspecs import hookimpl
-from clfusion.params import LAYERS, NON_NEGATIVE
-from clfusion.prototypes import (
+from clfusion_strategies.common.prototypes import (
     PrototypeScorer,
     l2_normalize,
     normalize_cov,
@@ -58,7 +55,16 @@ from clfusion.prototypes import (
     tukey,
     unique_nbytes,
 )
-from clfusion.strategy import Strategy, check_features, check_labels, flatten_state, parse_state
+
+from clfusion.core.hookspecs import hookimpl
+from clfusion.core.params import LAYERS, NON_NEGATIVE
+from clfusion.core.strategy import (
+    Strategy,
+    check_features,
+    check_labels,
+    flatten_state,
+    parse_state,
+)
 
 TASKS_KEY = "tasks"
 
@@ -171,7 +177,7 @@ class FeCAM(Strategy):
         union (and the experiences counted together) is what one learner that learned both
         models' experiences holds. Where both learned a class in a domain, no exact merge is
         possible from what FeCAM keeps (module docstring, ``docs/model.md``): refused."""
-        from clfusion.errors import UsageError
+        from clfusion.core.errors import UsageError
 
         if not isinstance(other, FeCAM) or other.get_params() != self.get_params():
             raise UsageError("fecam models merge only with a fecam model of the same parameters")

@@ -23,12 +23,12 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from clfusion_strategies.common.prototypes import l2_normalize
 
-from clfusion.errors import UsageError
-from clfusion.hookspecs import hookimpl
-from clfusion.params import LAYERS, POSITIVE, Options
-from clfusion.prototypes import l2_normalize
-from clfusion.strategy import (
+from clfusion.core.errors import UsageError
+from clfusion.core.hookspecs import hookimpl
+from clfusion.core.params import LAYERS, POSITIVE, Options
+from clfusion.core.strategy import (
     Strategy,
     check_features,
     check_labels,

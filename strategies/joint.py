@@ -4,7 +4,8 @@ Not a continual learner. It keeps every training input (the modality's prepared 
 frozen feature: the runner hands inputs to a ``uses_inputs`` strategy) of every experience so
 far, and whenever an experience of a domain ends it retrains that domain's network from the
 start: a fresh copy of the domain's pre-trained extractor, fine-tuned end to end with a new
-head (:mod:`clfusion.finetune`), on all the domain's rows seen so far. Each domain is scored
+head (:mod:`clfusion_strategies.common.finetune`), on all the domain's rows seen so far. Each
+domain is scored
 by its own network; the runner's fused accuracy averages the normalised per-domain scores, as
 for every other strategy. The kept inputs count in its memory, the price of the bound.
 """
@@ -14,13 +15,13 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from clfusion_strategies.common.finetune import FineTuned
+from clfusion_strategies.common.fusion_net import TRAINING_CONSTRAINTS
 
-from clfusion.errors import DataError, UsageError
-from clfusion.extractor import Extractor
-from clfusion.finetune import FineTuned
-from clfusion.fusion_net import TRAINING_CONSTRAINTS
-from clfusion.hookspecs import hookimpl
-from clfusion.strategy import Strategy, check_labels, class_scores, flatten_state, parse_state
+from clfusion.core.errors import DataError, UsageError
+from clfusion.core.hookspecs import hookimpl
+from clfusion.core.strategy import Strategy, check_labels, class_scores, flatten_state, parse_state
+from clfusion.experiment.extractor import Extractor
 
 
 def _check_inputs(X: Any, shape: tuple[int, ...] | None) -> np.ndarray:

@@ -4,17 +4,18 @@ The replay bound over frozen features, kept beside ``joint`` (the paper's offlin
 which fine-tunes the extractors) to separate what fine-tuning adds from what replay adds.
 Not a continual learner: it keeps every training feature of every experience (all domains)
 and, at the end of each experience, trains a freshly initialised network of
-:mod:`clfusion.fusion_net` (concatenation fusion, as naive-concat) on all of them. What it
+:mod:`clfusion_strategies.common.fusion_net` (concatenation fusion, as naive-concat) on all of
+them. What it
 stores is counted in its memory, since that is the price of the bound.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from clfusion_strategies.common.fusion_net import FusionNetStrategy
 
-from clfusion.fusion_net import FusionNetStrategy
-from clfusion.hookspecs import hookimpl
-from clfusion.strategy import Strategy
+from clfusion.core.hookspecs import hookimpl
+from clfusion.core.strategy import Strategy
 
 
 class JointFrozen(FusionNetStrategy):

@@ -2,15 +2,17 @@
 
 As naive-concat (fused observations of all modalities, paired by the runner), but fusion is
 the weighted sum of per-domain linear projections to a common size (weights ``1 / n``, ``n``
-modalities), see :mod:`clfusion.fusion_net`. Trained on each new experience only, from the
+modalities), see :mod:`clfusion_strategies.common.fusion_net`. Trained on each new experience only,
+from the
 current weights; forgetting is expected.
 """
 
 from __future__ import annotations
 
-from clfusion.fusion_net import FusionNetStrategy
-from clfusion.hookspecs import hookimpl
-from clfusion.strategy import Strategy
+from clfusion_strategies.common.fusion_net import FusionNetStrategy
+
+from clfusion.core.hookspecs import hookimpl
+from clfusion.core.strategy import Strategy
 
 
 class NaiveAdd(FusionNetStrategy):

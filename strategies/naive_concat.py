@@ -2,7 +2,8 @@
 
 The paper's lower bound for concatenation fusion: the feature maps of both modalities are
 concatenated for each observation of a class (the runner pairs the modalities' rows, by shared
-group or else by class, :mod:`clfusion.pairing`) and the network of :mod:`clfusion.fusion_net`
+group or else by class, :mod:`clfusion.experiment.pairing`) and the network of
+:mod:`clfusion_strategies.common.fusion_net`
 over ``[x_1 | x_2 | ...]`` is trained on each new experience only, starting from its current
 weights, with nothing to protect what it learned before. The expected outcome is catastrophic
 forgetting: high accuracy on the classes just learned, the older ones overwritten.
@@ -10,9 +11,10 @@ forgetting: high accuracy on the classes just learned, the older ones overwritte
 
 from __future__ import annotations
 
-from clfusion.fusion_net import FusionNetStrategy
-from clfusion.hookspecs import hookimpl
-from clfusion.strategy import Strategy
+from clfusion_strategies.common.fusion_net import FusionNetStrategy
+
+from clfusion.core.hookspecs import hookimpl
+from clfusion.core.strategy import Strategy
 
 
 class NaiveConcat(FusionNetStrategy):

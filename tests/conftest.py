@@ -99,7 +99,7 @@ def results_are_validated():
     """Every results.json the suite writes in this process is checked against the shipped
     schema as it is written (a subprocess's are checked by the test that starts it): the
     writer is wrapped, so a file that does not fit fails the test that wrote it."""
-    from clfusion import results
+    from clfusion.experiment import results
 
     written: list[Path] = []
     original = results.write

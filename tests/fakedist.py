@@ -34,8 +34,8 @@ def install_distribution(
 #: a minimal strategy module: ``strategy_module("x")`` offers a strategy named ``x``
 STRATEGY = """
 import numpy as np
-from clfusion.hookspecs import hookimpl
-from clfusion.strategy import Strategy
+from clfusion.core.hookspecs import hookimpl
+from clfusion.core.strategy import Strategy
 
 
 class Nearest(Strategy):

@@ -13,20 +13,20 @@ import pytest
 from test_golden import SCRIPTS, SEED0, Scripted, _close, _domain
 from test_stream import _domains
 
-from clfusion.stream import experience_plan
+from clfusion.experiment.stream import experience_plan
 
-# found, not imported: Avalanche is imported only through clfusion._compat (torchvision shim)
+# found, not imported: Avalanche is imported only through clfusion.interop.compat (torchvision shim)
 pytestmark = pytest.mark.skipif(
     importlib.util.find_spec("avalanche") is None, reason="the avalanche extra is not installed"
 )
 
 
 def test_stream_is_an_avalanche_scenario():
-    from clfusion.avalanche_interop import to_avalanche
+    from clfusion.interop.avalanche import to_avalanche
 
     doms = _domains()
     plan = experience_plan(doms, 10, 5, seed=0)
-    scenario = to_avalanche(doms, plan)  # imports Avalanche through clfusion._compat
+    scenario = to_avalanche(doms, plan)  # imports Avalanche through clfusion.interop.compat
     from avalanche.benchmarks.scenarios.generic_scenario import CLScenario
 
     assert isinstance(scenario, CLScenario)
@@ -46,7 +46,7 @@ def test_a_clfusion_strategy_on_an_avalanche_benchmark_gives_the_runners_numbers
     """Round trip: the golden stream as an Avalanche scenario, the scripted strategy learned
     and evaluated on it by the reverse adapter, gives the hand-computed matrix and a_t of
     test_golden.py (the scripted strategy ignores the order of its training rows)."""
-    from clfusion.avalanche_interop import evaluate_on_avalanche, to_avalanche
+    from clfusion.interop.avalanche import evaluate_on_avalanche, to_avalanche
 
     doms = [_domain("A"), _domain("B")]
     plan = experience_plan(doms, 4, 2, seed=0)
@@ -62,8 +62,8 @@ def test_a_benchmark_built_from_tensors(one_thread):
     from avalanche.benchmarks.utils import DataAttribute, make_avalanche_dataset
     from torch.utils.data import TensorDataset
 
-    from clfusion import registry
-    from clfusion.avalanche_interop import DEFAULT_DOMAIN, evaluate_on_avalanche
+    from clfusion.core import registry
+    from clfusion.interop.avalanche import DEFAULT_DOMAIN, evaluate_on_avalanche
 
     rng = np.random.default_rng(0)
 
@@ -96,7 +96,7 @@ def _python(code: str, *args: str) -> dict:
 
 AFTER = """
 import contextlib, io, json, sys
-from clfusion.cli import main
+from clfusion.cli.main import main
 with contextlib.redirect_stdout(io.StringIO()):
     try:
         code = main(sys.argv[1:])
@@ -123,8 +123,8 @@ def test_without_avalanche_the_interop_says_how_to_install_it():
     code = """
 import json, sys
 sys.modules["avalanche"] = None  # as if the extra were not installed
-from clfusion.avalanche_interop import to_avalanche
-from clfusion.errors import UsageError
+from clfusion.interop.avalanche import to_avalanche
+from clfusion.core.errors import UsageError
 try:
     to_avalanche([], [])
 except UsageError as exc:

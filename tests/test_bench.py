@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from realdata import assert_learns, fsdd, mnist_files
 
-from clfusion.cli import main
+from clfusion.cli.main import main
 
 
 def _run(capsys, *argv: str) -> tuple[int, str, str]:

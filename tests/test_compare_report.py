@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from realdata import mnist_images
 
-from clfusion import registry
-from clfusion.cli import main
+from clfusion.cli.main import main
+from clfusion.core import registry
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -156,7 +156,7 @@ def test_several_strategies_then_report_on_real_digits(tmp_path, capsys):
 
 def test_a_third_party_figure_plugin_sees_labelled_runs(tmp_path, capsys, monkeypatch):
     """The hook protocol: every run arrives with label and source; returned PNGs are listed."""
-    from clfusion.hookspecs import hookimpl
+    from clfusion.core.hookspecs import hookimpl
 
     seen = {}
 
@@ -167,7 +167,7 @@ def test_a_third_party_figure_plugin_sees_labelled_runs(tmp_path, capsys, monkey
             seen["sources"] = sorted(Path(r["source"]).parent.name for r in runs)
             from matplotlib.figure import Figure
 
-            from clfusion.report_writer import save_figure
+            from clfusion.report.writer import save_figure
 
             fig = Figure()
             fig.add_subplot(1, 1, 1).plot([r["A_D"]["mean"] for r in runs])

@@ -1,4 +1,5 @@
-"""Tests of the bring-your-own-data loaders (:mod:`clfusion.data`) and the two data benchmarks.
+"""Tests of the bring-your-own-data loaders (:mod:`clfusion.experiment.data`) and the two data
+benchmarks.
 
 Manifest folders are built in ``tmp_path`` from real files (FSDD recordings, MNIST digits from
 the vendored av-digits folder, see ``realdata``) so the loaders are exercised on what users
@@ -18,9 +19,9 @@ import numpy as np
 import pytest
 from realdata import fsdd, mnist_csv_rows, mnist_images
 
-from clfusion.data import class_sort_key, load_folder, load_manifest, load_npz
-from clfusion.errors import DataError
-from clfusion.source import Benchmark, Source
+from clfusion.core.errors import DataError
+from clfusion.core.source import Benchmark, Source
+from clfusion.experiment.data import class_sort_key, load_folder, load_manifest, load_npz
 
 MODALITIES = {"vision": (".png", ".jpg"), "audio": (".wav",), "features": (".npy",)}
 HEADER = ("path", "label", "modality", "group", "split", "domain")
@@ -365,7 +366,7 @@ def test_npz_not_an_archive(tmp_path: Path) -> None:
 
 def _fake_registry(monkeypatch: pytest.MonkeyPatch) -> None:
     """Stand-in modality plugins: the real ones import torch, which these tests do not need."""
-    from clfusion import registry
+    from clfusion.core import registry
 
     fake = {name: SimpleNamespace(name=name, extensions=exts) for name, exts in MODALITIES.items()}
     monkeypatch.setattr(registry, "modalities", lambda: fake)

@@ -8,9 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from clfusion import device
-from clfusion.cli import main
-from clfusion.errors import UsageError
+from clfusion.cli.main import main
+from clfusion.core import device
+from clfusion.core.errors import UsageError
 
 
 @pytest.fixture(autouse=True)
@@ -63,7 +63,8 @@ def test_cpu_asked_for_gives_the_same_results_and_is_recorded(digits_npz, tmp_pa
 
 
 def test_a_gpu_is_part_of_the_extractor_cache_key_and_cpu_keeps_the_old_keys(monkeypatch):
-    from clfusion import extractor, registry
+    from clfusion.core import registry
+    from clfusion.experiment import extractor
 
     modality = registry.lookup("modalities", "vision")
     key = lambda: extractor._cache_key(modality, (3, 32, 32), 4, 0, "data")  # noqa: E731
@@ -78,7 +79,8 @@ def test_extraction_moves_nothing_off_the_cpu():
     """On cpu, extraction leaves the blocks where they were and gives float32 features."""
     import torch
 
-    from clfusion import extractor, registry
+    from clfusion.core import registry
+    from clfusion.experiment import extractor
 
     modality = registry.lookup("modalities", "audio")
     torch.manual_seed(0)

@@ -140,8 +140,8 @@ def _clfusion_lines(body: str) -> list[list[str]]:
 
 
 def _parses(block: Block, argv: list[str]) -> None:
-    from clfusion.cli import build_parser
-    from clfusion.errors import UsageError
+    from clfusion.cli.main import build_parser
+    from clfusion.core.errors import UsageError
 
     try:
         build_parser().parse_args(argv)
@@ -188,7 +188,7 @@ def test_the_cli_reference_is_the_parsers_help():
     page = (DOCS / "cli.md").read_text(encoding="utf-8")
     assert hook.MARKER in page
     text = hook.on_page_markdown(page, None, None, None)
-    from clfusion.cli import build_parser
+    from clfusion.cli.main import build_parser
 
     for name in build_parser().commands:
         assert f"## clfusion {name}\n\n```text\nusage: clfusion {name} " in text

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from clfusion_strategies.common.prototypes import tukey
 from clfusion_strategies.exfecam import ExFeCAM
 
-from clfusion import registry
-from clfusion.errors import UsageError
-from clfusion.hookspecs import hookimpl
-from clfusion.prototypes import tukey
-from clfusion.runner import prepare, run_seed
-from clfusion.ssl import SSLConfig
+from clfusion.core import registry
+from clfusion.core.errors import UsageError
+from clfusion.core.hookspecs import hookimpl
+from clfusion.experiment.runner import prepare, run_seed
+from clfusion.experiment.ssl import SSLConfig
 
 
 def test_pseudo_labels_follow_the_cosine_rule_on_a_hand_made_case():
@@ -110,7 +110,7 @@ def test_buffer_is_a_bounded_seeded_reservoir_and_is_not_saved(tmp_path):
     assert len(models[1].buffer_) == 2
     path = tmp_path / "m.safetensors"
     models[1].save(path)
-    from clfusion.strategy import load_strategy
+    from clfusion.core.strategy import load_strategy
 
     loaded = load_strategy(path, registry.strategies())
     assert loaded.buffer_ == {} and loaded.threshold == 0.8
@@ -225,7 +225,7 @@ def test_gate_rejects_a_row_nearer_an_earlier_class():
 
 
 def test_moments_without_rows_equal_the_moments_of_the_rest():
-    from clfusion.prototypes import RunningMoments
+    from clfusion_strategies.common.prototypes import RunningMoments
 
     rng = np.random.default_rng(2)
     X = rng.normal(size=(40, 5))

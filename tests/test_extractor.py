@@ -8,8 +8,8 @@ import pytest
 from clfusion_modalities.vision import VisionModality
 from realdata import mnist_stack
 
-from clfusion import extractor
-from clfusion.errors import UsageError
+from clfusion.core.errors import UsageError
+from clfusion.experiment import extractor
 
 
 class _Quick(VisionModality):

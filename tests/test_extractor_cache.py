@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from clfusion import extractor
+from clfusion.experiment import extractor
 
 TESTS = Path(__file__).resolve().parent
 
@@ -26,7 +26,7 @@ PRETRAIN = textwrap.dedent(
     torch.set_num_threads(1)
     from clfusion_modalities.vision import VisionModality
     from realdata import mnist_stack
-    from clfusion import extractor
+    from clfusion.experiment import extractor
 
     class Quick(VisionModality):
         epochs = 1

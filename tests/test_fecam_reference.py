@@ -28,9 +28,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from clfusion_strategies.common.prototypes import (
+    normalize_cov,
+    sample_covariance,
+    shrink_official,
+    tukey,
+)
 from clfusion_strategies.fecam import FeCAM
-
-from clfusion.prototypes import normalize_cov, sample_covariance, shrink_official, tukey
 
 VISION = Path(__file__).resolve().parents[1] / "benchmarks" / "data" / "av_digits"
 
@@ -72,7 +76,7 @@ def _fit_clfusion(Xtr: np.ndarray, ytr: np.ndarray) -> FeCAM:
 def _avalanche(Xtr: np.ndarray, ytr: np.ndarray, official_mean: bool):
     import torch
 
-    from clfusion._compat import import_avalanche
+    from clfusion.interop.compat import import_avalanche
 
     import_avalanche()
     from avalanche.models import FeCAMClassifier

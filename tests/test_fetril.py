@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from clfusion_strategies.fetril import FeTrIL, closest_new_class, pseudo_features
 
-from clfusion.errors import UsageError
-from clfusion.strategy import load_strategy
+from clfusion.core.errors import UsageError
+from clfusion.core.strategy import load_strategy
 
 # two new classes with hand-computable means: A = [2, 0], B = [0, 5]
 NEW = {

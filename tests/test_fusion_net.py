@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from clfusion_strategies.common.fusion_net import FusionNet
 from clfusion_strategies.joint_frozen import JointFrozen
 from clfusion_strategies.naive_add import NaiveAdd
 from clfusion_strategies.naive_concat import NaiveConcat
 
-from clfusion.errors import DataError, UsageError
-from clfusion.fusion_net import FusionNet
-from clfusion.strategy import load_strategy
+from clfusion.core.errors import DataError, UsageError
+from clfusion.core.strategy import load_strategy
 
 
 def _data(rng, n, dim, classes):

@@ -3,7 +3,7 @@ sensors hand over: the manifest loader, the tactile CSV/NPY reader, image and WA
 ``Model.load`` on random and mutated bundles, a model's ``classify`` and the strategies'
 ``partial_fit``/``predict`` on arrays of every shape, dtype and value.
 
-The outcome of every example must be a result or a one-line :class:`clfusion.errors.
+The outcome of every example must be a result or a one-line :class:`clfusion.core.errors.
 ClfusionError` (what the CLI prints and exits on): any other exception, an example over the
 deadline (a hang), a non-finite score or a file changed behind the caller's back fails.
 
@@ -35,8 +35,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from clfusion import registry
-from clfusion.errors import ClfusionError
+from clfusion.core import registry
+from clfusion.core.errors import ClfusionError
 
 LONG_SCALE = 5
 SCALE = LONG_SCALE if os.environ.get("CLFUSION_FUZZ_LONG") else 1
@@ -201,7 +201,7 @@ COHERENT = st.builds(
     raw=st.one_of(st.none(), st.none(), st.binary(max_size=400)),
 )
 def test_manifest_loader(manifest_folder, header, rows, encoding, raw):
-    from clfusion.data import load_folder, registered_modalities
+    from clfusion.experiment.data import load_folder, registered_modalities
 
     COUNTS["manifest"] += 1
     before = digest(manifest_folder)
@@ -381,7 +381,7 @@ def test_wav_decoding(scratch, warm_audio, real, made, ops, raw):
 @pytest.fixture(scope="module")
 def small_model(scratch):
     """A fitted exfecam model over two feature domains, saved once: the good bundle."""
-    from clfusion.model import Model
+    from clfusion.model.model import Model
 
     rng = np.random.default_rng(0)
     n, d = 60, 5
@@ -433,7 +433,7 @@ def _swap_json(text: str, pick: int, value) -> str:
 
 def _reseal(folder: Path) -> None:
     """Recompute the manifest's checksums, so a mutation reaches the parsers behind them."""
-    from clfusion.bundle import MANIFEST, sha256
+    from clfusion.model.bundle import MANIFEST, sha256
 
     manifest = json.loads((folder / MANIFEST).read_text())
     files = manifest.get("files") if isinstance(manifest, dict) else None
@@ -452,7 +452,7 @@ def _reseal(folder: Path) -> None:
     reseal=st.booleans(),
 )
 def test_model_load_on_mutated_bundles(small_model, scratch, target, ops, swap, reseal):
-    from clfusion.model import Model
+    from clfusion.model.model import Model
 
     COUNTS["bundle"] += 1
     before = digest(small_model)
@@ -479,7 +479,7 @@ def test_model_load_on_mutated_bundles(small_model, scratch, target, ops, swap, 
 @fuzz(150)
 @given(raw=st.binary(max_size=300), name=st.sampled_from(["manifest.json", "model.json"]))
 def test_model_load_on_random_bundles(scratch, raw, name):
-    from clfusion.model import Model
+    from clfusion.model.model import Model
 
     COUNTS["bundle-random"] += 1
     work = scratch / "random"
@@ -502,7 +502,7 @@ SAMPLES = st.one_of(
 @fuzz(300)
 @given(samples=st.lists(SAMPLES, min_size=0, max_size=4), domain=st.sampled_from(["a", "b", "c"]))
 def test_model_classify_on_any_array(small_model, samples, domain):
-    from clfusion.model import Model
+    from clfusion.model.model import Model
 
     COUNTS["classify"] += 1
     model = _loaded(small_model)
@@ -517,7 +517,7 @@ _CACHE: dict[Path, object] = {}
 
 
 def _loaded(path: Path):
-    from clfusion.model import Model
+    from clfusion.model.model import Model
 
     if path not in _CACHE:
         _CACHE[path] = Model.load(path)

@@ -10,10 +10,10 @@ import cv2
 import numpy as np
 import pytest
 
-from clfusion import registry
-from clfusion.bundle import MANIFEST, sha256
-from clfusion.errors import DataError
-from clfusion.model import Model
+from clfusion.core import registry
+from clfusion.core.errors import DataError
+from clfusion.model.bundle import MANIFEST, sha256
+from clfusion.model.model import Model
 
 
 def test_an_image_header_opencv_refuses_is_a_data_error(tmp_path):
@@ -88,7 +88,7 @@ def test_a_resealed_bundle_with_wrong_types_is_a_data_error(good_bundle, tmp_pat
 
 
 def test_a_path_cell_with_a_line_break_is_one_line(tmp_path):
-    from clfusion.data import load_folder, registered_modalities
+    from clfusion.experiment.data import load_folder, registered_modalities
 
     (tmp_path / "manifest.csv").write_text('path,label,modality\n"0\n0",1,audio\n')
     with pytest.raises(DataError, match="control character") as info:

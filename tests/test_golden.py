@@ -25,10 +25,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clfusion.runner import Prepared, run_seed, summarise
-from clfusion.source import Source
-from clfusion.strategy import Strategy
-from clfusion.stream import DomainFeatures
+from clfusion.core.source import Source
+from clfusion.core.strategy import Strategy
+from clfusion.experiment.runner import Prepared, run_seed, summarise
+from clfusion.experiment.stream import DomainFeatures
 
 TEST_COUNTS = {"A": {0: 4, 1: 2, 2: 4, 3: 2}, "B": {0: 2, 1: 4, 2: 2}}
 SCRIPTS = {0: [3, 4, 1, 0], 1: [4, 3, 2, 1]}

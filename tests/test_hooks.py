@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from clfusion import registry
-from clfusion.hookspecs import hookimpl
-from clfusion.runner import prepare, run_seed
+from clfusion.core import registry
+from clfusion.core.hookspecs import hookimpl
+from clfusion.experiment.runner import prepare, run_seed
 
 
 class Recorder:

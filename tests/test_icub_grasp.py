@@ -17,9 +17,9 @@ import pytest
 from clfusion_benchmarks.icub_grasp import IcubGraspBenchmark, data_dir, load_grasps
 from realdata import ICUB_FILES, assert_learns, icub_grasp, parse_icub_text
 
-from clfusion import registry
-from clfusion.cli import main
-from clfusion.stream import assign_splits
+from clfusion.cli.main import main
+from clfusion.core import registry
+from clfusion.experiment.stream import assign_splits
 
 OBJECTS = (
     "blue_bear",

@@ -10,12 +10,12 @@ import pytest
 import torch
 from clfusion_strategies.joint import Joint
 
-from clfusion import registry
-from clfusion.errors import DataError, UsageError
-from clfusion.extractor import Extractor
-from clfusion.runner import Prepared, run_seed
-from clfusion.strategy import load_strategy
-from clfusion.stream import DomainFeatures
+from clfusion.core import registry
+from clfusion.core.errors import DataError, UsageError
+from clfusion.core.strategy import load_strategy
+from clfusion.experiment.extractor import Extractor
+from clfusion.experiment.runner import Prepared, run_seed
+from clfusion.experiment.stream import DomainFeatures
 
 SHAPE = (2, 40)  # two channels of 40 steps: small enough to train in a second
 

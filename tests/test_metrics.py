@@ -1,4 +1,5 @@
-"""``clfusion.metrics`` on hand-computed values (the stream-level values: test_golden.py)."""
+"""``clfusion.experiment.metrics`` on hand-computed values (the stream-level values:
+test_golden.py)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import warnings
 import numpy as np
 import pytest
 
-from clfusion import metrics
+from clfusion.experiment import metrics
 
 NAN = np.nan
 INF = np.inf

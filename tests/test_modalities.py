@@ -22,8 +22,8 @@ from clfusion_modalities.vision import VisionModality
 from realdata import fsdd, mnist_stack
 from torch import nn
 
-from clfusion.errors import DataError
-from clfusion.modality import Modality
+from clfusion.core.errors import DataError
+from clfusion.core.modality import Modality
 
 FSDD_WAV = fsdd(0, "george", 0)
 

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from clfusion import Model
-from clfusion.bundle import MANIFEST, sha256
-from clfusion.cli import main
-from clfusion.errors import UsageError
+from clfusion.cli.main import main
+from clfusion.core.errors import UsageError
+from clfusion.model.bundle import MANIFEST, sha256
 
 AV = Path(__file__).resolve().parents[1] / "benchmarks" / "data" / "av_digits"
 KNOWN = ("0", "1", "2")
@@ -349,7 +349,7 @@ def test_unknown_quantile_sets_the_operating_point(digits_npz, tmp_path):
 
 
 def _domain_state(model: Model, domain: str) -> dict[str, np.ndarray]:
-    from clfusion.strategy import parse_state
+    from clfusion.core.strategy import parse_state
 
     return parse_state(model.strategy.state_arrays())[0][domain]
 
@@ -403,7 +403,7 @@ def test_learn_new_domain_pretrains_it_and_keeps_the_old_one(vision_only, fitted
 
 
 def test_learn_new_domain_without_pretrain_rows_is_one_line(vision_only, tmp_path, capsys):
-    from clfusion.errors import DataError
+    from clfusion.core.errors import DataError
 
     path, _ = vision_only
     audio = _subset(tmp_path / "audio", KNOWN, ("train",), domains=("audio",))

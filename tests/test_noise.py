@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 from clfusion_benchmarks.icub_grasp import load_grasps
 
-from clfusion import hookspecs, registry
-from clfusion.cli import main
-from clfusion.data import load_npz
-from clfusion.errors import UsageError
-from clfusion.runner import prepare, run_seed, summarise
+from clfusion.cli.main import main
+from clfusion.core import hookspecs, registry
+from clfusion.core.errors import UsageError
+from clfusion.experiment.data import load_npz
+from clfusion.experiment.runner import prepare, run_seed, summarise
 
 ROOT = Path(__file__).resolve().parents[1]
 

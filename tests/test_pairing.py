@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from clfusion_strategies.naive_concat import NaiveConcat
 
-from clfusion import pairing
-from clfusion.errors import DataError
-from clfusion.runner import Prepared, run_seed
-from clfusion.stream import DomainFeatures
+from clfusion.core.errors import DataError
+from clfusion.experiment import pairing
+from clfusion.experiment.runner import Prepared, run_seed
+from clfusion.experiment.stream import DomainFeatures
 
 
 def test_by_group_pairs_the_rows_of_each_shared_group():

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import json
 
-from clfusion import parallel
-from clfusion.cli import main
+from clfusion.cli.main import main
+from clfusion.experiment import parallel
 
 
 def _bench(digits_npz, out, jobs: int) -> None:

@@ -14,13 +14,13 @@ from pathlib import Path
 import pytest
 from fakedist import install_distribution
 
-from clfusion import registry
-from clfusion.cli import main
+from clfusion.cli.main import main
+from clfusion.core import registry
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "plugins.md"
 
 RECORDER = """
-from clfusion.hookspecs import hookimpl
+from clfusion.core.hookspecs import hookimpl
 
 CALLS = []
 

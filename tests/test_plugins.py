@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 from fakedist import install_distribution, strategy_module
 
-from clfusion import registry
-from clfusion.cli import main
-from clfusion.errors import ClfusionError, UsageError
+from clfusion.cli.main import main
+from clfusion.core import registry
+from clfusion.core.errors import ClfusionError, UsageError
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -106,8 +106,8 @@ def test_third_party_distribution_registers(tmp_path, fresh_registry):
 
 
 FIGURE = """
-from clfusion.hookspecs import hookimpl
-from clfusion.report_writer import save_figure
+from clfusion.core.hookspecs import hookimpl
+from clfusion.report.writer import save_figure
 from matplotlib.figure import Figure
 
 
@@ -170,7 +170,7 @@ def test_two_plugins_offering_one_benchmark_name_is_an_error(tmp_path, fresh_reg
         "thirdparty-bench",
         {
             "tp_bench": """
-            from clfusion.hookspecs import hookimpl
+            from clfusion.core.hookspecs import hookimpl
 
             class Folder:
                 name = "folder"
@@ -192,7 +192,7 @@ def test_two_plugins_offering_one_benchmark_name_is_an_error(tmp_path, fresh_reg
 
 
 MISSPELLED = """
-from clfusion.hookspecs import hookimpl
+from clfusion.core.hookspecs import hookimpl
 
 
 @hookimpl
@@ -224,7 +224,7 @@ def test_list_shows_every_plugin_with_distribution_and_hooks(tmp_path, fresh_reg
         "thirdparty-log",
         {
             "tp_log": """
-            from clfusion.hookspecs import hookimpl
+            from clfusion.core.hookspecs import hookimpl
 
             @hookimpl
             def clfusion_after_experience(run, experience, metrics):
@@ -274,7 +274,7 @@ def test_list_shows_every_plugin_with_distribution_and_hooks(tmp_path, fresh_reg
 
 
 BROKEN_FIGURE = """
-from clfusion.hookspecs import hookimpl
+from clfusion.core.hookspecs import hookimpl
 
 
 @hookimpl

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from clfusion import tune
+from clfusion.tune import study as tune
 
 
 def _bindir() -> Path | None:

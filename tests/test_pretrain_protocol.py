@@ -9,9 +9,9 @@ import json
 import numpy as np
 import pytest
 
-from clfusion.cli import main
-from clfusion.errors import DataError, UsageError
-from clfusion.stream import (
+from clfusion.cli.main import main
+from clfusion.core.errors import DataError, UsageError
+from clfusion.experiment.stream import (
     PRETRAIN_CLASS_FRACTION,
     UNUSED,
     assign_splits,

@@ -4,10 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from clfusion_strategies.exfecam import ExFeCAM, process_covariance
-from clfusion_strategies.fecam import FeCAM
-
-from clfusion.prototypes import (
+from clfusion_strategies.common.prototypes import (
     RunningMoments,
     correlation,
     definite_inverse,
@@ -20,6 +17,8 @@ from clfusion.prototypes import (
     shrink_to_identity,
     tukey,
 )
+from clfusion_strategies.exfecam import ExFeCAM, process_covariance
+from clfusion_strategies.fecam import FeCAM
 
 
 def test_tukey_square_root_and_log():
@@ -225,7 +224,7 @@ def test_degenerate_data_published_shrinkage_is_indefinite():
 
 
 def test_save_load_roundtrip(tmp_path):
-    from clfusion.strategy import load_strategy
+    from clfusion.core.strategy import load_strategy
 
     X, y = _blobs()
     cases = [
@@ -252,7 +251,7 @@ def test_save_load_roundtrip(tmp_path):
 
 
 def test_exfecam_keeps_state_online_after_reload(tmp_path):
-    from clfusion.strategy import load_strategy
+    from clfusion.core.strategy import load_strategy
 
     X, y = _blobs()
     model = ExFeCAM()
@@ -270,7 +269,7 @@ def test_exfecam_keeps_state_online_after_reload(tmp_path):
 
 
 def test_input_validation_messages():
-    from clfusion.errors import DataError, UsageError
+    from clfusion.core.errors import DataError, UsageError
 
     model = ExFeCAM()
     with pytest.raises(DataError, match="2-D"):
@@ -376,7 +375,7 @@ def test_scatter_kept_thin_or_packed_stays_exact(rows, form):
 def test_factored_scoring_predicts_as_the_direct_formula(dtype):
     """One stacked product over factored inverses, definite or not (FeCAM's pseudo-inverse
     keeps negative directions), gives the direct formula's predictions."""
-    from clfusion.prototypes import PrototypeScorer
+    from clfusion_strategies.common.prototypes import PrototypeScorer
 
     rng = np.random.default_rng(4)
     d, n_cls = 24, 6
@@ -434,7 +433,7 @@ def test_few_rows_keep_a_diagonal_and_thin_inverse_with_the_direct_predictions(s
 
 def test_models_saved_with_dense_scatter_and_inverse_still_load():
     """State written before the thin forms (``m2|c`` and ``mean|c|inverse``) loads into them."""
-    from clfusion.strategy import flatten_state, parse_state
+    from clfusion.core.strategy import flatten_state, parse_state
 
     X, y = _blobs()
     model = ExFeCAM().partial_fit(X, y, "d")
@@ -463,7 +462,7 @@ def test_models_saved_with_dense_scatter_and_inverse_still_load():
 
 @pytest.mark.parametrize("rows", [(5, 7), (40, 60)])  # thin factors, and packed triangles
 def test_merged_moments_equal_the_moments_of_both_streams(rows):
-    from clfusion.prototypes import RunningMoments
+    from clfusion_strategies.common.prototypes import RunningMoments
 
     rng = np.random.default_rng(3)
     A, B = rng.normal(size=(rows[0], 12)), rng.normal(size=(rows[1], 12)) + 1.0
@@ -483,7 +482,7 @@ def test_more_rows_than_dimensions_save_a_quarter_and_hold_the_factors_once(tmp_
     triangle: a quarter of a dense float64 scatter and inverse); held for prediction, its
     float32 factor is a view of the scorer's stacked copy, counted once in memory_bytes; a
     reloaded model rebuilds the factors to the same predictions, bit for bit."""
-    from clfusion.strategy import load_strategy
+    from clfusion.core.strategy import load_strategy
 
     d, classes = 40, 3
     X, y = _blobs(n_per_class=200, dim=d, classes=classes)
@@ -507,7 +506,7 @@ def test_more_rows_than_dimensions_save_a_quarter_and_hold_the_factors_once(tmp_
 
 
 def test_unique_nbytes_counts_a_buffer_once():
-    from clfusion.prototypes import unique_nbytes
+    from clfusion_strategies.common.prototypes import unique_nbytes
 
     big = np.zeros((10, 10))
     assert unique_nbytes([big, big[:2], big[:, 3:]]) == big.nbytes

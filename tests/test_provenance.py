@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from clfusion.cli import main
+from clfusion.cli.main import main
 
 FAST = ["--seeds", "2", "--experiences", "2", "--quiet"]
 

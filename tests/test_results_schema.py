@@ -8,9 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from clfusion import results
-from clfusion.cli import main
-from clfusion.errors import DataError
+from clfusion.cli.main import main
+from clfusion.core.errors import DataError
+from clfusion.experiment import results
 
 
 def test_non_finite_values_become_null_and_the_text_is_strict_json():

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from clfusion import results
-from clfusion.cli import main
-from clfusion.resume import Checkpoint
+from clfusion.cli.main import main
+from clfusion.experiment import results
+from clfusion.experiment.resume import Checkpoint
 
 #: fields that measure time, the only ones allowed to differ after a resume
 TIMING = ("seconds", "prepare_seconds")
@@ -202,7 +202,7 @@ def test_a_sigkilled_bench_resumes_to_the_same_results(unsorted_npz, tmp_path):
 
 @pytest.mark.slow
 def test_a_sigkilled_fit_resumes_to_the_same_bundle(digits_npz, tmp_path):
-    from clfusion.model import Model
+    from clfusion.model.model import Model
 
     env = _env(tmp_path)
 

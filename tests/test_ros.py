@@ -99,7 +99,7 @@ def test_a_long_window_keeps_its_frames_evenly():
 
 
 def test_export_of_a_missing_bag_is_one_line(tmp_path, capsys):
-    from clfusion.cli import main
+    from clfusion.cli.main import main
 
     assert main(["ros", "export", str(tmp_path / "no.bag"), "--out", str(tmp_path / "x")]) == 2
     assert "bag not found" in capsys.readouterr().err
@@ -445,7 +445,7 @@ def test_fixed_windows_without_actuation_from_a_ros_param(icub, tmp_path):
 def test_a_domain_no_message_carries_is_refused_at_start(digits_npz, tmp_path, capsys):
     """A model over feature vectors (or audio) has no ROS message type: one line, exit 2."""
     from clfusion import Model
-    from clfusion.cli import main
+    from clfusion.cli.main import main
 
     path = Model.fit("exfecam", data=digits_npz).save(tmp_path / "m")
     assert main(["ros", "classify", "--model", str(path)]) == 2
@@ -470,7 +470,7 @@ def test_windows_written_as_a_manifest_read_back_unchanged(tmp_path):
     same series and frames back, one group per window."""
     import cv2
 
-    from clfusion import registry
+    from clfusion.core import registry
     from clfusion.ros.windows import Window, write_windows
 
     grasp = icub_grasp("lotion_4")[:, :9]

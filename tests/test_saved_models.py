@@ -12,17 +12,18 @@ import textwrap
 import numpy as np
 import pytest
 
-from clfusion import comparison, pairing, registry
-from clfusion.cli import main
-from clfusion.runner import prepare
+from clfusion.cli.main import main
+from clfusion.core import registry
+from clfusion.experiment import comparison, pairing
+from clfusion.experiment.runner import prepare
 
 LOAD_AND_SCORE = textwrap.dedent(
     """
     import json, sys
     import numpy as np
     import torch
-    from clfusion import registry
-    from clfusion.strategy import load_strategy
+    from clfusion.core import registry
+    from clfusion.core.strategy import load_strategy
 
     torch.set_num_threads(1)
     root = sys.argv[1]

@@ -11,8 +11,8 @@ from sklearn.model_selection import StratifiedKFold, cross_val_score
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 
-from clfusion import registry
-from clfusion.errors import UsageError
+from clfusion.core import registry
+from clfusion.core.errors import UsageError
 
 FAST = {
     "exfecam": {},

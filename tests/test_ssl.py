@@ -9,13 +9,13 @@ import json
 import numpy as np
 import pytest
 
-from clfusion import registry
-from clfusion import ssl as ssl_module
-from clfusion.cli import main
-from clfusion.errors import UsageError
-from clfusion.runner import prepare, run_seed
-from clfusion.ssl import MIXED_OTHER_SHARE, SSLConfig, apply, route, unlabeled_mask
-from clfusion.strategy import Strategy
+from clfusion.cli.main import main
+from clfusion.core import registry
+from clfusion.core.errors import UsageError
+from clfusion.core.strategy import Strategy
+from clfusion.experiment import ssl as ssl_module
+from clfusion.experiment.runner import prepare, run_seed
+from clfusion.experiment.ssl import MIXED_OTHER_SHARE, SSLConfig, apply, route, unlabeled_mask
 
 
 def _labels_groups() -> tuple[np.ndarray, np.ndarray]:
@@ -192,7 +192,7 @@ def _permuted_hidden(monkeypatch, seed: int = 5) -> None:
         rng = np.random.default_rng(seed)
         return out, [h[rng.permutation(len(h))] for h in hidden]
 
-    monkeypatch.setattr("clfusion.runner.ssl_split", shuffled)
+    monkeypatch.setattr("clfusion.experiment.runner.ssl_split", shuffled)
 
 
 @pytest.mark.parametrize("routing", ["pool", "experience"])

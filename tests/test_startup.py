@@ -33,7 +33,7 @@ HEAVY = (
 
 PROBE = """
 import contextlib, io, json, sys
-from clfusion.cli import main
+from clfusion.cli.main import main
 
 out = io.StringIO()
 with contextlib.redirect_stdout(out):

@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clfusion import registry
-from clfusion.errors import UsageError
-from clfusion.files import atomic_write
-from clfusion.strategy import flatten_state, parse_state
+from clfusion.core import registry
+from clfusion.core.errors import UsageError
+from clfusion.core.files import atomic_write
+from clfusion.core.strategy import flatten_state, parse_state
 
 FAST = {
     "exfecam": {},
@@ -123,7 +123,7 @@ def test_atomic_write_replaces_whole_files_or_nothing(tmp_path):
 def test_dry_run_restores_the_mode(training):
     from torch import nn
 
-    from clfusion.modality import dry_run
+    from clfusion.core.modality import dry_run
 
     blocks = nn.ModuleList([nn.Sequential(nn.Conv1d(2, 3, 3), nn.BatchNorm1d(3))])
     blocks.train(training)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from clfusion.stream import DomainFeatures, assign_splits, experience_plan, experiences
+from clfusion.experiment.stream import DomainFeatures, assign_splits, experience_plan, experiences
 
 
 def test_carving_is_stratified_and_keeps_groups_whole():

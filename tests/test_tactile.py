@@ -19,8 +19,8 @@ from clfusion_modalities.tactile import TactileModality
 from realdata import icub_grasp
 from torch import nn
 
-from clfusion.errors import DataError, SampleError
-from clfusion.modality import Modality
+from clfusion.core.errors import DataError, SampleError
+from clfusion.core.modality import Modality
 
 ENCODERS = [f"joint{j}" for j in range(7, 16)]
 TAXELS = [f"{f}{t}" for f in ("thumb", "index", "middle", "ring", "little") for t in range(12)]
@@ -210,7 +210,7 @@ def test_signed_leaky_features_give_a_working_exfecam(modality, one_thread) -> N
     them into finite distances that still classify real grasps."""
     from clfusion_strategies.exfecam import ExFeCAM
 
-    from clfusion.extractor import Extractor
+    from clfusion.experiment.extractor import Extractor
 
     objects = ("blue_bear", "none", "book")
     pre = [icub_series(f"{o}_{t}")[1] for o in objects for t in range(1, 5)]

@@ -9,10 +9,11 @@ import numpy as np
 import optuna
 import pytest
 
-from clfusion import registry, tune
-from clfusion.cli import main
-from clfusion.errors import UsageError
-from clfusion.runner import prepare
+from clfusion.cli.main import main
+from clfusion.core import registry
+from clfusion.core.errors import UsageError
+from clfusion.experiment.runner import prepare
+from clfusion.tune import study as tune
 
 
 def _run(capsys, *argv: str) -> tuple[int, str, str]:
@@ -81,7 +82,7 @@ def test_validation_view_holds_no_test_row(digits_npz):
 def test_tuning_never_reads_a_test_sample(digits_npz, monkeypatch, tmp_path):
     """Test features replaced by NaN: any prediction on them would raise; tuning must not care,
     and the objective must be the validation A_D, not the test A_D."""
-    import clfusion.runner as runner
+    import clfusion.experiment.runner as runner
 
     original = runner.prepare
 
@@ -111,8 +112,8 @@ def test_tuning_never_reads_a_test_sample(digits_npz, monkeypatch, tmp_path):
     assert best["complete_trials"] == 2 and 0 < best["value"] <= 100
     # and the poison is real: evaluating the real test rows fails
     prepared = poisoned(registry.lookup("benchmarks", "folder").build(digits_npz), {2})
-    from clfusion.errors import DataError
-    from clfusion.runner import run_seed
+    from clfusion.core.errors import DataError
+    from clfusion.experiment.runner import run_seed
 
     with pytest.raises(DataError, match="NaN"):
         run_seed(registry.lookup("strategies", "exfecam")(), prepared, 0, progress=False)
@@ -306,7 +307,7 @@ def test_two_local_workers_share_the_journal_study(digits_npz, tmp_path, capsys)
 
 
 def test_workers_share_the_threads_instead_of_multiplying_them():
-    from clfusion.threads import per_worker
+    from clfusion.core.threads import per_worker
 
     assert per_worker(4, 2) == 2 and per_worker(2, 2) == 1
     assert per_worker(1, 3) == 1  # never below one

@@ -15,9 +15,9 @@ import pytest
 from clfusion_modalities.vision import VisionModality, read_video
 from realdata import mnist_stack
 
-from clfusion.data import load_manifest, registered_modalities
-from clfusion.errors import DataError, UsageError
-from clfusion.stream import assign_splits
+from clfusion.core.errors import DataError, UsageError
+from clfusion.experiment.data import load_manifest, registered_modalities
+from clfusion.experiment.stream import assign_splits
 
 CODECS = {".avi": "MJPG", ".mp4": "mp4v"}
 

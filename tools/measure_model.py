@@ -48,9 +48,9 @@ def _without(source, unknown: list[str]):
 
 def _declare_splits(source) -> None:
     """Fix every row's split as ``bench`` carves it, so fit leaves the test rows out."""
-    from clfusion import registry
-    from clfusion.runner import source_pretrain_plan
-    from clfusion.stream import assign_splits
+    from clfusion.core import registry
+    from clfusion.experiment.runner import source_pretrain_plan
+    from clfusion.experiment.stream import assign_splits
 
     plan = source_pretrain_plan(source, "disjoint", True)
     for d in source.domains:
@@ -67,7 +67,8 @@ def _raw(modality, item):
 def measure(benchmark: str, n_unknown: int, quantile: float, latency_rows: int = 30) -> dict:
     from sklearn.metrics import roc_auc_score
 
-    from clfusion import Model, registry
+    from clfusion import Model
+    from clfusion.core import registry
 
     source = registry.lookup("benchmarks", benchmark).build(None)
     unknown = source.classes[-n_unknown:]

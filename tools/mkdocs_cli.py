@@ -14,7 +14,7 @@ WIDTH = "100"
 def cli_reference() -> str:
     """Markdown: ``clfusion --help``, then each command's ``--help``, as the terminal shows
     them at 100 columns."""
-    from clfusion.cli import build_parser
+    from clfusion.cli.main import build_parser
 
     before = os.environ.get("COLUMNS")
     os.environ["COLUMNS"] = WIDTH  # argparse wraps to the terminal's width

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from clfusion.files import atomic_write
+from clfusion.core.files import atomic_write
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SHARED = ROOT.parent / "shared" / "data"

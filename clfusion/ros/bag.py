@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from clfusion.errors import DataError, UsageError
-from clfusion.files import atomic_write
+from clfusion.core.errors import DataError, UsageError
+from clfusion.core.files import atomic_write
 from clfusion.ros import decode
 from clfusion.ros.node import PREFIX
 from clfusion.ros.windows import Windower, write_windows

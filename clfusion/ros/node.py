@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from clfusion.errors import ClfusionError, UsageError
+from clfusion.core.errors import ClfusionError, UsageError
 from clfusion.ros import decode
 from clfusion.ros.windows import Window, Windower, predict_window, write_windows
 

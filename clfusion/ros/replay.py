@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from clfusion import registry
-from clfusion.errors import DataError, UsageError
+from clfusion.core import registry
+from clfusion.core.errors import DataError, UsageError
 from clfusion.ros import decode
 from clfusion.ros.node import PREFIX
 
@@ -38,8 +38,8 @@ class Group:
 
 def read_groups(folder: Path, split: str | None, domains: list[str] | None) -> list[Group]:
     """The manifest's rows as groups (a row without a group is a group of its own)."""
-    from clfusion.data import MANIFEST, check_relative, read_manifest
-    from clfusion.runner import load_raw
+    from clfusion.experiment.data import MANIFEST, check_relative, read_manifest
+    from clfusion.experiment.runner import load_raw
 
     manifest = folder / MANIFEST
     if not manifest.is_file():

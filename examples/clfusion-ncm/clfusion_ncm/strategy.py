@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from clfusion.hookspecs import hookimpl
-from clfusion.params import Options
-from clfusion.strategy import (
+from clfusion.core.hookspecs import hookimpl
+from clfusion.core.params import Options
+from clfusion.core.strategy import (
     Strategy,
     check_features,
     check_labels,

@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from clfusion.files import atomic_write
-from clfusion.hookspecs import hookimpl
+from clfusion.core.files import atomic_write
+from clfusion.core.hookspecs import hookimpl
 
 
 class Summary:

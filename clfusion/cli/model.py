@@ -1,0 +1,157 @@
+"""``clfusion fit``, ``predict``, ``learn`` and ``merge``: the commands over a saved model
+(:mod:`clfusion.model.model`)."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import sys
+from pathlib import Path
+from typing import Any
+
+from clfusion.core.files import atomic_write
+from clfusion.model.model import UNKNOWN_QUANTILE
+
+COMMANDS = ("fit", "predict", "learn", "merge")
+
+
+def add_commands(sub: Any, param_type: Any) -> None:
+    """The four subcommands on ``sub`` (the main parser's subparsers)."""
+    from clfusion.experiment.stream import PRETRAIN_PROTOCOLS
+
+    fit = sub.add_parser("fit", help="pre-train and learn a model a robot can use")
+    fit.add_argument("--strategy", required=True, help="a registered strategy")
+    fit.add_argument("--benchmark", default=None, help="a registered benchmark")
+    fit.add_argument("--data", type=Path, default=None, help="a manifest folder or .npz file")
+    fit.add_argument("--param", action="append", default=[], type=param_type, metavar="N=V")
+    fit.add_argument("--pretrain", choices=PRETRAIN_PROTOCOLS, default="disjoint")
+    fit.add_argument("--out", type=Path, required=True, help="the model folder to write")
+    fit.add_argument(
+        "--unknown-quantile",
+        type=float,
+        default=UNKNOWN_QUANTILE,
+        help="share of each class's held-out training rows not flagged unknown (default "
+        f"{UNKNOWN_QUANTILE}; lower flags more rows, of known classes too)",
+    )
+    fit.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue a fit of --out that was killed, from its last learned domain (same "
+        "arguments; a checkpoint .OUT.checkpoint beside --out is written after each domain)",
+    )
+    fit.add_argument("--quiet", action="store_true", help="no progress bars")
+    predict = sub.add_parser("predict", help="classify the files of a manifest folder")
+    predict.add_argument("--model", type=Path, required=True)
+    predict.add_argument(
+        "--data", type=Path, required=True, help="a manifest folder (or, with --domain, files)"
+    )
+    predict.add_argument(
+        "--domain",
+        default=None,
+        help="DATA holds no manifest: predict every file of this domain's modality in it",
+    )
+    predict.add_argument("--out", type=Path, default=None, help="CSV file (default stdout)")
+    learn = sub.add_parser(
+        "learn", help="continue learning a saved model (new rows, classes or domains)"
+    )
+    learn.add_argument("--model", type=Path, required=True)
+    learn.add_argument("--data", type=Path, required=True, help="a manifest folder")
+    learn.add_argument("--out", type=Path, default=None, help="model folder (default --model)")
+    learn.add_argument("--quiet", action="store_true", help="no progress bars")
+    merge = sub.add_parser("merge", help="add two models' statistics into one")
+    merge.add_argument("model_a", type=Path)
+    merge.add_argument("model_b", type=Path)
+    merge.add_argument("--out", type=Path, required=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    from clfusion.model.model import Model
+
+    if args.command == "fit":
+        checkpoint = _fit_checkpoint(args)
+        model = Model.fit(
+            args.strategy,
+            benchmark=args.benchmark,
+            data=args.data,
+            params=dict(args.param),
+            pretrain_protocol=args.pretrain,
+            progress=not args.quiet,
+            unknown_quantile=args.unknown_quantile,
+            checkpoint=checkpoint,
+        )
+        _report_learned(model, model.save(args.out))
+        checkpoint.remove()
+        return 0
+    if args.command == "learn":
+        model = Model.load(args.model)
+        model.learn(args.data, progress=not args.quiet)
+        _report_learned(model, model.save(args.out or args.model))
+        return 0
+    if args.command == "merge":
+        model = Model.load(args.model_a).merge(Model.load(args.model_b))
+        _report_learned(model, model.save(args.out))
+        return 0
+    return _predict(Model.load(args.model), args.data, args.out, args.domain)
+
+
+def _fit_checkpoint(args: argparse.Namespace) -> Any:
+    """``fit``'s checkpoint, beside the model folder (which is only swapped in at the end);
+    without ``--resume`` an old one is discarded and the fit starts afresh."""
+    from clfusion.experiment.resume import Checkpoint, settings_of
+
+    out = Path(args.out)
+    checkpoint = Checkpoint(out.with_name(f".{out.name}.checkpoint"), settings_of(args))
+    if not args.resume:
+        checkpoint.remove()
+    return checkpoint
+
+
+def _report_learned(model: Any, path: Path) -> None:
+    for name, info in model.learned.get("domains", {}).items():
+        print(f"learned {name}: {info['rows']} rows of {', '.join(info['classes'])}")
+    print(model.describe())
+    print(f"wrote {path}")
+
+
+def _predict(model: Any, data: Path, out: Path | None, domain: str | None = None) -> int:
+    from clfusion.model.model import PREDICT_COLUMNS, summarise_predictions
+
+    records = model.predict(data, domain)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=PREDICT_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    for r in records:
+        writer.writerow({**r, "score": f"{r['score']:.6g}"})
+    if out is None:
+        sys.stdout.write(buf.getvalue())
+    else:
+        atomic_write(out, buf.getvalue())
+        print(f"wrote {out} ({len(records)} rows)", file=sys.stderr)
+    stats = summarise_predictions(records, model.learned_classes)
+    for name, acc in stats["accuracy"].items():
+        print(f"accuracy {name}: {acc:.2f}%", file=sys.stderr)
+    if "fused" in stats:
+        print(f"accuracy fused: {stats['fused']:.2f}%", file=sys.stderr)
+        print(f"unknown rate, known classes: {stats['unknown_rate_known']:.3f}", file=sys.stderr)
+    if "unknown_rate_unknown" in stats:
+        rate = stats["unknown_rate_unknown"]
+        print(f"unknown rate, unknown classes: {rate:.3f}", file=sys.stderr)
+    return 0
+
+
+def save_bench_bundle(
+    strategy: str, params: dict[str, Any], source: Any, pretrain: str, folder: Path
+) -> Path | None:
+    """``bench --save-model``: beside the last seed's strategy state, a bundle
+    (``folder/model``) fitted on the same data, protocol and parameters from every train row
+    (the extractors come from the cache ``bench`` filled). ``None`` for a strategy a bundle
+    cannot hold (one over paired or raw inputs)."""
+    from clfusion.core import registry
+    from clfusion.model.model import Model
+
+    cls = registry.lookup("strategies", strategy)
+    if cls.fuses_domains or cls.uses_inputs:
+        return None
+    model = Model.fit_source(strategy, source, params=params, pretrain_protocol=pretrain)
+    return model.save(folder / "model")

@@ -1,0 +1,158 @@
+"""Every hook clfusion calls, in one place (as pytest's ``hookspecs``).
+
+Registration hooks are answered by the modules listed in the entry-point groups
+``clfusion.strategies``, ``clfusion.modalities`` and ``clfusion.benchmarks``; built-ins use
+those same groups. Figures of ``clfusion report`` come from the modules of the group
+``clfusion.reports``. Lifecycle hooks are called by the run loop so a plugin can observe or log
+a run without the loop knowing it exists; evaluation itself is such a plugin
+(:class:`clfusion.experiment.evaluation.Evaluator`), and observers (loggers) are listed in the group
+``clfusion.loggers``. A module implementing a hook that is not specified here is refused when
+the plugins load (``check_pending``), so a misspelled hook name cannot go unnoticed.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pluggy
+
+hookspec = pluggy.HookspecMarker("clfusion")
+hookimpl = pluggy.HookimplMarker("clfusion")
+
+
+@hookspec
+def clfusion_strategies() -> list[type]:
+    """Return strategy classes (subclasses of :class:`clfusion.core.strategy.Strategy`).
+
+    Called once when the registry is first used; each class's ``name`` must be unique.
+    """
+
+
+@hookspec
+def clfusion_modalities() -> list[Any]:
+    """Return modality instances (implementing :class:`clfusion.core.modality.Modality`).
+
+    A modality owns how a file becomes an array and which extractor turns arrays into features.
+    """
+
+
+@hookspec
+def clfusion_benchmarks() -> list[Any]:
+    """Return benchmark instances (implementing :class:`clfusion.core.source.Benchmark`)."""
+
+
+@hookspec
+def clfusion_loggers() -> list[type]:
+    """Return logger classes that a run chooses by name (``clfusion bench --logger NAME``).
+
+    Each class has ``name`` and ``description`` (and optionally ``needs``, a module that must
+    import, with ``extra``, the pip extra that installs it), is built with no arguments once
+    per chosen run and registered on the lifecycle hooks below for that run only: its methods
+    decorated with ``hookimpl`` are called like a module's. A module of the group
+    ``clfusion.loggers`` that implements lifecycle hooks itself observes every run.
+    """
+
+
+# -- lifecycle hooks ------------------------------------------------------------------------
+# Called by the run loop (clfusion.experiment.runner.run_seed) for every strategy and seed, in this
+# order
+# per experience: before_experience, (learning), after_training_experience (the built-in
+# evaluator, clfusion.experiment.evaluation.Evaluator, measures here and calls after_predict_batch),
+# after_experience; then once per seed after_stream and after_run. Every lifecycle hook also
+# receives what an observer needs:
+#
+# * ``strategy``: the strategy object itself (read ``memory_bytes()``, ``save()`` a checkpoint;
+#   an observer must not change it);
+# * ``out``: the run's output folder (a ``Path``; ``clfusion bench`` writes results.json there),
+#   or ``None`` where the run writes nothing of its own (``clfusion tune``, a direct call);
+# * ``params``: the strategy's parameters (``strategy.get_params()``).
+#
+# An implementation takes any subset of a hook's arguments (pluggy), so one written for the
+# older, shorter signatures keeps working.
+
+
+@hookspec
+def clfusion_before_experience(
+    run: dict, experience: dict, exp: Any, strategy: Any, out: Path | None, params: dict
+) -> None:
+    """Called before a strategy sees the training data of an experience.
+
+    ``run`` holds ``strategy`` (its name), ``benchmark``, ``seed`` (and ``tuning: True`` under
+    ``clfusion tune``); ``experience`` holds ``index`` (global position in the stream),
+    ``domain``, ``domain_index`` (position within the domain) and ``classes`` (the class
+    indices it introduces); ``exp`` is the :class:`clfusion.experiment.stream.Experience` itself
+    (its
+    training, unlabeled and test rows as numpy arrays).
+    """
+
+
+@hookspec
+def clfusion_after_training_experience(
+    run: dict, experience: dict, exp: Any, strategy: Any, out: Path | None, params: dict
+) -> None:
+    """Called after the strategy learned an experience (its labeled batches, its unlabeled
+    rows, ``end_experience``) and before ``clfusion_after_experience``: the built-in evaluator
+    predicts every domain seen so far here. Arguments as ``clfusion_before_experience``."""
+
+
+@hookspec
+def clfusion_after_predict_batch(
+    run: dict,
+    experience: dict,
+    domain: str,
+    y_true: Any,
+    y_pred: Any,
+    strategy: Any,
+    out: Path | None,
+    params: dict,
+) -> None:
+    """Called by the built-in evaluator after each evaluation batch is predicted: after each
+    experience, once per domain seen so far (in stream order), its test rows of the classes
+    learned so far; ``y_true`` and ``y_pred`` are numpy arrays of class indices."""
+
+
+@hookspec
+def clfusion_after_experience(
+    run: dict,
+    experience: dict,
+    metrics: dict,
+    exp: Any,
+    strategy: Any,
+    out: Path | None,
+    params: dict,
+) -> None:
+    """Called after an experience is learned and evaluated; ``metrics`` has ``a_t`` (percent)
+    and ``accuracy_row`` (accuracy on every experience seen so far, percent), as the built-in
+    evaluator recorded them."""
+
+
+@hookspec
+def clfusion_after_stream(run: dict, strategy: Any, out: Path | None, params: dict) -> None:
+    """Called once per seed after the strategy learned the last experience, before the
+    results are assembled: the built-in evaluator measures the final and fused accuracies and
+    the strategy's memory here."""
+
+
+@hookspec
+def clfusion_after_run(
+    run: dict, results: dict, strategy: Any, out: Path | None, params: dict
+) -> None:
+    """Called once per seed after the whole stream, with that seed's results (results.json's
+    ``per_seed`` entry)."""
+
+
+@hookspec
+def clfusion_report_figures(runs: list[dict], out: Path) -> list[Path]:
+    """Draw the figures this plugin can from saved results; return the PNG paths written.
+
+    ``runs`` holds every ``results.json`` found below the report's folder, each as loaded
+    (see ``docs/stream.md`` for its fields) plus two keys added by the report: ``label`` (a
+    unique, human-readable name: the strategy, ``-k<value>`` for an ablation run, or the run's
+    folder when two runs would share a name) and ``source`` (the path of the ``results.json``).
+    ``out`` is an existing folder. Each implementation draws only what the runs hold data for
+    and returns ``[]`` when there is nothing for it (it must not fail because a run lacks what
+    another figure needs); it writes PNGs with :func:`clfusion.report.writer.save_figure` (atomic,
+    Agg backend) under names of its own, so that figures of different plugins never overwrite
+    one another.
+    """

@@ -1,0 +1,138 @@
+"""What a modality plugin provides: decoding, fixed-shape preparation and an extractor network.
+
+The core owns pre-training, caching and feature extraction (:mod:`clfusion.experiment.extractor`),
+so a
+modality only says how its data looks and which network suits it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import numpy as np
+
+if TYPE_CHECKING:  # torch is imported where a network is built, not by `clfusion list`
+    import torch
+    from torch import nn
+
+
+def dry_run(
+    blocks: nn.Module, input_shape: tuple[int, ...], body: Callable[[Any], Any] | None = None
+) -> torch.Tensor:
+    """What ``body`` (default: each of ``blocks`` in turn) gives for a zero batch of two
+    samples of ``input_shape``: how a network sizes the head over its blocks. Runs in eval
+    mode without gradients (no batch-norm statistic updated, no random number drawn, so a
+    seeded initialisation stays reproducible) and restores ``blocks``' mode, on error too."""
+    import torch
+
+    was_training = blocks.training
+    blocks.eval()
+    try:
+        with torch.no_grad():
+            x = torch.zeros((2, *input_shape))
+            if body is not None:
+                return body(x)
+            for block in blocks:
+                x = block(x)
+            return x
+    finally:
+        blocks.train(was_training)
+
+
+@runtime_checkable
+class Modality(Protocol):
+    """A sensor kind. Instances are returned by the ``clfusion_modalities`` hook.
+
+    Attributes:
+        name: registry name, also the manifest's ``modality`` value.
+        description: one line for ``clfusion list``.
+        extensions: file endings (lower case, with dot) this modality can load.
+        trainable: whether :meth:`build_network` returns a network to pre-train.
+
+    Optional (see :class:`ModalityBase`): ``expand(path)``, for files that hold several
+    samples, such as the frames of a video.
+    """
+
+    name: str
+    description: str
+    extensions: tuple[str, ...]
+    trainable: bool
+
+    def load(self, path: Path) -> np.ndarray:
+        """Decode one file into an array of any shape; raise ``DataError`` naming the file."""
+
+    def prepare(
+        self, raws: Sequence[np.ndarray], state: dict[str, np.ndarray] | None
+    ) -> np.ndarray:
+        """Turn decoded samples into one float32 batch of fixed shape ``(N, *input_shape)``.
+
+        ``state`` is what :meth:`fit_prepare` learned on pre-training data (``None`` for
+        modalities that need none), so test data never shapes the preprocessing.
+        """
+
+    def fit_prepare(self, raws: Sequence[np.ndarray]) -> dict[str, np.ndarray] | None:
+        """Learn preprocessing statistics from pre-training samples only (or return ``None``)."""
+
+    def build_network(
+        self, input_shape: tuple[int, ...], n_classes: int
+    ) -> tuple[nn.ModuleList, nn.Module] | None:
+        """Return ``(blocks, head)`` to pre-train, or ``None`` for an identity extractor.
+
+        ``blocks`` run in order; the features of a sample are the flattened outputs of the
+        last ``k`` blocks. ``head`` maps the last block's flattened output to class logits and is
+        dropped after pre-training.
+        """
+
+    def config(self) -> dict[str, Any]:
+        """Everything besides data, seed and :meth:`training` that determines the pre-trained
+        weights (architecture, preprocessing); part of the weight cache key."""
+
+    def training(self) -> TrainingSettings:
+        """How the extractor is pre-trained (part of the weight cache key too)."""
+
+
+@dataclass(frozen=True)
+class TrainingSettings:
+    """Pre-training settings of a modality's extractor: Adam with cross-entropy for
+    ``epochs`` passes in minibatches of ``batch_size`` at learning rate ``lr``. Declared apart
+    from :meth:`Modality.config`, so the core never digs them out of a cache key."""
+
+    epochs: int
+    batch_size: int
+    lr: float
+
+
+class ModalityBase:
+    """Defaults for the optional parts of :class:`Modality`."""
+
+    name = ""
+    description = ""
+    extensions: tuple[str, ...] = ()
+    #: optimiser settings for pre-training; the core reads them through :meth:`training`.
+    epochs = 10
+    batch_size = 64
+    lr = 1e-3
+    #: False for identity extractors: no pre-training rows are carved for them
+    trainable = True
+
+    def fit_prepare(self, raws: Sequence[np.ndarray]) -> dict[str, np.ndarray] | None:
+        return None
+
+    def expand(self, path: Path) -> list[np.ndarray] | None:
+        """Optional hook: the samples one file holds, when it holds several (a video's
+        frames), or ``None`` for a file that is one sample, decoded later by :meth:`load`.
+
+        Called by the manifest loader for every row of the modality, because the number of
+        samples (and so the labels, groups and splits of each) must be known when the domain
+        is built. The samples of one file share a group (the row's, or else the file's path).
+        """
+        return None
+
+    def config(self) -> dict[str, Any]:
+        return {}
+
+    def training(self) -> TrainingSettings:
+        return TrainingSettings(int(self.epochs), int(self.batch_size), float(self.lr))

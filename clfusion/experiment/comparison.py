@@ -1,0 +1,183 @@
+"""Several runs on one benchmark: what ``bench`` runs, and the paper-style comparison table.
+
+:func:`plan_runs` turns ``--strategy all`` / a comma-separated list / ``--ablate-layers`` into
+the list of runs. The table (rows: runs, columns: the metrics) is printed and written as
+``comparison.md`` by ``clfusion bench`` and as part of ``report.md`` by ``clfusion report``,
+so both show the same numbers the same way: mean ± std over seeds, in percent, memory in MB,
+stream seconds per seed.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from clfusion.core import registry
+from clfusion.core.errors import UsageError
+
+
+def strategy_names(spec: str) -> list[str]:
+    """``all``, one name or a comma-separated list, each checked against the registry."""
+    installed = registry.strategies()
+    if spec.strip() == "all":
+        if not installed:
+            raise UsageError("no strategies are installed")
+        return list(installed)
+    names = [n.strip() for n in spec.split(",") if n.strip()]
+    if not names:
+        raise UsageError("--strategy needs a name, a comma-separated list or 'all'")
+    for name in names:
+        registry.lookup("strategies", name)
+    return list(dict.fromkeys(names))
+
+
+def ablation_values(text: str | None) -> list[int] | None:
+    """``--ablate-layers 1,2,3`` as a list of distinct layer counts (``None``: no ablation)."""
+    if text is None:
+        return None
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise UsageError(f"--ablate-layers takes integers like 1,2,3, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise UsageError(f"--ablate-layers takes integers >= 1, got {text!r}")
+    return list(dict.fromkeys(values))
+
+
+def plan_runs(
+    spec: str, ablate_layers: str | None, given: dict[str, Any]
+) -> list[tuple[str, type, dict, dict | None]]:
+    """What ``bench`` runs: (label, strategy class, parameters, ablation) per run, from
+    ``--strategy``, ``--ablate-layers`` and the ``--param`` values. Parameters are checked
+    here, before any work. With several strategies a ``--param`` goes to every strategy that
+    has it (and must fit at least one)."""
+    names = strategy_names(spec)
+    ablate = ablation_values(ablate_layers)
+    classes = {n: registry.lookup("strategies", n) for n in names}
+    if len(names) > 1:
+        for pname in given:
+            if not any(pname in cls.param_names() for cls in classes.values()):
+                raise UsageError(f"no strategy of {', '.join(names)} has a parameter {pname!r}")
+    jobs = []
+    for name, cls in classes.items():
+        params = (
+            given if len(names) == 1 else {k: v for k, v in given.items() if k in cls.param_names()}
+        )
+        if ablate is None:
+            jobs.append((name, cls, params, None))
+            continue
+        if "layers" not in cls.param_names():
+            raise UsageError(f"--ablate-layers: strategy {name!r} has no parameter 'layers'")
+        if "layers" in params:
+            raise UsageError("--ablate-layers sets 'layers'; do not also pass --param layers=")
+        for k in ablate:
+            jobs.append(
+                (f"{name}-k{k}", cls, {**params, "layers": k}, {"param": "layers", "value": k})
+            )
+    for _, cls, params, _ in jobs:
+        cls.from_params(params)  # reject bad parameters before any work
+    return jobs
+
+
+def seeded(cls: type, params: dict, seed: int) -> Any:
+    """A fresh strategy for one stream seed
+    (:meth:`clfusion.core.strategy.Strategy.for_stream_seed`:
+    a strategy whose ``seed`` parameter is unset gets the stream seed)."""
+    return cls.for_stream_seed(params, seed)
+
+
+def fmt_ms(ms: dict[str, float] | None, digits: int = 2) -> str:
+    """``mean ± std`` of a results field, ``—`` where it is missing or NaN."""
+    if ms is None:
+        return "—"
+    mean, std = ms.get("mean"), ms.get("std")
+    if mean is None or mean != mean:  # NaN: e.g. fused accuracy of a one-domain benchmark
+        return "—"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def pretrain_line(result: dict[str, Any]) -> str:
+    """How the run's extractors were pre-trained, in one line of the table."""
+    classes = ", ".join(result.get("pretrain_classes") or [])
+    held = f"classes {classes} pre-train only" if classes else "no class held out"
+    overlap = (
+        "pre-training shares classes with the stream"
+        if result.get("pretrain_overlap")
+        else "no stream class was pre-trained on"
+    )
+    return f"{result.get('pretrain_protocol')} ({held}; {overlap})"
+
+
+def domains_of(results: list[dict[str, Any]]) -> list[str]:
+    """Every domain of the runs, in the order they first appear."""
+    return list(dict.fromkeys(d for r in results for d in r.get("domains", [])))
+
+
+def rows(results: list[dict[str, Any]], labels: list[str]) -> tuple[list[str], list[list[str]]]:
+    """Header and one row of cells per run."""
+    doms = domains_of(results)
+    header = (
+        ["strategy"]
+        + [f"A_T {d}" for d in doms]
+        + ["A_D"]
+        + [f"final {d}" for d in doms]
+        + ["fused", "forgetting", "memory MB", "s/seed"]
+    )
+    out = []
+    for label, r in zip(labels, results, strict=True):
+        cells = [label]
+        cells += [fmt_ms(r.get("A_T", {}).get(d)) for d in doms]
+        cells.append(fmt_ms(r.get("A_D")))
+        cells += [fmt_ms(r.get("final", {}).get(d)) for d in doms]
+        cells.append(fmt_ms(r.get("fused")))
+        cells.append(fmt_ms(r.get("forgetting")))
+        cells.append(f"{r.get('memory_bytes', 0) / 1e6:.3f}")
+        cells.append(fmt_ms(r.get("seconds")))
+        out.append(cells)
+    return header, out
+
+
+def markdown(results: list[dict[str, Any]], labels: list[str]) -> str:
+    """The table as GitHub markdown."""
+    header, body = rows(results, labels)
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(cells) + " |" for cells in body]
+    return "\n".join(lines) + "\n"
+
+
+def text(results: list[dict[str, Any]], labels: list[str]) -> str:
+    """The table aligned for a terminal."""
+    header, body = rows(results, labels)
+    widths = [max(len(row[i]) for row in [header, *body]) for i in range(len(header))]
+    fmt = "  ".join(f"{{:<{w}}}" if i == 0 else f"{{:>{w}}}" for i, w in enumerate(widths))
+    return "\n".join(fmt.format(*row) for row in [header, *body]) + "\n"
+
+
+def csv_text(results: list[dict[str, Any]], labels: list[str]) -> str:
+    """The comparison as CSV, numbers rather than ``mean ± std`` text (empty where a run has
+    no value): one row per run, ``<metric>_mean`` and ``<metric>_std`` columns."""
+    import csv
+    import io
+
+    doms = domains_of(results)
+    metrics = [("A_D", lambda r: r.get("A_D"))]
+    metrics += [(f"A_T_{d}", lambda r, d=d: r.get("A_T", {}).get(d)) for d in doms]
+    metrics += [(f"final_{d}", lambda r, d=d: r.get("final", {}).get(d)) for d in doms]
+    metrics += [(k, lambda r, k=k: r.get(k)) for k in ("fused", "forgetting", "seconds")]
+    header = ["benchmark", "run", "strategy", "seeds"]
+    header += [f"{name}_{part}" for name, _ in metrics for part in ("mean", "std")]
+    header += ["memory_bytes"]
+    text = io.StringIO()
+    writer = csv.writer(text, lineterminator="\n")
+    writer.writerow(header)
+    for label, r in zip(labels, results, strict=True):
+        row = [r.get("benchmark"), label, r.get("strategy"), len(r.get("seeds", []))]
+        for _, get in metrics:
+            ms = get(r) or {}
+            row += [_number(ms.get("mean")), _number(ms.get("std"))]
+        writer.writerow([*row, r.get("memory_bytes", "")])
+    return text.getvalue()
+
+
+def _number(value: Any) -> str:
+    """A CSV cell: empty for a missing or NaN value."""
+    return "" if value is None or value != value else repr(float(value))

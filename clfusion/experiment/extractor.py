@@ -1,0 +1,251 @@
+"""Pre-training, caching and use of a modality's frozen feature extractor.
+
+clfusion pre-trains each extractor itself, on the pre-training rows of the benchmark (disjoint
+from the stream's samples), then freezes it; no weights are ever downloaded. The trained blocks
+are cached as safetensors (which loads without executing code) under a key made of everything
+that determines them, so a second run, another seed or another strategy reuses them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clfusion.core.device import current_device
+from clfusion.core.errors import UsageError
+from clfusion.core.files import atomic_write, file_lock
+
+CACHE_FORMAT = 1
+#: a block whose flattened output is larger is average-pooled down to at most this many values
+#: ("standardised to a fixed dimension", as the paper does before concatenating layers)
+MAX_BLOCK_DIM = 512
+
+
+def cache_root() -> Path:
+    """``$CLFUSION_CACHE`` or ``~/.cache/clfusion``."""
+    env = os.environ.get("CLFUSION_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "clfusion"
+
+
+def fingerprint(X: np.ndarray, y: np.ndarray) -> str:
+    h = hashlib.sha256()
+    for arr in (np.ascontiguousarray(X, dtype=np.float32), np.ascontiguousarray(y, dtype=np.int64)):
+        h.update(str(arr.shape).encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
+
+
+def _pool_to_budget(h: Any) -> Any:
+    """Flatten one block's output, average-pooling its spatial axes first if it is too large."""
+    import torch.nn.functional as F
+
+    if h.dim() > 2 and h[0].numel() > MAX_BLOCK_DIM:
+        channels = h.shape[1]
+        spatial = h.dim() - 2
+        side = max(1, int((MAX_BLOCK_DIM / channels) ** (1.0 / spatial)))
+        pool = F.adaptive_avg_pool2d if spatial == 2 else F.adaptive_avg_pool1d
+        h = pool(h, (side, side) if spatial == 2 else side)
+    return h.flatten(1)
+
+
+@dataclass
+class Extractor:
+    """Frozen blocks of a pre-trained network (``None`` for an identity extractor)."""
+
+    modality: str
+    blocks: Any | None
+    pretrain_accuracy: float | None = None
+    pretrain_seconds: float = 0.0
+    from_cache: bool = False
+    #: why a cache file was not used (damaged, checksum mismatch), empty when all was well
+    cache_note: str = ""
+    #: the extractor cache key its weights are stored under (results.json's provenance)
+    cache_key: str | None = None
+
+    @property
+    def n_blocks(self) -> int:
+        return 0 if self.blocks is None else len(self.blocks)
+
+    def features(self, X: np.ndarray, layers: int, batch_size: int = 256) -> np.ndarray:
+        """Concatenated flattened outputs of the last ``layers`` blocks (intra-layer feature
+        representation), earliest block first, so that the last-k features of any smaller k are
+        the tail of this array."""
+        if self.blocks is None:
+            return np.asarray(X, dtype=np.float32).reshape(len(X), -1)
+        if not 1 <= layers <= self.n_blocks:
+            raise UsageError(
+                f"{self.modality} extractor has {self.n_blocks} layers, "
+                f"cannot take the last {layers}"
+            )
+        import torch
+
+        device = current_device()
+        out = []
+        self.blocks.eval()
+        self.blocks.to(device)
+        try:
+            with torch.inference_mode():
+                for start in range(0, len(X), batch_size):
+                    h = torch.from_numpy(np.ascontiguousarray(X[start : start + batch_size]))
+                    h = h.to(device)
+                    parts = []
+                    for i, block in enumerate(self.blocks):
+                        h = block(h)
+                        if i >= self.n_blocks - layers:
+                            parts.append(_pool_to_budget(h))
+                    out.append(torch.cat(parts, dim=1).cpu().numpy())
+        finally:
+            self.blocks.to("cpu")
+        return np.concatenate(out).astype(np.float32)
+
+
+def _cache_key(
+    modality: Any, input_shape: tuple[int, ...], n_classes: int, seed: int, data: str
+) -> str:
+    import torch
+
+    blob = json.dumps(
+        {
+            "format": CACHE_FORMAT,
+            "modality": modality.name,
+            "config": modality.config(),
+            "training": dataclasses.asdict(modality.training()),
+            "input_shape": list(input_shape),
+            "n_classes": n_classes,
+            "seed": seed,
+            "data": data,
+            "torch": torch.__version__.split("+")[0],
+            # the split of floating-point sums across threads changes the trained weights
+            "threads": torch.get_num_threads(),
+            # so does a GPU's (the CPU keys of caches made before --device stay valid)
+            **({} if current_device() == "cpu" else {"device": current_device()}),
+        },
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+def pretrain(
+    modality: Any,
+    X: np.ndarray,
+    y: np.ndarray,
+    seed: int = 0,
+    *,
+    progress: bool = True,
+    cache: Path | None = None,
+) -> Extractor:
+    """Pre-train (or load from the cache) the modality's extractor on ``X, y``.
+
+    Deterministic on CPU for a given seed: weights, shuffling and dropout all draw from
+    generators seeded here.
+    """
+    import torch
+    from safetensors.torch import save_file
+
+    n_classes = int(y.max()) + 1 if len(y) else 0
+    torch.manual_seed(seed)
+    built = modality.build_network(tuple(X.shape[1:]), max(n_classes, 1))
+    if built is None:
+        return Extractor(modality.name, None)
+    if len(np.unique(y)) < 2:
+        raise UsageError(f"{modality.name}: pre-training needs at least two classes of data")
+    blocks, head = built
+    key = _cache_key(modality, tuple(X.shape[1:]), n_classes, seed, fingerprint(X, y))
+    path = (cache or cache_root()) / "extractors" / f"{modality.name}-{key}.safetensors"
+    # one process pre-trains; another asking for the same weights waits, then loads them
+    with file_lock(path.with_name(path.name + ".lock")):
+        note = ""
+        if path.is_file():
+            note = _load_cached(blocks, path)
+            if not note:
+                return Extractor(modality.name, blocks, from_cache=True, cache_key=key)
+        start = time.perf_counter()
+        acc = _train(modality, blocks, head, X, y, seed, progress)
+        state = {k: v.contiguous() for k, v in blocks.state_dict().items()}
+        meta = {"sha256": _state_digest(state)}
+        atomic_write(path, lambda tmp: save_file(state, str(tmp), metadata=meta))
+    blocks.eval()
+    seconds = time.perf_counter() - start
+    return Extractor(modality.name, blocks, acc, seconds, cache_note=note, cache_key=key)
+
+
+def _state_digest(state: dict[str, Any]) -> str:
+    """SHA-256 over the tensors' names, shapes, dtypes and bytes, in name order."""
+    digest = hashlib.sha256()
+    for name in sorted(state):
+        t = state[name].detach().cpu().contiguous()
+        digest.update(f"{name}|{tuple(t.shape)}|{t.dtype}".encode())
+        digest.update(t.numpy().tobytes() if t.numel() else b"")
+    return digest.hexdigest()
+
+
+def _load_cached(blocks: Any, path: Path) -> str:
+    """Load cached weights into ``blocks`` if the file is whole and its checksum matches;
+    otherwise return why it was not used (the caller re-trains over it, never trusting it)."""
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+
+    try:
+        with safe_open(str(path), framework="pt") as fh:
+            stored = (fh.metadata() or {}).get("sha256")
+        state = load_file(str(path))
+    except Exception as exc:  # truncated or not a safetensors file
+        return f"cache file {path.name} unreadable ({type(exc).__name__}), re-trained"
+    if stored != _state_digest(state):
+        return f"cache file {path.name} failed its checksum, re-trained"
+    try:
+        blocks.load_state_dict(state)
+    except Exception as exc:
+        return f"cache file {path.name} does not fit the network ({type(exc).__name__}), re-trained"
+    blocks.eval()
+    return ""
+
+
+def _train(
+    modality: Any, blocks: Any, head: Any, X: np.ndarray, y: np.ndarray, seed: int, progress: bool
+) -> float:
+    import torch
+    from torch import nn
+    from tqdm.auto import tqdm
+
+    settings = modality.training()
+    epochs, batch_size, lr = settings.epochs, settings.batch_size, settings.lr
+    device = current_device()
+    model = nn.Sequential(*blocks, head).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    loss_fn = nn.CrossEntropyLoss()
+    Xt = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32)).to(device)
+    yt = torch.from_numpy(np.asarray(y, dtype=np.int64)).to(device)
+    gen = torch.Generator().manual_seed(seed)
+    acc = 0.0
+    bar = tqdm(range(epochs), desc=f"pre-train {modality.name}", disable=not progress, leave=False)
+    for _ in bar:
+        model.train()
+        order = torch.randperm(len(Xt), generator=gen).to(device)
+        correct = 0
+        total_loss = 0.0
+        for start in range(0, len(Xt), batch_size):
+            idx = order[start : start + batch_size]
+            if len(idx) < 2:  # batch norm cannot train on a single sample
+                continue
+            logits = model(Xt[idx])
+            loss = loss_fn(logits, yt[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total_loss += loss.item() * len(idx)
+            correct += int((logits.argmax(1) == yt[idx]).sum())
+        acc = 100.0 * correct / len(Xt)
+        bar.set_postfix(loss=f"{total_loss / len(Xt):.3f}", acc=f"{acc:.1f}%")
+    model.eval()
+    model.to("cpu")  # kept, cached and copied on the CPU whatever the device
+    return acc

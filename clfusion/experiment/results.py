@@ -1,0 +1,93 @@
+"""results.json as strict JSON with a versioned, shipped schema.
+
+A run's results are read by other tools (``jq``, JavaScript, databases) whose JSON parsers
+reject ``NaN`` and ``Infinity``, so every non-finite number is written as ``null`` and the
+file is written with ``allow_nan=False``: a value that slipped through is an error here, not a
+file another tool cannot read. ``schema_version`` names the shape; the JSON Schema
+(``clfusion/experiment/schemas/results.schema.json``, shipped as package data) declares it, and
+:func:`validate` checks a file or a dict against it, for users as for the test suite.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from functools import cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clfusion.core.errors import DataError
+from clfusion.core.files import atomic_write
+
+SCHEMA_VERSION = 1
+SCHEMA_FILE = "results.schema.json"
+
+
+def strict(obj: Any) -> Any:
+    """A copy of ``obj`` that :func:`json.dumps` writes with ``allow_nan=False``: NaN and
+    infinities become ``None``, numpy scalars and arrays plain Python values, tuples lists."""
+    if isinstance(obj, dict):
+        return {str(k): strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return strict(obj.tolist())
+    if isinstance(obj, np.generic):
+        return strict(obj.item())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def dumps(result: dict[str, Any]) -> str:
+    """The text of results.json: strict JSON, ``schema_version`` first."""
+    body = strict(result)
+    body.pop("schema_version", None)
+    return json.dumps({"schema_version": SCHEMA_VERSION, **body}, indent=2, allow_nan=False)
+
+
+def write(path: str | Path, result: dict[str, Any]) -> Path:
+    """Write ``result`` as results.json at ``path`` atomically (never half a file)."""
+    return atomic_write(path, dumps(result))
+
+
+@cache
+def schema() -> dict[str, Any]:
+    """The shipped JSON Schema of results.json."""
+    text = resources.files("clfusion.experiment.schemas").joinpath(SCHEMA_FILE).read_text("utf-8")
+    return json.loads(text)
+
+
+def validate(source: str | Path | dict[str, Any]) -> dict[str, Any]:
+    """Check a results.json (a path or the loaded dict) against the schema; return the dict.
+
+    Raises a one-line :class:`~clfusion.core.errors.DataError` naming the first offending value
+    (its JSON path) for a file that is not strict JSON or does not fit the schema."""
+    import jsonschema
+
+    where = "results" if isinstance(source, dict) else str(source)
+    data = source if isinstance(source, dict) else _load_strict(Path(source))
+    validator = jsonschema.Draft202012Validator(schema())
+    error = jsonschema.exceptions.best_match(validator.iter_errors(data))
+    if error is not None:
+        message = " ".join(error.message.split())
+        message = message if len(message) <= 200 else message[:197] + "..."
+        raise DataError(f"{where}: {error.json_path}: {message} (results schema {SCHEMA_VERSION})")
+    return data
+
+
+def _reject_constant(name: str) -> None:
+    raise ValueError(f"{name} is not strict JSON")
+
+
+def _load_strict(path: Path) -> Any:
+    try:
+        text = path.read_text(encoding="utf-8")
+        return json.loads(text, parse_constant=_reject_constant)
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise DataError(f"{path}: not a strict JSON results file ({exc})") from None

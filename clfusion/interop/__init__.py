@@ -1,0 +1,1 @@
+"""Interoperation with other libraries (Avalanche), imported only when used."""

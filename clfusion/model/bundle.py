@@ -1,0 +1,209 @@
+"""A model bundle on disk: one folder of safetensors and JSON files plus a checked manifest.
+
+``manifest.json`` names the format version, the clfusion, torch and numpy versions that wrote
+the bundle and the SHA-256 of every other file. Reading checks all of it before anything is
+parsed, so a truncated file, a changed byte, a missing file, a newer format or a pickle is one
+:class:`~clfusion.core.errors.DataError` naming the file, never a half-loaded model. Nothing read
+here executes code: JSON through :mod:`json`, arrays through :mod:`safetensors`.
+
+Writing is atomic for the whole folder: every file goes into a sibling temporary folder, is
+fsynced with the folder itself, and only then does the folder replace the old bundle (an atomic
+exchange where the OS has one, ``renameat2(RENAME_EXCHANGE)`` on Linux), so a crash at any
+point leaves the old bundle or the new one, each complete.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import json
+import os
+import secrets
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clfusion.core.errors import DataError
+from clfusion.core.files import fsync_path
+
+FORMAT = 1
+MANIFEST = "manifest.json"
+#: first bytes of a pickle stream (protocol 2+) and of a zip (torch.save): never loaded
+_PICKLE_MAGIC = (b"\x80", b"PK\x03\x04")
+
+
+def sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def versions() -> dict[str, str]:
+    import torch
+
+    from clfusion import __version__
+
+    return {"clfusion": __version__, "torch": torch.__version__, "numpy": np.__version__}
+
+
+# -- writing ------------------------------------------------------------------------------
+
+
+class BundleWriter:
+    """Collects the files of one bundle in a temporary folder beside ``path``."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.{secrets.token_hex(4)}")
+        self.tmp.mkdir()
+        self.files: list[str] = []
+
+    def json(self, name: str, obj: Any, *, sort_keys: bool = True) -> None:
+        """Write ``obj`` as JSON; ``sort_keys=False`` keeps the order of its keys where that
+        order means something (the stream order of a checkpoint's domains)."""
+        text = json.dumps(obj, indent=1, sort_keys=sort_keys)
+        self._write(name, lambda p: p.write_text(text))
+
+    def arrays(self, name: str, arrays: dict[str, np.ndarray], meta: dict | None = None) -> None:
+        from safetensors.numpy import save_file
+
+        clean = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
+        self._write(name, lambda p: save_file(clean, str(p), metadata=meta))
+
+    def _write(self, name: str, write: Callable[[Path], object]) -> None:
+        target = self.tmp / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        write(target)
+        self.files.append(name)
+
+    def commit(self) -> Path:
+        """Write the manifest, fsync everything and put the folder in place."""
+        manifest = {
+            "format": FORMAT,
+            "versions": versions(),
+            "files": {name: sha256(self.tmp / name) for name in sorted(self.files)},
+        }
+        (self.tmp / MANIFEST).write_text(json.dumps(manifest, indent=1, sort_keys=True))
+        for name in [*self.files, MANIFEST]:
+            fsync_path(self.tmp / name)
+        for folder in sorted({(self.tmp / n).parent for n in self.files}, reverse=True):
+            fsync_path(folder)
+        fsync_path(self.tmp)
+        _swap_in(self.tmp, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Atomically swap two paths (Linux ``renameat2``); False where unsupported."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    rc = renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange)
+    return rc == 0
+
+
+def _swap_in(tmp: Path, path: Path) -> None:
+    if not path.exists():
+        os.replace(tmp, path)
+    elif not path.is_dir() or not (path / MANIFEST).is_file():
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise DataError(f"{path} exists and is not a clfusion model folder; not replacing it")
+    elif _exchange(tmp, path):
+        shutil.rmtree(tmp, ignore_errors=True)  # tmp now holds the old bundle
+    else:  # no atomic exchange: the old bundle is moved aside for the shortest possible time
+        old = path.with_name(f".{path.name}.old-{secrets.token_hex(4)}")
+        os.replace(path, old)
+        os.replace(tmp, path)
+        shutil.rmtree(old, ignore_errors=True)
+    fsync_path(path.parent)
+
+
+# -- reading ------------------------------------------------------------------------------
+
+
+class BundleReader:
+    """A bundle whose manifest, format and every file's SHA-256 have been checked."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        if not self.path.is_dir():
+            raise DataError(f"{self.path}: no model folder here")
+        self.manifest = self._manifest()
+        for name, digest in self.manifest["files"].items():
+            file = self._file(name)
+            if not file.is_file():
+                raise DataError(f"{file}: missing from the model (listed in {MANIFEST})")
+            if sha256(file) != digest:
+                raise DataError(
+                    f"{file}: content does not match its SHA-256 in {MANIFEST} "
+                    "(truncated or changed)"
+                )
+            with open(file, "rb") as fh:
+                head = fh.read(9)
+            # a safetensors file is an 8-byte header length then its JSON header's "{"
+            looks_safe = head[8:9] == b"{"
+            if name.endswith(".safetensors") and not looks_safe and head.startswith(_PICKLE_MAGIC):
+                raise DataError(f"{file}: a pickle or torch.save file; pickles are never loaded")
+
+    def _manifest(self) -> dict[str, Any]:
+        where = self.path / MANIFEST
+        if not where.is_file():
+            raise DataError(f"{where}: missing (not a clfusion model folder?)")
+        try:
+            manifest = json.loads(where.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise DataError(f"{where}: not valid JSON, truncated or damaged ({exc})") from None
+        if not isinstance(manifest, dict) or not isinstance(manifest.get("files"), dict):
+            raise DataError(f"{where}: not a clfusion model manifest")
+        fmt = manifest.get("format")
+        if not isinstance(fmt, int) or fmt > FORMAT or fmt < 1:
+            wrote = manifest.get("versions", {}).get("clfusion", "?")
+            raise DataError(
+                f"{where}: model format {fmt!r} (written by clfusion {wrote}); this clfusion "
+                f"reads format {FORMAT} or older: upgrade clfusion"
+            )
+        return manifest
+
+    def _file(self, name: str) -> Path:
+        if ".." in Path(name).parts or Path(name).is_absolute():
+            raise DataError(f"{self.path / MANIFEST}: file name {name!r} leads outside the model")
+        return self.path / name
+
+    def has(self, name: str) -> bool:
+        return isinstance(name, str) and name in self.manifest["files"]
+
+    def json(self, name: str) -> Any:
+        file = self._need(name)
+        try:
+            return json.loads(file.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise DataError(f"{file}: not valid JSON ({exc})") from None
+
+    def arrays(self, name: str) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+        from safetensors import SafetensorError, safe_open
+
+        file = self._need(name)
+        try:
+            with safe_open(str(file), framework="numpy") as fh:
+                meta = fh.metadata() or {}
+                arrays = {k: fh.get_tensor(k) for k in fh.keys()}  # noqa: SIM118
+        except (SafetensorError, OSError, ValueError) as exc:
+            raise DataError(f"{file}: not a safetensors file ({exc})") from None
+        return arrays, meta
+
+    def _need(self, name: str) -> Path:
+        if not isinstance(name, str) or name not in self.manifest["files"]:
+            raise DataError(f"{self.path / MANIFEST}: does not list {name}, which the model needs")
+        return self._file(name)

@@ -1,0 +1,862 @@
+"""A model a robot can use: pre-trained extractors, preprocessing and a strategy, as one object.
+
+:meth:`Model.fit` pre-trains each domain's extractor on its pre-training rows (as ``bench``
+does) and learns every row whose split is ``train`` or empty; :meth:`Model.predict` classifies
+raw files of a manifest folder, flags rows far from every class as unknown and fuses the rows
+of a group; :meth:`Model.learn` continues from a saved model (a new domain pre-trained first,
+by the model's protocol); :meth:`Model.merge` adds two models' statistics. :meth:`Model.save`
+writes a bundle (:mod:`clfusion.model.bundle`, layout in ``docs/model.md``) and :meth:`Model.load`
+reads one with every check first.
+
+Unknown objects: per domain and class, ``cut`` is the ``1 - unknown_quantile`` quantile of
+the class's own score over its training rows; a row whose score is below the cut of every
+class it could be is flagged unknown.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clfusion.core import registry
+from clfusion.core.errors import ClfusionError, DataError, UsageError
+from clfusion.core.strategy import Strategy, flatten_state, parse_state
+from clfusion.experiment.extractor import Extractor, pretrain
+from clfusion.model.bundle import BundleReader, BundleWriter
+
+#: default share of a class's training rows inside its unknown cut (module docstring)
+UNKNOWN_QUANTILE = 0.95
+BATCH = 32
+PREDICT_COLUMNS = ("path", "domain", "group", "label", "prediction", "score", "unknown", "fused")
+
+
+@dataclass
+class DomainPart:
+    """What one domain needs from raw file to features."""
+
+    name: str
+    modality: str
+    config: dict[str, Any]
+    input_shape: tuple[int, ...]
+    n_pretrain_classes: int
+    prep_state: dict[str, np.ndarray] | None
+    extractor: Extractor
+
+    def weights(self) -> dict[str, np.ndarray]:
+        if self.extractor.blocks is None:
+            return {}
+        return {
+            k: v.detach().cpu().numpy().copy()
+            for k, v in self.extractor.blocks.state_dict().items()
+        }
+
+    def digest(self) -> str:
+        return weights_digest(self.weights())
+
+    def features(self, raws: list[np.ndarray], layers: int, origins: list[str]) -> np.ndarray:
+        from clfusion.experiment.runner import wrap_sample_errors
+
+        modality = registry.lookup("modalities", self.modality)
+        dom = _Origins(self.name, origins)
+        X = wrap_sample_errors(dom, modality.prepare, raws, self.prep_state)
+        if tuple(X.shape[1:]) != self.input_shape:
+            raise DataError(
+                f"domain {self.name!r}: prepared inputs have shape {tuple(X.shape[1:])}, the "
+                f"model's extractor takes {self.input_shape}"
+            )
+        width = layers if self.extractor.blocks is not None else 1
+        return self.extractor.features(X, width)
+
+
+@dataclass
+class _Origins:
+    name: str
+    origins: list[str]
+
+
+def weights_digest(weights: dict[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for name in sorted(weights):
+        arr = np.ascontiguousarray(weights[name])
+        h.update(f"{name}|{arr.dtype}|{arr.shape}|".encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
+
+
+@dataclass
+class Model:
+    """A fitted strategy with what it needs to read raw files: see the module docstring."""
+
+    strategy: Strategy
+    classes: list[str]
+    domains: dict[str, DomainPart]
+    #: per domain: ``(classes, cuts)`` of the unknown flag
+    cuts: dict[str, dict[int, float]] = field(default_factory=dict)
+    history: list[dict[str, Any]] = field(default_factory=list)
+    #: classes that only pre-trained the extractors (``disjoint``), never learned
+    pretrain_classes: list[str] = field(default_factory=list)
+    #: share of a class's (out-of-sample) training rows inside its unknown cut
+    unknown_quantile: float = UNKNOWN_QUANTILE
+    #: how the extractors were pre-trained (:data:`clfusion.experiment.stream.PRETRAIN_PROTOCOLS`);
+    # a
+    #: domain that :meth:`learn` adds pre-trains the same way
+    pretrain_protocol: str = "disjoint"
+    #: what the last fit or learn learned: per domain its rows and classes (not saved)
+    learned: dict[str, Any] = field(default_factory=dict)
+
+    # -- fitting ----------------------------------------------------------------------------
+    @classmethod
+    def fit(
+        cls,
+        strategy: str,
+        *,
+        benchmark: str | None = None,
+        data: str | Path | None = None,
+        **options: Any,
+    ) -> Model:
+        """Pre-train and learn (module docstring); ``data`` is a manifest folder or .npz,
+        ``benchmark`` a registered benchmark. The other keywords are :meth:`fit_source`'s
+        (``params``, ``pretrain_protocol``, ``progress``, ``cache``, ``unknown_quantile``,
+        ``checkpoint``)."""
+        return cls.fit_source(strategy, _source(benchmark, data), **options)
+
+    @classmethod
+    def fit_source(
+        cls,
+        strategy: str,
+        source: Any,
+        *,
+        params: dict[str, Any] | None = None,
+        pretrain_protocol: str = "disjoint",
+        progress: bool = False,
+        cache: Path | None = None,
+        unknown_quantile: float = UNKNOWN_QUANTILE,
+        checkpoint: Any = None,
+    ) -> Model:
+        """:meth:`fit` on a :class:`~clfusion.core.source.Source` already built. ``checkpoint`` (a
+        :class:`clfusion.experiment.resume.Checkpoint`) is written after each domain is learned and,
+        where it exists, continued from (see :meth:`_learn`)."""
+        from clfusion.experiment.runner import source_pretrain_plan
+
+        if not 0.0 < unknown_quantile <= 1.0:
+            raise UsageError(f"unknown quantile must be in (0, 1], got {unknown_quantile!r}")
+        learner = _strategy(strategy, params or {})
+        modalities = [registry.lookup("modalities", d.modality) for d in source.domains]
+        trainable = [bool(getattr(m, "trainable", True)) for m in modalities]
+        plan = source_pretrain_plan(source, pretrain_protocol, any(trainable))
+        held = plan.classes if plan.protocol == "disjoint" else None
+        model = cls(learner, list(source.classes), {}, unknown_quantile=unknown_quantile)
+        model.pretrain_protocol = plan.protocol
+        learned = []
+        for dom, modality, can in zip(source.domains, modalities, trainable, strict=True):
+            part, X, y = _fit_domain(dom, modality, can, held, progress, cache)
+            model.domains[dom.name] = part
+            learned.append((dom.name, model._features(dom.name, X), y))
+        model.learned = model._learn(learned, checkpoint)
+        model.history.append({"fit": source.name, "pretrain": plan.protocol})
+        model.pretrain_classes = [source.classes[c] for c in plan.classes]
+        return model
+
+    def learn(
+        self, data: str | Path, *, progress: bool = False, cache: Path | None = None
+    ) -> dict[str, Any]:
+        """Continue learning from a manifest folder: more rows of known classes, new classes,
+        new domains. A domain the model lacks is pre-trained first, by the model's protocol
+        (:meth:`_new_domain`); rows marked ``test`` or ``pretrain`` are not learned."""
+        from clfusion.experiment.runner import load_domain
+
+        source = _source(None, data)
+        for dom in source.domains:
+            if dom.name in self.domains:
+                self._check_domain(dom.name, dom.modality)
+        held = {d.name: self._held_classes(d, source) for d in source.domains}
+        for name in source.classes:
+            if name not in self.classes:
+                self.classes.append(name)
+        index = np.array([self.classes.index(n) for n in source.classes], dtype=np.int64)
+        learned, added = [], []
+        for dom in source.domains:
+            modality = registry.lookup("modalities", dom.modality)
+            if dom.name not in self.domains:
+                X, y = self._new_domain(dom, modality, held[dom.name], source, progress, cache)
+                learned.append((dom.name, self._features(dom.name, X), index[y]))
+                added.append(dom.name)
+                continue
+            keep = np.flatnonzero(np.isin(dom.splits, ["train", ""]) & (dom.labels >= 0))
+            if not len(keep):
+                continue
+            raws = load_domain(dom, modality, progress)
+            part = self.domains[dom.name]
+            X = part.features([raws[i] for i in keep], self.layers, [dom.origins[i] for i in keep])
+            learned.append((dom.name, X, index[dom.labels[keep]]))
+        if not learned:
+            raise DataError(f"{data}: no train or empty-split labelled rows to learn")
+        self.learned = self._learn(learned)
+        self.history.append({"learn": str(data), **({"new_domains": added} if added else {})})
+        return self.learned
+
+    def _held_classes(self, dom: Any, source: Any) -> tuple[int, ...] | None:
+        """For a domain the model lacks, the classes (the data's indices) whose rows pre-train
+        its extractor under ``disjoint``: the model's pre-training classes and the classes of
+        the domain's declared ``pretrain`` rows; ``None`` under ``shared`` (pre-training rows
+        are declared or carved from undeclared ones, as ``fit`` does) and for a known domain.
+        A modality without an extractor pre-trains nothing; under ``disjoint`` the model's
+        pre-training classes are still not learned. Checked before any file is read."""
+        if dom.name in self.domains:
+            return None
+        modality = registry.lookup("modalities", dom.modality)
+        trainable = bool(getattr(modality, "trainable", True))
+        labelled = dom.labels >= 0
+        pre = labelled & (np.asarray(dom.splits) == "pretrain")
+        names = set(self.pretrain_classes)
+        if not trainable:  # no extractor to pre-train; disjoint still never learns its classes
+            if self.pretrain_protocol == "shared":
+                return None
+            return tuple(
+                int(c) for c in np.unique(dom.labels[labelled]) if source.classes[c] in names
+            )
+        if self.pretrain_protocol == "shared":
+            pool = pre if pre.any() else labelled & (np.asarray(dom.splits) == "")
+            if len(np.unique(dom.labels[pool])) < 2:
+                raise DataError(
+                    f"domain {dom.name!r} is new to the model: its extractor pre-trains (shared "
+                    "protocol) on rows split=pretrain, or carved from rows with an empty split; "
+                    "add such labelled rows of at least two classes"
+                )
+            return None
+        held = {int(c) for c in np.unique(dom.labels[pre])}
+        held |= {int(c) for c in np.unique(dom.labels[labelled]) if source.classes[c] in names}
+        learned = set(self.learned_classes)
+        overlap = sorted(source.classes[c] for c in held if source.classes[c] in learned)
+        if overlap:
+            raise DataError(
+                f"domain {dom.name!r} is new to the model: under disjoint pre-training its "
+                f"extractor may not pre-train on {', '.join(overlap)}, classes the model has "
+                "learned (mark rows of other classes split=pretrain)"
+            )
+        if len(held) < 2:
+            have = ", ".join(self.pretrain_classes) or "none"
+            raise DataError(
+                f"domain {dom.name!r} is new to the model: under disjoint pre-training its "
+                f"extractor needs rows of at least two classes the model has not learned (its "
+                f"pre-training classes: {have}); add such labelled rows, or mark rows "
+                "split=pretrain"
+            )
+        return tuple(sorted(held))
+
+    def _new_domain(
+        self,
+        dom: Any,
+        modality: Any,
+        held: tuple[int, ...] | None,
+        source: Any,
+        progress: bool,
+        cache: Path | None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Pre-train a domain the model lacks (as :meth:`fit` does, held classes from
+        :meth:`_held_classes`) and add it; return its prepared rows to learn, their labels."""
+        trainable = bool(getattr(modality, "trainable", True))
+        part, X, y = _fit_domain(dom, modality, trainable, held, progress, cache)
+        self.domains[dom.name] = part
+        for c in held or ():
+            if source.classes[c] not in self.pretrain_classes:
+                self.pretrain_classes.append(source.classes[c])
+        return X, y
+
+    @property
+    def layers(self) -> int:
+        return int(self.strategy.layers)
+
+    def _features(self, domain: str, X: np.ndarray) -> np.ndarray:
+        part = self.domains[domain]
+        width = self.layers if part.extractor.blocks is not None else 1
+        return part.extractor.features(X, width)
+
+    def _learn(
+        self, learned: list[tuple[str, np.ndarray, np.ndarray]], checkpoint: Any = None
+    ) -> dict[str, Any]:
+        """Learn each domain's rows class by class (the stream's order: domains, then
+        classes), then calibrate the unknown cut of every class that got rows.
+
+        Each domain is one experience: with a ``checkpoint``, the strategy's state is saved
+        after each, and the domains a saved checkpoint holds are restored, not relearned (the
+        extractors come from the cache, the cuts are recomputed: both are deterministic)."""
+        done = self._resume(checkpoint)
+        for i, (name, F, y) in enumerate(learned):
+            if i < done:
+                continue
+            for c in np.unique(y):
+                rows = F[y == c]
+                for b in range(0, len(rows), BATCH):
+                    self.strategy.partial_fit(rows[b : b + BATCH], y[y == c][b : b + BATCH], name)
+            self.strategy.end_experience(name)
+            if checkpoint is not None:
+                state = {"done": i + 1, "strategy": self.strategy.resume_state()}
+                checkpoint.save(state, self.strategy.state_arrays())
+        for name, F, y in learned:
+            self.cuts.setdefault(name, {}).update(self._calibrate(name, F, y))
+        return {
+            "domains": {
+                name: {"rows": int(len(y)), "classes": sorted({self.classes[c] for c in y})}
+                for name, _, y in learned
+            },
+            "memory_bytes": int(self.strategy.memory_bytes()),
+        }
+
+    def _resume(self, checkpoint: Any) -> int:
+        """How many domains ``checkpoint`` has learned; the strategy restored to them."""
+        loaded = checkpoint.load() if checkpoint is not None else None
+        if loaded is None:
+            return 0
+        state, arrays = loaded
+        self.strategy.load_state_arrays(arrays)
+        self.strategy.restore_resume_state(state.get("strategy") or {})
+        return int(state["done"])
+
+    def _calibrate(self, domain: str, F: np.ndarray, y: np.ndarray) -> dict[int, float]:
+        """Per class, the unknown cut from out-of-sample scores: two folds (alternate rows of
+        each class), each scored by a fresh learner of the same parameters fitted on the other
+        fold. In-sample scores would be optimistic (a prototype is closest to its own rows)."""
+        folds = np.zeros(len(y), dtype=bool)
+        for c in np.unique(y):
+            folds[np.flatnonzero(y == c)[1::2]] = True
+        own = np.full(len(y), np.nan)
+        for held in (folds, ~folds):
+            fitted = ~held
+            if not held.any() or not fitted.any():
+                continue
+            helper = type(self.strategy).from_params(self.strategy.get_params())
+            for c in np.unique(y[fitted]):
+                helper.partial_fit(F[fitted & (y == c)], y[fitted & (y == c)], domain)
+            helper.end_experience(domain)
+            scores = helper.decision_function(F[held], domain)
+            cols = np.searchsorted(helper.classes_, y[held])
+            ok = cols < len(helper.classes_)
+            ok[ok] &= helper.classes_[cols[ok]] == y[held][ok]
+            rows = np.flatnonzero(held)
+            own[rows[ok]] = scores[np.flatnonzero(ok), cols[ok]]
+        cuts = {}
+        for c in np.unique(y):
+            mine = own[(y == c) & np.isfinite(own)]
+            cuts[int(c)] = (
+                float(np.quantile(mine, 1.0 - self.unknown_quantile)) if mine.size else -np.inf
+            )
+        return cuts
+
+    def _check_domain(self, name: str, modality: str | None = None) -> None:
+        if name not in self.domains:
+            raise DataError(
+                f"domain {name!r} is not in the model (it has {', '.join(self.domains)}); "
+                "learn adds a domain with its pre-training rows"
+            )
+        if modality is not None and self.domains[name].modality != modality:
+            raise DataError(
+                f"domain {name!r} is {self.domains[name].modality} in the model, the data "
+                f"says {modality}"
+            )
+
+    # -- merging ----------------------------------------------------------------------------
+    def merge(self, other: Model) -> Model:
+        """Add ``other``'s learned statistics to this model's (same classes and extractors;
+        :meth:`Strategy.merge` says what the strategy can merge exactly, and refuses the rest
+        before anything of this model changes)."""
+        if other.classes != self.classes:
+            raise UsageError(
+                "cannot merge: the models know different class lists "
+                f"({', '.join(self.classes)} / {', '.join(other.classes)})"
+            )
+        for name, part in other.domains.items():
+            mine = self.domains.get(name)
+            if mine is not None and mine.digest() != part.digest():
+                raise UsageError(
+                    f"cannot merge: domain {name!r} has different extractors in the two models "
+                    "(prototypes over different features do not add up)"
+                )
+        self.strategy.merge(other.strategy)
+        for name, part in other.domains.items():
+            self.domains.setdefault(name, part)
+        for name, cuts in other.cuts.items():
+            for c, cut in cuts.items():
+                mine_cuts = self.cuts.setdefault(name, {})
+                mine_cuts[c] = min(cut, mine_cuts.get(c, cut))
+        self.history.append({"merge": len(other.history)})
+        return self
+
+    # -- prediction -------------------------------------------------------------------------
+    def predict(self, data: str | Path, domain: str | None = None) -> list[dict[str, Any]]:
+        """One record per sample of ``data/manifest.csv`` (labels optional), or with
+        ``domain`` per file of that domain's modality in the folder ``data`` (no manifest, no
+        labels), with the columns of :data:`PREDICT_COLUMNS`."""
+        rows = (
+            read_rows(Path(data), self) if domain is None else read_files(Path(data), self, domain)
+        )
+        out: list[dict[str, Any]] = [{} for _ in rows]
+        scores_of: dict[int, np.ndarray] = {}
+        for name in dict.fromkeys(r["domain"] for r in rows):
+            mine = [i for i, r in enumerate(rows) if r["domain"] == name]
+            modality = registry.lookup("modalities", self.domains[name].modality)
+            raws = [_load(modality, rows[i]) for i in mine]
+            found = self.classify(name, raws, [rows[i]["origin"] for i in mine])
+            for i, (label, score, unknown, scores) in zip(
+                mine, zip(*found, strict=True), strict=True
+            ):
+                scores_of[i] = scores
+                r = rows[i]
+                out[i] = {k: r[k] for k in ("path", "domain", "group", "label")}
+                out[i].update(prediction=label, score=float(score), unknown=int(unknown))
+        self._fuse(out, scores_of)
+        return out
+
+    def classify(
+        self, domain: str, raws: list[np.ndarray], origins: list[str] | None = None
+    ) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
+        """Decoded samples of ``domain`` to class names, best scores, unknown flags (far
+        from every class's cut) and every class's scores."""
+        self._check_domain(domain)
+        origins = origins or [f"{domain} sample {i}" for i in range(len(raws))]
+        F = self.domains[domain].features(raws, self.layers, origins)
+        scores = self.strategy.decision_function(F, domain)
+        classes = self.strategy.classes_
+        cut = self.cuts.get(domain, {})
+        cuts = np.array([cut.get(int(c), -np.inf) for c in classes])
+        best = np.argmax(scores, axis=1)
+        unknown = np.all((scores < cuts) | ~np.isfinite(scores), axis=1)
+        names = [self.classes[int(classes[b])] for b in best]
+        return names, scores[np.arange(len(best)), best], unknown, scores
+
+    def _fuse(self, out: list[dict[str, Any]], scores_of: dict[int, np.ndarray]) -> None:
+        """``fused``: per group with rows in several domains, each domain's mean scores,
+        summed over the domains, on the classes every one of them knows (as the runner's
+        fused accuracy); a row without such a group keeps its own prediction."""
+        classes = self.strategy.classes_
+        groups: dict[str, list[int]] = {}
+        for i, r in enumerate(out):
+            r["fused"] = r["prediction"]
+            if r["group"]:
+                groups.setdefault(r["group"], []).append(i)
+        for members in groups.values():
+            per_domain: dict[str, list[np.ndarray]] = {}
+            for i in members:
+                per_domain.setdefault(out[i]["domain"], []).append(scores_of[i])
+            if len(per_domain) < 2:  # one sensor's rows of a group: not a fused observation
+                continue
+            parts = np.stack([np.mean(v, axis=0) for v in per_domain.values()])
+            ok = np.all(np.isfinite(parts), axis=0)
+            if not ok.any():
+                continue
+            total = np.where(ok, parts.sum(axis=0), -np.inf)
+            name = self.classes[int(classes[int(np.argmax(total))])]
+            for i in members:
+                out[i]["fused"] = name
+
+    # -- saving and loading -----------------------------------------------------------------
+    def save(self, path: str | Path) -> Path:
+        """Write the bundle atomically (:class:`~clfusion.model.bundle.BundleWriter`)."""
+        self.strategy.check_finalised("saving")
+        writer = BundleWriter(path)
+        try:
+            digests = {}
+            described = []
+            for i, (name, part) in enumerate(self.domains.items()):
+                weights = part.weights()
+                digests[name] = weights_digest(weights)
+                entry = {
+                    "name": name,
+                    "modality": part.modality,
+                    "config": part.config,
+                    "input_shape": list(part.input_shape),
+                    "n_pretrain_classes": part.n_pretrain_classes,
+                    "layers": self.layers,
+                    "extractor": f"domains/{i}/extractor.safetensors" if weights else None,
+                    "prepare": f"domains/{i}/prepare.safetensors" if part.prep_state else None,
+                    "extractor_sha256": digests[name],
+                }
+                if weights:
+                    writer.arrays(entry["extractor"], weights)
+                if part.prep_state:
+                    writer.arrays(entry["prepare"], dict(part.prep_state))
+                described.append(entry)
+            meta = {"extractors": json.dumps(digests, sort_keys=True)}
+            writer.arrays("strategy.safetensors", self.strategy.state_arrays(), meta)
+            cuts = {
+                name: {
+                    "classes": np.array(sorted(c), dtype=np.int64),
+                    "cuts": np.array([c[k] for k in sorted(c)], dtype=np.float64),
+                }
+                for name, c in self.cuts.items()
+            }
+            writer.arrays("unknown.safetensors", flatten_state(cuts))
+            writer.json(
+                "model.json",
+                {
+                    "classes": self.classes,
+                    "strategy": {"name": self.strategy.name, "params": self.strategy.get_params()},
+                    "domains": described,
+                    "unknown_quantile": self.unknown_quantile,
+                    "history": self.history,
+                    "pretrain_classes": self.pretrain_classes,
+                    "pretrain_protocol": self.pretrain_protocol,
+                },
+            )
+            return writer.commit()
+        except BaseException:
+            writer.abort()
+            raise
+
+    @classmethod
+    def load(cls, path: str | Path) -> Model:
+        """Read a bundle; every file is checked before any is used
+        (:mod:`clfusion.model.bundle`)."""
+        bundle = BundleReader(path)
+        where = bundle.path / "model.json"
+        info = _description(bundle.json("model.json"), where)
+        classes, strategy_info, entries, history = (
+            info["classes"], info["strategy"], info["domains"], info["history"]
+        )  # fmt: skip
+        strategy_cls = registry.strategies().get(strategy_info["name"])
+        if strategy_cls is None:
+            raise DataError(f"{where}: strategy {strategy_info['name']!r} is not installed here")
+        try:
+            strategy = strategy_cls.from_params(strategy_info["params"])
+        except ClfusionError as exc:
+            raise DataError(f"{where}: {exc}") from None
+        except TypeError as exc:  # a parameter value of a type the strategy cannot take
+            raise DataError(f"{where}: strategy parameters do not fit ({exc})") from None
+        arrays, meta = bundle.arrays("strategy.safetensors")
+        try:
+            strategy.load_state_arrays(arrays)
+        except Exception as exc:  # a state the strategy cannot read is damaged, not a bug
+            raise DataError(
+                f"{bundle.path / 'strategy.safetensors'}: cannot restore ({exc})"
+            ) from None
+        learned_with = _json_object(meta.get("extractors", "{}"), bundle.path / STRATEGY_FILE)
+        domains = {}
+        for entry in entries:
+            part = _load_part(bundle, entry)
+            if learned_with.get(part.name) != part.digest():
+                raise DataError(
+                    f"{bundle.path / (entry.get('extractor') or 'model.json')}: the extractor of "
+                    f"domain {part.name!r} is not the one strategy.safetensors' prototypes were "
+                    "learned with"
+                )
+            domains[part.name] = part
+        cuts = _read_cuts(bundle)
+        model = cls(strategy, classes, domains, cuts, history)
+        model.pretrain_classes = info["pretrain_classes"]
+        model.unknown_quantile = info["unknown_quantile"]
+        fitted = [h.get("pretrain") for h in history if isinstance(h, dict) and "fit" in h]
+        model.pretrain_protocol = str(
+            info.get("pretrain_protocol") or next(iter(fitted), None) or "disjoint"
+        )
+        model._probe(bundle.path)
+        return model
+
+    def _probe(self, where: Path) -> None:
+        """Each extractor's features must have the width the strategy learned."""
+        for name, part in self.domains.items():
+            X = np.zeros((1, *part.input_shape), dtype=np.float32)
+            try:
+                self.strategy.decision_function(self._features(name, X), name)
+            except ClfusionError as exc:
+                raise DataError(
+                    f"{where}: domain {name!r}: extractor does not match the prototypes ({exc})"
+                ) from None
+
+    @property
+    def learned_classes(self) -> list[str]:
+        """Names of the classes the strategy has prototypes of (in any domain): the classes it
+        can predict. A class that only pre-trained the extractors is not among them."""
+        return [self.classes[int(c)] for c in self.strategy.classes_]
+
+    def describe(self) -> str:
+        doms = ", ".join(f"{n} ({p.modality})" for n, p in self.domains.items())
+        learned = self.learned_classes
+        return (
+            f"{self.strategy.name}: {len(learned)} classes learned ({', '.join(learned)}); "
+            f"domains {doms}; memory {self.strategy.memory_bytes() / 1e6:.2f} MB"
+        )
+
+
+# -- helpers --------------------------------------------------------------------------------
+
+
+def _source(benchmark: str | None, data: str | Path | None) -> Any:
+    if data is not None:
+        data = Path(data)
+        if not data.exists():
+            raise UsageError(f"data not found: {data}")
+    name = benchmark or ("folder" if data is not None else "av-digits")
+    bench = registry.lookup("benchmarks", name)
+    if bench.needs_data and data is None:
+        raise UsageError(f"benchmark {name!r} needs --data DIR")
+    return bench.build(Path(data) if data is not None else None)
+
+
+def _strategy(name: str, params: dict[str, Any]) -> Strategy:
+    cls = registry.lookup("strategies", name)
+    if cls.fuses_domains or cls.uses_inputs:
+        raise UsageError(
+            f"strategy {name!r} learns from paired or raw inputs; a saved model supports "
+            "strategies over per-domain frozen features (exfecam, fecam, fetril)"
+        )
+    return cls.for_stream_seed(params, 0)
+
+
+def _fit_domain(
+    dom: Any,
+    modality: Any,
+    trainable: bool,
+    held: tuple[int, ...] | None,
+    progress: bool,
+    cache: Path | None,
+) -> tuple[DomainPart, np.ndarray, np.ndarray]:
+    """Pre-train one domain and return its part with the prepared rows it learns and their
+    labels: ``train`` rows and undeclared ones (none held out), never ``test`` rows."""
+    from clfusion.experiment.runner import load_domain, wrap_sample_errors
+    from clfusion.experiment.stream import assign_splits
+
+    declared = np.asarray(dom.splits).copy()
+    splits, _ = assign_splits(
+        dom.labels, dom.groups, dom.splits, needs_pretrain=trainable, pretrain_classes=held
+    )
+    learn = (splits == "train") | ((declared == "") & (splits == "test"))
+    learn &= dom.labels >= 0
+    pre = np.flatnonzero(splits == "pretrain")
+    raws = load_domain(dom, modality, progress)
+    state = (
+        wrap_sample_errors(dom, modality.fit_prepare, [raws[i] for i in pre], index=pre)
+        if len(pre)
+        else None
+    )
+    used = np.flatnonzero(learn)
+    if not len(used):
+        raise DataError(f"domain {dom.name!r}: no train or undeclared rows to learn")
+    X_pre = wrap_sample_errors(dom, modality.prepare, [raws[i] for i in pre], state, index=pre)
+    X = wrap_sample_errors(dom, modality.prepare, [raws[i] for i in used], state, index=used)
+    pre_labels = dom.labels[pre]
+    remap = {c: i for i, c in enumerate(np.unique(pre_labels))}
+    if trainable and len(remap) < 2:
+        raise DataError(f"domain {dom.name!r}: pre-training needs rows of at least two classes")
+    targets = np.array([remap[c] for c in pre_labels], dtype=np.int64)
+    X_train = X_pre if len(pre) else X
+    extractor = pretrain(modality, X_train, targets, 0, progress=progress, cache=cache)
+    part = DomainPart(
+        dom.name,
+        modality.name,
+        modality.config(),
+        tuple(int(s) for s in X.shape[1:]),
+        len(remap),
+        state,
+        extractor,
+    )
+    return part, X, dom.labels[used]
+
+
+STRATEGY_FILE = "strategy.safetensors"
+#: bounds of what a bundle's domain entry may declare (far above any real sensor's input)
+MAX_INPUT_VALUES = 1 << 26
+MAX_PRETRAIN_CLASSES = 100_000
+
+
+def _description(info: Any, where: Path) -> dict[str, Any]:
+    """``model.json`` checked for the types :meth:`Model.load` relies on (a damaged or
+    hand-edited file is one ``DataError``, never a ``TypeError`` deep inside loading)."""
+
+    def bad(what: str) -> DataError:
+        return DataError(f"{where}: not a clfusion model description ({what})")
+
+    if not isinstance(info, dict):
+        raise bad("not a JSON object")
+    for key, kind in (("classes", list), ("strategy", dict), ("domains", list)):
+        if not isinstance(info.get(key), kind):
+            raise bad(f"{key!r} must be a {kind.__name__}")
+    strategy = info["strategy"]
+    if not isinstance(strategy.get("name"), str) or not isinstance(
+        strategy.get("params", {}), dict
+    ):
+        raise bad("'strategy' must hold a name and a params object")
+    if not all(isinstance(e, dict) for e in info["domains"]):
+        raise bad("every entry of 'domains' must be an object")
+    history, pretrain = info.get("history", []), info.get("pretrain_classes", [])
+    if not isinstance(history, list) or not isinstance(pretrain, list):
+        raise bad("'history' and 'pretrain_classes' must be lists")
+    quantile = info.get("unknown_quantile", UNKNOWN_QUANTILE)
+    if isinstance(quantile, bool) or not isinstance(quantile, (int, float)):
+        raise bad("'unknown_quantile' must be a number")
+    if not 0.0 < quantile <= 1.0:
+        raise bad(f"'unknown_quantile' must be in (0, 1], got {quantile!r}")
+    return {
+        **info,
+        "classes": [str(c) for c in info["classes"]],
+        "strategy": {"name": strategy["name"], "params": strategy.get("params", {})},
+        "history": history,
+        "pretrain_classes": [str(c) for c in pretrain],
+        "unknown_quantile": float(quantile),
+    }
+
+
+def _json_object(text: Any, where: Path) -> dict[str, Any]:
+    """A JSON object stored as a string (safetensors metadata), or a ``DataError``."""
+    try:
+        value = json.loads(text)
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"{where}: damaged metadata ({exc})") from None
+    if not isinstance(value, dict):
+        raise DataError(f"{where}: damaged metadata (not a JSON object)")
+    return value
+
+
+def _read_cuts(bundle: BundleReader) -> dict[str, dict[int, float]]:
+    """The unknown cuts per domain and class, from ``unknown.safetensors``."""
+    where = bundle.path / "unknown.safetensors"
+    try:
+        cut_domains, _ = parse_state(bundle.arrays("unknown.safetensors")[0])
+        return {
+            name: {
+                int(c): float(v)
+                for c, v in zip(a["classes"].ravel(), a["cuts"].ravel(), strict=True)
+            }
+            for name, a in cut_domains.items()
+        }
+    except (KeyError, ValueError, TypeError) as exc:
+        raise DataError(f"{where}: not the model's unknown cuts ({exc})") from None
+
+
+def _load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
+    import torch
+
+    where = bundle.path / "model.json"
+    try:
+        name, modality_name = str(entry["name"]), str(entry["modality"])
+        shape = tuple(int(s) for s in entry["input_shape"])
+        n_pre = int(entry["n_pretrain_classes"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"{where}: a domain entry is incomplete ({exc})") from None
+    # sizes a damaged file could make absurd: checked before any array or network is built
+    if not shape or min(shape) < 1 or int(np.prod(shape, dtype=object)) > MAX_INPUT_VALUES:
+        raise DataError(f"{where}: domain {name!r}: input_shape {list(shape)} is not usable")
+    if not 0 <= n_pre <= MAX_PRETRAIN_CLASSES:
+        raise DataError(f"{where}: domain {name!r}: n_pretrain_classes {n_pre} is not usable")
+    modality = registry.modalities().get(modality_name)
+    if modality is None:
+        raise DataError(f"{where}: domain {name!r} needs modality {modality_name!r}, not installed")
+    if json.loads(json.dumps(modality.config(), default=str)) != entry.get("config"):
+        raise DataError(
+            f"{where}: domain {name!r}: the installed {modality_name} modality is configured "
+            f"differently from the one the model was made with ({entry.get('config')})"
+        )
+    state = bundle.arrays(entry["prepare"])[0] if entry.get("prepare") else None
+    blocks = None
+    if entry.get("extractor"):
+        weights, _ = bundle.arrays(entry["extractor"])
+        torch.manual_seed(0)
+        built = modality.build_network(shape, max(n_pre, 1))
+        if built is None:
+            raise DataError(f"{where}: domain {name!r} has weights but {modality_name} no network")
+        blocks = built[0]
+        try:
+            blocks.load_state_dict({k: torch.from_numpy(v) for k, v in weights.items()})
+        except RuntimeError as exc:
+            first = str(exc).strip().splitlines()[0]
+            raise DataError(
+                f"{bundle.path / entry['extractor']}: weights do not fit the {modality_name} "
+                f"network ({first})"
+            ) from None
+        blocks.eval()
+    extractor = Extractor(modality_name, blocks)
+    return DomainPart(
+        name, modality_name, entry.get("config") or {}, shape, n_pre, state, extractor
+    )
+
+
+def _load(modality: Any, row: dict[str, Any]) -> np.ndarray:
+    from clfusion.experiment.runner import load_raw
+
+    return load_raw(modality, row["file"], row["origin"])
+
+
+def read_rows(folder: Path, model: Model) -> list[dict[str, Any]]:
+    """The rows of ``folder/manifest.csv`` to predict; every one checked before any is read."""
+    from clfusion.experiment.data import MANIFEST, check_relative, read_manifest
+
+    manifest = folder / MANIFEST
+    if not manifest.is_file():
+        raise DataError(f"{folder}: no {MANIFEST} in this folder")
+    rows = []
+    for line, cells in read_manifest(manifest):
+        at = f"{manifest} row {line}"
+        rel = check_relative(cells["path"], at)
+        modality = cells["modality"].strip().lower()
+        domain = cells["domain"].strip() or modality
+        if domain not in model.domains:
+            raise DataError(
+                f"{at}: domain {domain!r} is not in the model (it has {', '.join(model.domains)})"
+            )
+        if modality != model.domains[domain].modality:
+            raise DataError(
+                f"{at}: domain {domain!r} is {model.domains[domain].modality} in the model, "
+                f"this row says {modality!r}"
+            )
+        file = folder / rel
+        if not file.is_file():
+            raise DataError(f"{at}: {rel} does not exist (looked for {file})")
+        rows.append(
+            {
+                "path": rel,
+                "file": file,
+                "domain": domain,
+                "group": cells["group"].strip(),
+                "label": cells["label"].strip(),
+                "origin": f"{MANIFEST} row {line} ({rel})",
+            }
+        )
+    return rows
+
+
+def read_files(folder: Path, model: Model, domain: str) -> list[dict[str, Any]]:
+    """Every file in ``folder`` (recursively, sorted) that ``domain``'s modality reads, as
+    unlabelled rows without groups: for a sensor's recordings without a manifest."""
+    model._check_domain(domain)
+    if not folder.is_dir():
+        raise DataError(f"{folder}: not a folder")
+    modality = registry.lookup("modalities", model.domains[domain].modality)
+    wanted = {e.lower() for e in modality.extensions}
+    files = sorted(p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in wanted)
+    if not files:
+        raise DataError(
+            f"{folder}: no {model.domains[domain].modality} files ({', '.join(sorted(wanted))})"
+        )
+    return [
+        {
+            "path": str(f.relative_to(folder)),
+            "file": f,
+            "domain": domain,
+            "group": "",
+            "label": "",
+            "origin": str(f),
+        }
+        for f in files
+    ]
+
+
+def summarise_predictions(records: list[dict[str, Any]], classes: list[str]) -> dict[str, Any]:
+    """Accuracy per domain and fused over labelled rows of known classes, and the unknown
+    rates of labelled rows of known and of unknown classes."""
+    out: dict[str, Any] = {"accuracy": {}, "rows": len(records)}
+    labelled = [r for r in records if r["label"]]
+    known = [r for r in labelled if r["label"] in classes]
+    novel = [r for r in labelled if r["label"] not in classes]
+    for name in dict.fromkeys(r["domain"] for r in known):
+        mine = [r for r in known if r["domain"] == name]
+        out["accuracy"][name] = 100.0 * np.mean([r["prediction"] == r["label"] for r in mine])
+    if known:
+        out["fused"] = 100.0 * np.mean([r["fused"] == r["label"] for r in known])
+        out["unknown_rate_known"] = float(np.mean([r["unknown"] for r in known]))
+    if novel:
+        out["unknown_rate_unknown"] = float(np.mean([r["unknown"] for r in novel]))
+    return out

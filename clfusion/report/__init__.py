@@ -1,0 +1,1 @@
+"""Reports of saved results: figures (plugins of ``clfusion.reports``) and report.md."""

@@ -1,0 +1,1 @@
+"""Tuning a strategy's parameters with Optuna, built on the experiment."""
