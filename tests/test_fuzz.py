@@ -433,7 +433,7 @@ def _swap_json(text: str, pick: int, value) -> str:
 
 def _reseal(folder: Path) -> None:
     """Recompute the manifest's checksums, so a mutation reaches the parsers behind them."""
-    from clfusion.model.bundle import MANIFEST, sha256
+    from clfusion.core.bundle import MANIFEST, sha256
 
     manifest = json.loads((folder / MANIFEST).read_text())
     files = manifest.get("files") if isinstance(manifest, dict) else None

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from clfusion.core import registry
+from clfusion.core.bundle import MANIFEST, sha256
 from clfusion.core.errors import DataError
-from clfusion.model.bundle import MANIFEST, sha256
 from clfusion.model.model import Model
 
 

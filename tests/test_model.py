@@ -17,8 +17,8 @@ import pytest
 
 from clfusion import Model
 from clfusion.cli.main import main
+from clfusion.core.bundle import MANIFEST, sha256
 from clfusion.core.errors import UsageError
-from clfusion.model.bundle import MANIFEST, sha256
 
 AV = Path(__file__).resolve().parents[1] / "benchmarks" / "data" / "av_digits"
 KNOWN = ("0", "1", "2")

@@ -1,6 +1,6 @@
 """Checkpoints that let a killed ``bench`` or ``fit`` continue from its last finished experience.
 
-A checkpoint is a bundle (:mod:`clfusion.model.bundle`: every file checksummed, the folder swapped
+A checkpoint is a bundle (:mod:`clfusion.core.bundle`: every file checksummed, the folder swapped
 in atomically), so a kill at any instant leaves the previous checkpoint or the new one, never a
 mix. It holds the strategy's learned state (``strategy.safetensors``, what
 :meth:`~clfusion.core.strategy.Strategy.state_arrays` returns), the strategy's random-generator
@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 
+from clfusion.core.bundle import BundleReader, BundleWriter
 from clfusion.core.errors import UsageError
 from clfusion.experiment.results import strict
-from clfusion.model.bundle import BundleReader, BundleWriter
 
 STATE = "state.json"
 STRATEGY = "strategy.safetensors"

@@ -5,7 +5,7 @@ does) and learns every row whose split is ``train`` or empty; :meth:`Model.predi
 raw files of a manifest folder, flags rows far from every class as unknown and fuses the rows
 of a group; :meth:`Model.learn` continues from a saved model (a new domain pre-trained first,
 by the model's protocol); :meth:`Model.merge` adds two models' statistics. :meth:`Model.save`
-writes a bundle (:mod:`clfusion.model.bundle`, layout in ``docs/model.md``) and :meth:`Model.load`
+writes a bundle (:mod:`clfusion.core.bundle`, layout in ``docs/model.md``) and :meth:`Model.load`
 reads one with every check first.
 
 Unknown objects: per domain and class, ``cut`` is the ``1 - unknown_quantile`` quantile of
@@ -24,10 +24,10 @@ from typing import Any
 import numpy as np
 
 from clfusion.core import registry
+from clfusion.core.bundle import BundleReader, BundleWriter
 from clfusion.core.errors import ClfusionError, DataError, UsageError
 from clfusion.core.strategy import Strategy, flatten_state, parse_state
 from clfusion.experiment.extractor import Extractor, pretrain
-from clfusion.model.bundle import BundleReader, BundleWriter
 
 #: default share of a class's training rows inside its unknown cut (module docstring)
 UNKNOWN_QUANTILE = 0.95
@@ -456,7 +456,7 @@ class Model:
 
     # -- saving and loading -----------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
-        """Write the bundle atomically (:class:`~clfusion.model.bundle.BundleWriter`)."""
+        """Write the bundle atomically (:class:`~clfusion.core.bundle.BundleWriter`)."""
         self.strategy.check_finalised("saving")
         writer = BundleWriter(path)
         try:
@@ -511,7 +511,7 @@ class Model:
     @classmethod
     def load(cls, path: str | Path) -> Model:
         """Read a bundle; every file is checked before any is used
-        (:mod:`clfusion.model.bundle`)."""
+        (:mod:`clfusion.core.bundle`)."""
         bundle = BundleReader(path)
         where = bundle.path / "model.json"
         info = _description(bundle.json("model.json"), where)
