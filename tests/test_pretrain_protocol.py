@@ -133,3 +133,21 @@ def test_icub_grasp_default_is_disjoint_and_recorded(tmp_path, capsys, one_threa
     assert main([*common, "--quiet", "--pretrain", "shared", "--out", str(tmp_path / "s")]) == 0
     shared = json.loads((tmp_path / "s" / "results.json").read_text())
     assert shared["pretrain_protocol"] == "shared" and shared["pretrain_overlap"] is True
+
+
+def test_disjoint_moves_declared_train_and_test_rows_of_a_pretraining_class():
+    """av-digits declares every row's split: a pre-training class's declared train and test
+    rows pre-train too, or the class would enter the stream (and ``pretrain_overlap`` be
+    true). Classes 0-3 of 7 rows: a declared train and a declared test row, 4 undeclared ones,
+    and for classes 0 and 1 a declared pretrain row (so those two pre-train), else one more
+    undeclared."""
+    labels = np.repeat(np.arange(4), 7)
+    own = ["pretrain", "train", "test", "", "", "", ""]
+    declared = np.array(own * 2 + ["", *own[1:]] * 2, dtype="<U8")
+    plan = pretrain_plan([labels], [declared], 4, "disjoint")
+    assert plan.classes == (0, 1)
+    splits, _ = assign_splits(labels, np.array([""] * 28), declared, pretrain_classes=(0, 1))
+    assert list(splits[:14]) == ["pretrain"] * 14  # every row of classes 0 and 1
+    assert list(splits[[15, 16, 22, 23]]) == ["train", "test", "train", "test"]  # as declared
+    assert set(splits[14:]) == {"train", "test"}  # classes 2 and 3: the stream
+    assert not pretrain_overlap([labels], [splits])
