@@ -224,6 +224,27 @@ def test_gate_rejects_a_row_nearer_an_earlier_class():
     assert (pseudo[truth > 0] >= 0).mean() > 0.5
 
 
+def test_the_threshold_still_rejects_when_the_gate_is_on():
+    """The gate (on by default, 0.9) adds checks to the cosine rule, it does not replace it. A
+    row at class 0's prototype (distance 0: nearest prototype, within every gate limit) but
+    less cosine-similar to every buffered row than the threshold is rejected; a threshold
+    just below its similarity takes it."""
+    rng = np.random.default_rng(4)
+    X, y = _clusters(rng, 1.0 + 0.6 * rng.random(size=(2, 6)), 10)
+    # Tukey's beta = 0.5: this row's transform is the mean of class 0's transformed rows
+    at_mean = np.mean(np.sqrt(X[y == 0]), axis=0, keepdims=True) ** 2
+    unit = X / np.linalg.norm(X, axis=1, keepdims=True)
+    best = float((unit @ (at_mean / np.linalg.norm(at_mean)).T).max())
+    assert best < 0.9999
+    outcome = {}
+    for threshold in (best - 1e-6, (best + 1.0) / 2):
+        model = ExFeCAM(threshold=threshold, buffer_per_class=10)
+        assert model.gate_quantile == 0.9
+        model.partial_fit(X, y, "d")  # every row buffered (10 per class)
+        outcome[threshold] = model.partial_fit_unlabeled(at_mean, "d").tolist()
+    assert list(outcome.values()) == [[0], [-1]]
+
+
 def test_moments_without_rows_equal_the_moments_of_the_rest():
     from clfusion.prototypes import RunningMoments
 
