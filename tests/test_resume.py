@@ -103,6 +103,50 @@ def test_an_interrupted_bench_resumes_to_the_same_results(
     assert not (cut / ".checkpoint").exists()  # a finished run leaves no checkpoint behind
 
 
+def _count_checkpoints(monkeypatch, argv: list[str]) -> int:
+    """How many checkpoints an uninterrupted run of ``argv`` writes."""
+    original = Checkpoint.save
+    calls = []
+
+    def save(self, progress, arrays):
+        original(self, progress, arrays)
+        calls.append(1)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(Checkpoint, "save", save)
+        assert main(argv) == 0
+    return len(calls)
+
+
+def test_a_semi_supervised_bench_resumes_from_every_checkpoint(
+    digits_npz, tmp_path, capsys, monkeypatch, one_thread
+):
+    """``--ssl random``: the pseudo-label counts of the experiences learned before the
+    interruption and the strategy's random state (exfecam's reservoir draws across
+    experiences) come back from the checkpoint, whichever checkpoint it is: every one of the
+    10 (2 seeds x 4 experiences, plus one per finished seed) is tried."""
+
+    def argv(out: Path) -> list[str]:
+        args = _bench_args(digits_npz, out, "exfecam")
+        args[args.index("--experiences") + 1] = "2"
+        return [*args, "--ssl", "random"]
+
+    n = _count_checkpoints(monkeypatch, argv(tmp_path / "whole"))
+    assert n == 10
+    expected = json.loads((tmp_path / "whole" / "results.json").read_text())
+    assert expected["ssl"]["protocol"] == "random" and expected["ssl"]["accepted"]["mean"] > 0
+    for k in range(1, n + 1):
+        cut = tmp_path / f"cut{k}"
+        with monkeypatch.context() as patch:
+            _interrupt_after(patch, k)
+            with pytest.raises(Interrupted):
+                main(argv(cut))
+        assert main([*argv(cut), "--resume"]) == 0
+        resumed = json.loads((cut / "results.json").read_text())
+        assert resumed["ssl"] == expected["ssl"], f"interrupted after checkpoint {k}"
+        assert comparable(resumed) == comparable(expected), f"interrupted after checkpoint {k}"
+
+
 def test_resume_with_other_arguments_is_refused(digits_npz, tmp_path, capsys, monkeypatch):
     out = tmp_path / "run"
     with monkeypatch.context() as patch:
