@@ -50,7 +50,8 @@ def _carve(labels: np.ndarray, groups: np.ndarray, fraction: float, seed: int) -
     n_splits = max(2, int(round(1.0 / fraction)))
     _, counts = np.unique(labels, return_counts=True)
     n_groups = len(np.unique(grp))
-    n_splits = min(n_splits, n_groups)
+    # sklearn refuses more folds than the largest class has rows: fewer, larger folds then
+    n_splits = min(n_splits, n_groups, int(counts.max()))
     if n_splits < 2:
         return np.zeros(n, dtype=bool)
     import warnings

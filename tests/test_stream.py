@@ -135,3 +135,17 @@ def test_stream_yields_numpy_experiences_with_the_test_rows_seen_so_far():
     # the training order is the seed's: the same seed gives the same rows in the same order
     again = list(experiences(doms, plan, seed=0))
     assert all(np.array_equal(a.y, b.y) for a, b in zip(exps, again, strict=True))
+
+
+def test_carving_classes_of_fewer_rows_than_folds():
+    """Three rows a class, fewer than the folds of a 25% (4 folds) or 20% (5 folds) carving:
+    fewer, larger folds (the nearest fractions whole rows allow), not an error from
+    scikit-learn's splitter."""
+    labels = np.repeat(np.arange(4), 3)
+    empty = np.array([""] * 12)
+    splits, _ = assign_splits(labels, empty, empty, needs_pretrain=False)
+    for c in range(4):  # a third test
+        assert sorted(splits[labels == c]) == ["test", "train", "train"]
+    splits, _ = assign_splits(labels, empty, empty)
+    for c in range(4):  # a third pre-trains, then half of the other two is test
+        assert sorted(splits[labels == c]) == ["pretrain", "test", "train"]
