@@ -118,21 +118,23 @@ def _count_checkpoints(monkeypatch, argv: list[str]) -> int:
     return len(calls)
 
 
+@pytest.mark.parametrize("seeds", [1, pytest.param(2, marks=pytest.mark.slow)])
 def test_a_semi_supervised_bench_resumes_from_every_checkpoint(
-    digits_npz, tmp_path, capsys, monkeypatch, one_thread
+    digits_npz, tmp_path, capsys, monkeypatch, one_thread, seeds
 ):
     """``--ssl random``: the pseudo-label counts of the experiences learned before the
     interruption and the strategy's random state (exfecam's reservoir draws across
-    experiences) come back from the checkpoint, whichever checkpoint it is: every one of the
-    10 (2 seeds x 4 experiences, plus one per finished seed) is tried."""
+    experiences) come back from the checkpoint, whichever checkpoint it is: every one (per
+    seed 4 experiences, plus one when the seed is done) is tried. Two seeds (slow, 5-10 s):
+    also the checkpoints of a seed after a finished one."""
 
     def argv(out: Path) -> list[str]:
-        args = _bench_args(digits_npz, out, "exfecam")
+        args = _bench_args(digits_npz, out, "exfecam", seeds=seeds)
         args[args.index("--experiences") + 1] = "2"
         return [*args, "--ssl", "random"]
 
     n = _count_checkpoints(monkeypatch, argv(tmp_path / "whole"))
-    assert n == 10
+    assert n == 5 * seeds
     expected = json.loads((tmp_path / "whole" / "results.json").read_text())
     assert expected["ssl"]["protocol"] == "random" and expected["ssl"]["accepted"]["mean"] > 0
     for k in range(1, n + 1):
