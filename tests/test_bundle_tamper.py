@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from clfusion.bundle import MANIFEST, BundleReader, BundleWriter
-from clfusion.errors import DataError
+from clfusion.core.bundle import MANIFEST, BundleReader, BundleWriter
+from clfusion.core.errors import DataError
 
 
 def _edit_validly(file: Path) -> None:

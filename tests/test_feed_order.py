@@ -11,11 +11,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clfusion.runner import Prepared, run_seed
-from clfusion.source import Source
-from clfusion.ssl import SSLConfig
-from clfusion.strategy import Strategy
-from clfusion.stream import DomainFeatures
+from clfusion.core.source import Source
+from clfusion.core.strategy import Strategy
+from clfusion.experiment.runner import Prepared, run_seed
+from clfusion.experiment.ssl import SSLConfig
+from clfusion.experiment.stream import DomainFeatures
 
 N_CLASSES, TRAIN, TEST = 4, 8, 2
 

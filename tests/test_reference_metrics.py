@@ -17,10 +17,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clfusion.runner import Prepared, run_seed, summarise
-from clfusion.source import Source
-from clfusion.strategy import Strategy
-from clfusion.stream import DomainFeatures
+from clfusion.core.source import Source
+from clfusion.core.strategy import Strategy
+from clfusion.experiment.runner import Prepared, run_seed, summarise
+from clfusion.experiment.stream import DomainFeatures
 
 CLASSES = {"A": [0, 1, 2, 3], "B": [0, 1]}
 

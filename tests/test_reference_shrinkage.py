@@ -16,9 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from clfusion_strategies.common.prototypes import oas_intensity, shrink_definite
 from clfusion_strategies.exfecam import process_covariance, processed_diagonal
-
-from clfusion.prototypes import oas_intensity, shrink_definite
 
 COV = np.array([[2.0, 1.0, 0.0], [1.0, 2.0, 0.0], [0.0, 0.0, 2.0]])
 CORR = np.array([[1.0, 0.5, 0.0], [0.5, 1.0, 0.0], [0.0, 0.0, 1.0]])

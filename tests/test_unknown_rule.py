@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from clfusion.model import Model
+from clfusion.model.model import Model
 from clfusion.ros.windows import Window, predict_window
 
 CUTS = {0: 0.0, 1: -10.0, 2: -1.0}
