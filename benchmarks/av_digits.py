@@ -33,6 +33,8 @@ class AvDigitsBenchmark:
         "are disjoint from the stream's but cover the same digit classes"
     )
     needs_data = False
+    #: the benchmark a run uses when none is named (``clfusion bench`` with no --benchmark)
+    default = True
 
     def build(self, data: Path | None) -> Source:
         """Load the vendored folder; ``data`` is unused (the splits are fixed in the manifest

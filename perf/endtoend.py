@@ -91,7 +91,7 @@ def bench_split(
     registered one) ``strategy, learning_s, evaluation_s, *_cpu_s, A_D``."""
     from clfusion.core import registry
     from clfusion.experiment import comparison
-    from clfusion.experiment.runner import run_seed
+    from clfusion.experiment.loop import run_seed
 
     installed = registry.strategies()
     names = list(installed) if strategies is None else strategies

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from clfusion.core import registry
 from clfusion.core.errors import UsageError
-from clfusion.experiment.runner import prepare
+from clfusion.experiment.prepare import prepare
 
 
 def _time(fn, repeats: int) -> float:

@@ -6,7 +6,8 @@ import numpy as np
 
 from clfusion.core import registry
 from clfusion.core.hookspecs import hookimpl
-from clfusion.experiment.runner import prepare, run_seed
+from clfusion.experiment.prepare import prepare
+from clfusion.experiment.loop import run_seed
 
 
 class Recorder:

@@ -15,7 +15,7 @@ import pytest
 from clfusion.cli.main import main
 from clfusion.core import registry
 from clfusion.experiment import comparison, pairing
-from clfusion.experiment.runner import prepare
+from clfusion.experiment.prepare import prepare
 
 LOAD_AND_SCORE = textwrap.dedent(
     """

@@ -14,7 +14,8 @@ from clfusion.core import registry
 from clfusion.core.errors import UsageError
 from clfusion.core.strategy import Strategy
 from clfusion.experiment import ssl as ssl_module
-from clfusion.experiment.runner import prepare, run_seed
+from clfusion.experiment.prepare import prepare
+from clfusion.experiment.loop import run_seed
 from clfusion.experiment.ssl import MIXED_OTHER_SHARE, SSLConfig, apply, route, unlabeled_mask
 
 
@@ -192,7 +193,7 @@ def _permuted_hidden(monkeypatch, seed: int = 5) -> None:
         rng = np.random.default_rng(seed)
         return out, [h[rng.permutation(len(h))] for h in hidden]
 
-    monkeypatch.setattr("clfusion.experiment.runner.ssl_split", shuffled)
+    monkeypatch.setattr("clfusion.experiment.loop.ssl_split", shuffled)
 
 
 @pytest.mark.parametrize("routing", ["pool", "experience"])

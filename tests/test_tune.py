@@ -12,7 +12,7 @@ import pytest
 from clfusion.cli.main import main
 from clfusion.core import registry
 from clfusion.core.errors import UsageError
-from clfusion.experiment.runner import prepare
+from clfusion.experiment.prepare import prepare
 from clfusion.tune import study as tune
 
 
@@ -82,7 +82,7 @@ def test_validation_view_holds_no_test_row(digits_npz):
 def test_tuning_never_reads_a_test_sample(digits_npz, monkeypatch, tmp_path):
     """Test features replaced by NaN: any prediction on them would raise; tuning must not care,
     and the objective must be the validation A_D, not the test A_D."""
-    import clfusion.experiment.runner as runner
+    import clfusion.experiment.prepare as runner
 
     original = runner.prepare
 
@@ -113,7 +113,7 @@ def test_tuning_never_reads_a_test_sample(digits_npz, monkeypatch, tmp_path):
     # and the poison is real: evaluating the real test rows fails
     prepared = poisoned(registry.lookup("benchmarks", "folder").build(digits_npz), {2})
     from clfusion.core.errors import DataError
-    from clfusion.experiment.runner import run_seed
+    from clfusion.experiment.loop import run_seed
 
     with pytest.raises(DataError, match="NaN"):
         run_seed(registry.lookup("strategies", "exfecam")(), prepared, 0, progress=False)

@@ -49,7 +49,7 @@ def _without(source, unknown: list[str]):
 def _declare_splits(source) -> None:
     """Fix every row's split as ``bench`` carves it, so fit leaves the test rows out."""
     from clfusion.core import registry
-    from clfusion.experiment.runner import source_pretrain_plan
+    from clfusion.experiment.prepare import source_pretrain_plan
     from clfusion.experiment.stream import assign_splits
 
     plan = source_pretrain_plan(source, "disjoint", True)

@@ -459,7 +459,7 @@ def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str]
     run's results.json (and bundle) and the resolved options (``config.json``), then the
     table or the comparison."""
     from clfusion.experiment import comparison, observers, parallel, provenance
-    from clfusion.experiment.runner import check_ablation, prepare
+    from clfusion.experiment.prepare import check_ablation, prepare
 
     if args.strategy is None:
         raise UsageError("bench needs --strategy (or 'strategy' in --config)")
@@ -558,7 +558,7 @@ def _bench_one(
     """One strategy over every seed: the summarised results (and, with ``--save-model``, the
     last seed's state and a bundle fitted on every training row)."""
     from clfusion.experiment import comparison
-    from clfusion.experiment.runner import run_seed, summarise
+    from clfusion.experiment.loop import run_seed, summarise
 
     run_info = {"strategy": cls.name, "benchmark": bench_name, "out": folder}
     checkpoint, per_seed, current, model = _bench_checkpoint(args, cls, params, folder)

@@ -55,7 +55,7 @@ def clfusion_loggers() -> list[type]:
 
 
 # -- lifecycle hooks ------------------------------------------------------------------------
-# Called by the run loop (clfusion.experiment.runner.run_seed) for every strategy and seed, in this
+# Called by the run loop (clfusion.experiment.loop.run_seed) for every strategy and seed, in this
 # order
 # per experience: before_experience, (learning), after_training_experience (the built-in
 # evaluator, clfusion.experiment.evaluation.Evaluator, measures here and calls after_predict_batch),

@@ -91,3 +91,48 @@ def _load_strict(path: Path) -> Any:
         return json.loads(text, parse_constant=_reject_constant)
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise DataError(f"{path}: not a strict JSON results file ({exc})") from None
+
+
+class Results:
+    """What :meth:`clfusion.Experiment.run` returns: results.json's content (``data``, the
+    same dict :func:`write` writes) with its headline figures as attributes, and the last
+    seed's learned strategy (``strategy``: to save or to keep predicting with)."""
+
+    def __init__(self, data: dict[str, Any], strategy: Any = None) -> None:
+        self.data = data
+        self.strategy = strategy
+
+    def __getitem__(self, key: str) -> Any:
+        return self.data[key]
+
+    def __repr__(self) -> str:
+        what = f"{self.data['strategy']} on {self.data['benchmark']}"
+        return f"<Results {what}: A_D {self.A_D['mean']:.2f}>"
+
+    @property
+    def A_D(self) -> dict[str, float]:  # noqa: N802 (the paper's name)
+        """Mean and std over seeds of A_D (percent)."""
+        return self.data["A_D"]
+
+    @property
+    def A_T(self) -> dict[str, dict[str, float]]:  # noqa: N802
+        """Per domain, mean and std over seeds of A_T."""
+        return self.data["A_T"]
+
+    @property
+    def a_t(self) -> dict[str, list[list[float]]]:
+        """Per domain, per seed, a_t after each of the domain's experiences."""
+        return self.data["a_t"]
+
+    @property
+    def per_seed(self) -> list[dict[str, Any]]:
+        return self.data["per_seed"]
+
+    @property
+    def matrix(self) -> list[list[list[float]]]:
+        """Per seed, the accuracy matrix R[i][j] (NaN above the diagonal)."""
+        return [r["matrix"] for r in self.per_seed]
+
+    def write(self, path: str | Path) -> Path:
+        """results.json at ``path``, strict and atomic."""
+        return write(path, self.data)

@@ -38,7 +38,7 @@ SPLIT_SEED = 0
 UNUSED = "unused"
 
 
-def _carve(labels: np.ndarray, groups: np.ndarray, fraction: float, seed: int) -> np.ndarray:
+def carve(labels: np.ndarray, groups: np.ndarray, fraction: float, seed: int) -> np.ndarray:
     """Boolean mask of about ``fraction`` of the rows, stratified by label, whole groups only
     (each row is its own group where ``groups`` is empty)."""
     from sklearn.model_selection import StratifiedGroupKFold
@@ -169,7 +169,7 @@ def assign_splits(
         and len(empty)
         and not np.any(splits == "pretrain")
     ):
-        mask = _carve(labels[empty], groups[empty], PRETRAIN_FRACTION, seed)
+        mask = carve(labels[empty], groups[empty], PRETRAIN_FRACTION, seed)
         splits[empty[mask]] = "pretrain"
         notes.append(
             f"no pretrain rows: carved {int(mask.sum())} of {len(empty)} undeclared rows "
@@ -177,7 +177,7 @@ def assign_splits(
         )
         empty = empty[~mask]
     if len(empty):
-        mask = _carve(labels[empty], groups[empty], TEST_FRACTION, seed + 1)
+        mask = carve(labels[empty], groups[empty], TEST_FRACTION, seed + 1)
         splits[empty[mask]] = "test"
         splits[empty[~mask]] = "train"
         notes.append(

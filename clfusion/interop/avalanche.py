@@ -47,7 +47,7 @@ def to_avalanche(prepared: Any, plan: list[ExperienceInfo], layers: int = 1) -> 
     ``classes_in_this_experience``; datasets of ``(features, target)`` tensors with a
     ``targets`` attribute).
 
-    ``prepared`` is a :class:`clfusion.experiment.runner.Prepared` (its features for ``layers``) or
+    ``prepared`` is a :class:`clfusion.experiment.prepare.Prepared` (its features for ``layers``) or
     the
     list of :class:`~clfusion.experiment.stream.DomainFeatures` the plan was made from."""
     require_avalanche()

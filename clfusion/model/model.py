@@ -59,7 +59,7 @@ class DomainPart:
         return weights_digest(self.weights())
 
     def features(self, raws: list[np.ndarray], layers: int, origins: list[str]) -> np.ndarray:
-        from clfusion.experiment.runner import wrap_sample_errors
+        from clfusion.experiment.prepare import wrap_sample_errors
 
         modality = registry.lookup("modalities", self.modality)
         dom = _Origins(self.name, origins)
@@ -141,7 +141,7 @@ class Model:
         """:meth:`fit` on a :class:`~clfusion.core.source.Source` already built. ``checkpoint`` (a
         :class:`clfusion.experiment.resume.Checkpoint`) is written after each domain is learned and,
         where it exists, continued from (see :meth:`_learn`)."""
-        from clfusion.experiment.runner import source_pretrain_plan
+        from clfusion.experiment.prepare import source_pretrain_plan
 
         if not 0.0 < unknown_quantile <= 1.0:
             raise UsageError(f"unknown quantile must be in (0, 1], got {unknown_quantile!r}")
@@ -168,7 +168,7 @@ class Model:
         """Continue learning from a manifest folder: more rows of known classes, new classes,
         new domains. A domain the model lacks is pre-trained first, by the model's protocol
         (:meth:`_new_domain`); rows marked ``test`` or ``pretrain`` are not learned."""
-        from clfusion.experiment.runner import load_domain
+        from clfusion.experiment.prepare import load_domain
 
         source = _source(None, data)
         for dom in source.domains:
@@ -617,7 +617,7 @@ def _fit_domain(
 ) -> tuple[DomainPart, np.ndarray, np.ndarray]:
     """Pre-train one domain and return its part with the prepared rows it learns and their
     labels: ``train`` rows and undeclared ones (none held out), never ``test`` rows."""
-    from clfusion.experiment.runner import load_domain, wrap_sample_errors
+    from clfusion.experiment.prepare import load_domain, wrap_sample_errors
     from clfusion.experiment.stream import assign_splits
 
     declared = np.asarray(dom.splits).copy()
@@ -775,7 +775,7 @@ def _load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
 
 
 def _load(modality: Any, row: dict[str, Any]) -> np.ndarray:
-    from clfusion.experiment.runner import load_raw
+    from clfusion.experiment.prepare import load_raw
 
     return load_raw(modality, row["file"], row["origin"])
 

@@ -41,7 +41,6 @@ machine is left alone (it may be alive); it never counts as complete. See
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
@@ -61,11 +60,8 @@ from clfusion.core.errors import ClfusionError, DataError, UsageError
 from clfusion.core.files import atomic_write
 from clfusion.core.threads import DEFAULT_THREADS, limit_threads, per_worker
 from clfusion.experiment.ssl import SSLConfig
+from clfusion.experiment.validation import VALIDATION_FRACTION, VALIDATION_SEED, validation_view
 
-#: part of each domain's training rows that plays the test role while tuning
-VALIDATION_FRACTION = 0.25
-#: fixed, like the train/test split seed: every trial and worker sees the same validation rows
-VALIDATION_SEED = 12345
 DEFAULT_JOURNAL = "study.journal"
 BEST_FILE = "best_params.json"
 
@@ -162,47 +158,6 @@ def layer_values(space: dict[str, dict], fixed: dict[str, Any], strategy_cls: ty
     if spec and spec["type"] == "int":
         layers |= set(range(int(spec["low"]), int(spec["high"]) + 1))
     return layers
-
-
-# -- validation split -----------------------------------------------------------------------
-def validation_view(
-    prepared: Any, fraction: float = VALIDATION_FRACTION, seed: int = VALIDATION_SEED
-) -> Any:
-    """A :class:`~clfusion.experiment.runner.Prepared` whose ``test`` rows are carved from the
-    training
-    rows (stratified by class, whole groups only) and whose ``train`` rows are the rest.
-
-    The real test rows are not in the view at all, so nothing evaluated while tuning can be a
-    test sample. Rows declared ``unlabeled`` are kept as they are.
-    """
-    from clfusion.experiment.stream import DomainFeatures, _carve
-
-    feats: dict[int, list] = {}
-    sizes: list[str] = []
-    for k, domains in prepared.features.items():
-        feats[k] = []
-        for dom in domains:
-            held = _carve(dom.y["train"], dom.groups["train"], fraction, seed)
-            if not held.any() or held.all():
-                raise DataError(
-                    f"domain {dom.name!r}: its {len(held)} training rows are too few (or in too "
-                    "few groups) to carve a validation split for tuning"
-                )
-            X, y, groups, inputs = (
-                {"train": a["train"][~held], "test": a["train"][held], "unlabeled": a["unlabeled"]}
-                if a
-                else {}
-                for a in (dom.X, dom.y, dom.groups, dom.inputs)
-            )
-            classes = np.unique(y["train"])
-            feats[k].append(DomainFeatures(dom.name, X, y, groups, classes, inputs))
-            if k == min(prepared.features):
-                sizes.append(f"{dom.name} {int((~held).sum())}/{int(held.sum())}")
-    note = (
-        f"tuning on a validation split of the training rows ({fraction:.0%}, stratified, by "
-        f"group where groups exist; train/validation: {', '.join(sizes)}); test rows unused"
-    )
-    return dataclasses.replace(prepared, features=feats, notes=[*prepared.notes, note])
 
 
 # -- storage ----------------------------------------------------------------------------------
@@ -394,7 +349,7 @@ def evaluate(
     job: TuneJob,
 ) -> tuple[float, dict[str, Any]]:
     """Mean validation A_D over the job's seeds, and what else a trial records."""
-    from clfusion.experiment.runner import run_seed
+    from clfusion.experiment.loop import run_seed
 
     ssl = job.ssl_config()
     a_d, accuracy = [], []
@@ -441,7 +396,7 @@ class Worker:
         import optuna
 
         from clfusion.core import registry
-        from clfusion.experiment.runner import prepare
+        from clfusion.experiment.prepare import prepare
 
         job = self.job
         optuna.logging.set_verbosity(optuna.logging.WARNING)

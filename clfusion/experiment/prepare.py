@@ -1,17 +1,11 @@
-"""Runs a strategy over a benchmark's stream and measures it.
-
-Preparation (decode, split, pre-train, extract) happens once per benchmark and is shared by
-every seed and strategy. Each seed then replays the stream
-(:func:`clfusion.experiment.stream.experiences`,
-plain numpy experiences) in a short loop that learns an experience batch by batch between the
-lifecycle hooks; evaluation is a plugin on those hooks (:mod:`clfusion.experiment.evaluation`), as
-Avalanche's ``EvaluationPlugin`` sits outside its training template.
+"""Preparation, once per benchmark and shared by every seed and strategy: decode every sample,
+apply the pre-training protocol and the splits, pre-train each domain's extractor (cached) and
+extract the frozen features for each number of intra-layer blocks ``k``.
 """
 
 from __future__ import annotations
 
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,19 +15,10 @@ import numpy as np
 from clfusion.core import registry
 from clfusion.core.errors import ClfusionError, DataError, SampleError, UsageError
 from clfusion.core.source import Source
-from clfusion.experiment import metrics, pairing
-from clfusion.experiment.evaluation import Evaluator
 from clfusion.experiment.extractor import Extractor, pretrain
-from clfusion.experiment.ssl import SSLConfig, offer_unlabeled
-from clfusion.experiment.ssl import apply as ssl_split
-from clfusion.experiment.ssl import seed_record as ssl_seed_record
-from clfusion.experiment.ssl import summary as ssl_summary
 from clfusion.experiment.stream import (
     DomainFeatures,
-    Experience,
     assign_splits,
-    experience_plan,
-    experiences,
     pretrain_overlap,
     pretrain_plan,
 )
@@ -318,200 +303,3 @@ def _pretrain_note(plan: Any, classes: list[str]) -> str:
         f"pre-training: {plan.protocol}, classes {names} pre-train only and never enter the "
         f"stream ({plan.note})"
     )
-
-
-def strategy_view(strategy: Any, prepared: Prepared, seed: int) -> list[DomainFeatures]:
-    """The domains as ``strategy`` learns them: its ``layers``' frozen features, paired into
-    fused observations for a ``fuses_domains`` strategy, the prepared inputs in place of the
-    features for a ``uses_inputs`` one (``Strategy``'s docstring says what each receives).
-    Hands such a strategy what it declared it needs, once, before the stream."""
-    domains = prepared.domains(int(strategy.layers))
-    if strategy.uses_inputs:
-        if any(not d.inputs for d in domains):
-            raise UsageError(
-                f"strategy {strategy.name!r} learns from the prepared inputs, which this run "
-                "did not keep (prepare(..., keep_inputs=True))"
-            )
-        strategy.set_extractors({d.name: prepared.extractors[d.name] for d in domains})
-        domains = [DomainFeatures(d.name, d.inputs, d.y, d.groups, d.classes) for d in domains]
-    if strategy.fuses_domains:
-        strategy.set_fused_layout({d.name: int(d.X["train"].shape[1]) for d in domains})
-        domains = pairing.fused_view(domains, seed)
-    return domains
-
-
-def run_seed(
-    strategy: Any,
-    prepared: Prepared,
-    seed: int,
-    *,
-    n_experiences: int | None = None,
-    batch_size: int = 32,
-    run_info: dict | None = None,
-    progress: bool = True,
-    ssl: SSLConfig | None = None,
-    checkpoint: Any = None,
-    resumed: dict[str, Any] | None = None,
-) -> dict[str, Any]:
-    """Replay the stream once for ``seed`` and return that seed's measurements.
-
-    The loop learns each experience of :func:`clfusion.experiment.stream.experiences` and calls the
-    lifecycle hooks (:mod:`clfusion.core.hookspecs`); what a run measures is recorded by a
-    :class:`clfusion.experiment.evaluation.Evaluator` registered on those hooks for this seed, and
-    the
-    results are assembled from it. ``run_info`` is what the hooks' ``run`` holds (``seed``
-    added), except ``out``: the output folder, handed to the hooks as their own argument.
-
-    With an active ``ssl`` protocol, the seed's labeled/unlabeled split is made here (not in
-    :func:`prepare`, which all seeds share), and each experience's unlabeled rows are offered
-    to ``strategy.partial_fit_unlabeled`` after all its labeled batches, before
-    ``end_experience``.
-
-    Resuming (:mod:`clfusion.experiment.resume`): ``checkpoint(progress, strategy)`` is called after
-    every experience with the seed's progress (:func:`seed_progress`); ``resumed``, such a
-    progress with ``resumed["arrays"]`` the strategy's saved state, continues the seed after
-    its last learned experience. The stream is replayed from its seed, the learned
-    experiences skipped (their hooks are not called again), so the rest of the run sees
-    exactly what an uninterrupted one would.
-    """
-    hook = registry.get_plugin_manager().hook
-    domains, hidden = _seed_domains(strategy, prepared, seed, ssl)
-    plan = experience_plan(domains, prepared.n_classes, n_experiences, seed)
-    run = dict(run_info or {}, seed=seed)
-    ctx = {"run": run, "out": run.pop("out", None), "strategy": strategy}
-    ctx["params"] = strategy.get_params()
-    routing = ssl.unlabeled if hidden else "pool"
-    stream = experiences(domains, plan, seed, hidden=hidden, routing=routing)
-    evaluator = Evaluator(run, domains, plan, prepared.n_classes, seed)
-    ctx["resume"] = _restore(strategy, evaluator, resumed, checkpoint)
-    with _registered(evaluator):
-        ssl_rows = _replay(stream, len(plan), evaluator, ctx, batch_size, progress)
-        hook.clfusion_after_stream(**ctx)
-    result = evaluator.results()
-    if hidden:
-        result["ssl"] = ssl_seed_record(ssl, [d.name for d in domains], ssl_rows)
-    hook.clfusion_after_run(results=result, **ctx)
-    return result
-
-
-def _seed_domains(
-    strategy: Any, prepared: Prepared, seed: int, ssl: SSLConfig | None
-) -> tuple[list[DomainFeatures], dict[str, np.ndarray]]:
-    """The domains as this seed's ``strategy`` learns them, and per domain the hidden labels
-    of its unlabeled pool (empty without an active ``ssl`` protocol)."""
-    domains = strategy_view(strategy, prepared, seed)
-    if ssl is None or not ssl.active:
-        return domains, {}
-    domains, hidden_list = ssl_split(domains, ssl, seed)
-    return domains, {d.name: h for d, h in zip(domains, hidden_list, strict=True)}
-
-
-@contextmanager
-def _registered(evaluator: Evaluator):
-    """``evaluator`` registered on the lifecycle hooks for the duration of one seed."""
-    pm = registry.get_plugin_manager()
-    name = f"clfusion-evaluator-{id(evaluator)}"
-    pm.register(evaluator, name=name)
-    try:
-        yield evaluator
-    finally:
-        pm.unregister(name=name)
-
-
-def _replay(
-    stream: Any, total: int, evaluator: Evaluator, ctx: dict, batch_size: int, progress: bool
-) -> list[dict]:
-    """The run loop: learn each experience between its lifecycle hooks; return per experience
-    what its unlabeled rows gave (empty without a semi-supervised protocol)."""
-    from tqdm.auto import tqdm
-
-    hook = registry.get_plugin_manager().hook
-    desc = f"{ctx['run'].get('strategy')} seed {ctx['run']['seed']}"
-    done, ssl_rows, save = ctx.pop("resume")
-    for exp in tqdm(stream, total=total, desc=desc, disable=not progress, leave=False):
-        if exp.index < done:  # learned before the interruption: replayed, not relearned
-            continue
-        at = {**ctx, "experience": exp.as_dict(), "exp": exp}
-        hook.clfusion_before_experience(**at)
-        ssl_rows += _learn(ctx["strategy"], exp, batch_size)
-        hook.clfusion_after_training_experience(**at)
-        if save is not None:
-            save(seed_progress(ctx["run"]["seed"], exp.index + 1, evaluator, ssl_rows, ctx))
-        hook.clfusion_after_experience(metrics=evaluator.metrics(exp.index), **at)
-    return ssl_rows
-
-
-def seed_progress(
-    seed: int, done: int, evaluator: Evaluator, ssl_rows: list[dict], ctx: dict
-) -> dict[str, Any]:
-    """One seed's progress after ``done`` experiences, as a checkpoint stores it (JSON)."""
-    strategy = ctx["strategy"]
-    return {
-        "seed": seed,
-        "done": done,
-        "evaluator": evaluator.state(),
-        "ssl_rows": ssl_rows,
-        "strategy": strategy.resume_state(),
-        "arrays": strategy.state_arrays(),
-    }
-
-
-def _restore(
-    strategy: Any, evaluator: Evaluator, resumed: dict[str, Any] | None, checkpoint: Any
-) -> tuple[int, list[dict], Any]:
-    """``(experiences done, ssl rows so far, checkpoint callback)`` for :func:`_replay`, the
-    strategy and the evaluator brought back to ``resumed`` first."""
-    if not resumed or not resumed.get("done"):
-        return 0, [], checkpoint
-    strategy.load_state_arrays(resumed["arrays"])
-    strategy.restore_resume_state(resumed.get("strategy") or {})
-    evaluator.restore(resumed["evaluator"])
-    return int(resumed["done"]), list(resumed.get("ssl_rows") or []), checkpoint
-
-
-def _learn(strategy: Any, exp: Experience, batch_size: int) -> list[dict]:
-    """One experience: its labeled rows in batches, then its routed unlabeled rows (whose
-    outcome is returned as one record), then ``end_experience``."""
-    for b in range(0, len(exp.y), batch_size):
-        strategy.partial_fit(exp.X[b : b + batch_size], exp.y[b : b + batch_size], exp.domain)
-    records = []
-    if exp.unlabeled is not None:
-        rows = np.arange(len(exp.unlabeled))
-        counts = offer_unlabeled(
-            strategy, exp.unlabeled, rows, exp.unlabeled_hidden, exp.domain, batch_size
-        )
-        records.append({"index": exp.index, "domain": exp.domain, **counts})
-    strategy.end_experience(exp.domain)
-    return records
-
-
-def summarise(
-    strategy_name: str, benchmark: str, params: dict, per_seed: list[dict], prepared: Prepared
-) -> dict:
-    """Aggregate per-seed results into results.json's shape (mean and std over seeds)."""
-    domains = list(per_seed[0]["A_T"])
-    return {
-        "strategy": strategy_name,
-        "params": params,
-        "benchmark": benchmark,
-        "seeds": [r["seed"] for r in per_seed],
-        "classes": prepared.source.classes,
-        "domains": domains,
-        "A_D": metrics.mean_std([r["A_D"] for r in per_seed]),
-        "A_T": {d: metrics.mean_std([r["A_T"][d] for r in per_seed]) for d in domains},
-        "a_t": {d: [r["a_t"][d] for r in per_seed] for d in domains},
-        "final": {d: metrics.mean_std([r["final"][d] for r in per_seed]) for d in domains},
-        "fused": metrics.mean_std([r["fused"] for r in per_seed]),
-        "fused_a_t": {d: [r["fused_a_t"][d] for r in per_seed] for d in per_seed[0]["fused_a_t"]},
-        "noise": prepared.noise,
-        "pretrain_protocol": prepared.pretrain.get("protocol"),
-        "pretrain_classes": prepared.pretrain.get("classes", []),
-        "pretrain_overlap": prepared.pretrain.get("overlap"),
-        "forgetting": metrics.mean_std([r["forgetting"] for r in per_seed]),
-        "memory_bytes": int(max(r["memory_bytes"] for r in per_seed)),
-        "seconds": metrics.mean_std([r["seconds"] for r in per_seed]),
-        "prepare_seconds": prepared.seconds,
-        "per_seed": per_seed,
-        "notes": prepared.notes,
-        "ssl": ssl_summary(per_seed),
-    }

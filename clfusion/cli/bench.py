@@ -1,0 +1,336 @@
+"""``clfusion bench``: the parser, then a thin caller of :class:`clfusion.Experiment` for each
+planned run (one strategy, a list, ``all`` or an ablation), sharing one preparation, and the
+table or comparison it prints."""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from clfusion.cli.parsing import add_stream_options, noise, param, ssl_config
+from clfusion.core.device import DEFAULT_DEVICE, use_device
+from clfusion.core.errors import UsageError
+from clfusion.core.files import atomic_write
+from clfusion.core.threads import limit_threads
+from clfusion.experiment import comparison, parallel
+from clfusion.experiment.experiment import Experiment
+from clfusion.experiment.plan import default_benchmark
+
+
+def add_parser(sub: Any) -> argparse.ArgumentParser:
+    """``bench`` and its options."""
+    bench = sub.add_parser("bench", help="run strategies over a benchmark stream")
+    _what_options(bench)
+    _how_options(bench)
+    return bench
+
+
+def _what_options(bench: argparse.ArgumentParser) -> None:
+    """What runs: strategies, parameters, the stream, its seeds and noise."""
+    bench.add_argument(
+        "--strategy",
+        default=None,
+        help="a registered strategy, a comma-separated list of them, or 'all' (required, "
+        "here or in --config)",
+    )
+    bench.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="options from a YAML or JSON file (a run's config.json repeats it); flags given "
+        "here win",
+    )
+    bench.add_argument(
+        "--logger",
+        action="append",
+        default=[],
+        metavar="NAME[,NAME]",
+        help="also log to these loggers (repeatable; tensorboard, mlflow, or a plugin's: "
+        "clfusion list); experiences.csv is written beside results.json whatever this says",
+    )
+    add_stream_options(bench)
+    bench.add_argument("--seeds", type=int, default=3, help="number of seeds (0, 1, ...)")
+    bench.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        type=param,
+        metavar="NAME=VALUE",
+        help="a strategy parameter (repeatable; wins over --params)",
+    )
+    bench.add_argument(
+        "--params",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="strategy parameters from a JSON file (tune's best_params.json)",
+    )
+    bench.add_argument(
+        "--noise",
+        type=noise,
+        action="append",
+        default=[],
+        metavar="DOMAIN=SIGMA",
+        help="add Gaussian noise of std SIGMA (units of the prepared input, 0-1 for tactile) to "
+        "DOMAIN's train and test inputs, not its pre-training inputs",
+    )
+
+
+def _how_options(bench: argparse.ArgumentParser) -> None:
+    """How it runs and where it goes: device, jobs, output folder, resume, saving."""
+    bench.add_argument(
+        "--device",
+        default=DEFAULT_DEVICE,
+        help="torch device of pre-training, extraction and the network baselines: cpu "
+        f"(default {DEFAULT_DEVICE}) or cuda[:N]; part of the extractor cache key (for a GPU) "
+        "and of results.json",
+    )
+    bench.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="with several strategies: run that many of them at once, each in a process of its "
+        "own with --threads threads, costliest first, after one shared preparation; results "
+        "are identical to --jobs 1 (keep jobs x threads within the cores)",
+    )
+    bench.add_argument("--out", type=Path, default=None, help="output folder (default runs/...)")
+    bench.add_argument(
+        "--force",
+        action="store_true",
+        help="replace the results of an earlier run in --out (refused otherwise)",
+    )
+    bench.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its last finished experience (after a crash or "
+        "kill; same arguments as the run it continues; a checkpoint is written after every "
+        "experience)",
+    )
+    bench.add_argument(
+        "--save-model",
+        action="store_true",
+        help="also write the last seed's strategy state as model.safetensors and a model "
+        "bundle (extractors, preprocessing, strategy: clfusion predict --model) as model/",
+    )
+    bench.add_argument(
+        "--ablate-layers",
+        default=None,
+        metavar="K1,K2,...",
+        help="run each strategy once per 'layers' value (writes OUT/<strategy>-k<K>/)",
+    )
+
+
+def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str] | None) -> int:
+    """Plan the runs, build one :class:`Experiment` each (every option checked before any
+    work), prepare the benchmark once, run them (``--jobs`` at a time), then print."""
+    if args.strategy is None:
+        raise UsageError("bench needs --strategy (or 'strategy' in --config)")
+    _check_bench_args(args)
+    use_device(args.device)
+    limit_threads(args.threads)
+    jobs = comparison.plan_runs(args.strategy, args.ablate_layers, _bench_params(args))
+    single = len(jobs) == 1 and args.ablate_layers is None
+    if args.jobs > 1 and len(jobs) == 1:
+        print(f"--jobs {args.jobs}: one run planned, so it runs in this process", file=sys.stderr)
+    out = _bench_out(args, jobs, single)
+    experiments = [
+        _experiment(args, cls, params, out if single else out / label, argv, options)
+        for label, cls, params, _ in jobs
+    ]
+    prepared = _prepare_once(args, experiments)
+    _write_config(out / "config.json", options)
+    tasks = [functools.partial(_run_one, exp, prepared, args.save_model) for exp in experiments]
+    costs = [cls.relative_cost for _, cls, _, _ in jobs]
+    results = parallel.run_all(tasks, costs, args.jobs)
+    _show(args, out, jobs, results, single)
+    return 0
+
+
+def _experiment(
+    args: argparse.Namespace,
+    cls: type,
+    params: dict[str, Any],
+    folder: Path,
+    argv: list[str] | None,
+    options: dict[str, Any],
+) -> Experiment:
+    """The experiment of one planned run, its provenance the command line and options."""
+    exp = Experiment(
+        cls,
+        args.benchmark,
+        data=args.data,
+        params=params,
+        seeds=args.seeds,
+        experiences=args.experiences,
+        batch_size=args.batch_size,
+        ssl=ssl_config(args),
+        pretrain=args.pretrain,
+        noise=args.noise[0] if args.noise else None,
+        loggers=args.logger,
+        out=folder,
+        resume=args.resume,
+        force=args.force,
+        progress=not args.quiet,
+        threads=args.threads,
+    )
+    exp.command, exp.options = list(argv) if argv is not None else None, options
+    return exp
+
+
+def _prepare_once(args: argparse.Namespace, experiments: list[Experiment]) -> Any:
+    """One preparation for every run: every layer count any of them needs."""
+    from clfusion.experiment.prepare import check_ablation
+
+    first = experiments[0]
+    keep = any(e.strategy_cls.uses_inputs for e in experiments)
+    prepared = first.prepare(layers={e.layers for e in experiments}, keep_inputs=keep)
+    for note in prepared.notes:
+        print(note, file=sys.stderr)
+    if args.ablate_layers is not None:
+        check_ablation(prepared, comparison.ablation_values(args.ablate_layers))
+    return prepared
+
+
+def _run_one(exp: Experiment, prepared: Any, save_model: bool) -> dict[str, Any]:
+    """One experiment (in this process or a ``--jobs`` worker); with ``--save-model`` the
+    last seed's strategy and a model bundle beside its results."""
+    results = exp.run(prepared)
+    if save_model:
+        from clfusion.cli.model import save_bench_bundle
+
+        results.strategy.save(exp.out / "model.safetensors")
+        bundle = save_bench_bundle(exp.strategy_cls, exp.params, exp.source, exp.pretrain, exp.out)
+        if bundle is not None:
+            print(f"wrote the model bundle {bundle}", file=sys.stderr)
+    return results.data
+
+
+def _show(
+    args: argparse.Namespace, out: Path, jobs: list, results: list[dict], single: bool
+) -> None:
+    labels = [label for label, *_ in jobs]
+    if single:
+        print_table(results[0])
+        print(f"\nwrote {out / 'results.json'}")
+        return
+    for label, result in zip(labels, results, strict=True):
+        print(f"{label}: A_D {result['A_D']['mean']:.2f}", file=sys.stderr)
+    _write_comparison(out, results[0]["benchmark"], args.seeds, results, labels)
+
+
+def _write_config(path: Path, options: dict[str, Any]) -> None:
+    """config.json: the resolved options as strict JSON, readable again by ``--config``."""
+    import json
+
+    from clfusion.experiment import results
+
+    atomic_write(path, json.dumps(results.strict(options), indent=2, allow_nan=False) + "\n")
+
+
+def _bench_params(args: argparse.Namespace) -> dict[str, Any]:
+    """``--params FILE`` (one strategy only) overlaid by each ``--param``."""
+    params = dict(args.param)
+    if args.params is None:
+        return params
+    from clfusion.tune.study import load_params_file
+
+    if "," in args.strategy or args.strategy.strip() == "all":
+        raise UsageError("--params FILE takes a single --strategy")
+    return {**load_params_file(args.params, args.strategy), **params}
+
+
+def _check_bench_args(args: argparse.Namespace) -> None:
+    """What the experiment cannot check: the process-wide settings and repeated options."""
+    if args.threads < 1:
+        raise UsageError(f"--threads must be an integer of at least 1, got {args.threads!r}")
+    if args.jobs < 1:
+        raise UsageError(f"--jobs must be an integer of at least 1, got {args.jobs!r}")
+    if len(args.noise) > 1:
+        raise UsageError("--noise may be given once (one noisy domain per run)")
+
+
+def _bench_out(args: argparse.Namespace, jobs: list, single: bool) -> Path:
+    """The bench's folder: ``--out`` or a new one under ``runs/``. With several runs, an
+    earlier comparison there is refused without ``--force`` or ``--resume`` (each run's own
+    folder is checked by its experiment)."""
+    if args.resume and args.out is None:
+        raise UsageError("--resume needs --out: the folder of the run to continue")
+    tag = jobs[0][0] if single else ("all" if args.strategy.strip() == "all" else "compare")
+    name = args.benchmark or ("folder" if args.data is not None else default_benchmark())
+    out = args.out or Path("runs") / f"{name}-{tag}-{time.strftime('%Y%m%d-%H%M%S')}"
+    if not single and (out / "comparison.md").exists() and not (args.force or args.resume):
+        raise UsageError(
+            f"--out {out} already holds a run ({out / 'comparison.md'}); choose another folder "
+            "or pass --force to replace it"
+        )
+    return out
+
+
+def _fmt(ms: dict[str, float]) -> str:
+    return f"{ms['mean']:6.2f} ± {ms['std']:5.2f}"
+
+
+def print_table(result: dict[str, Any]) -> None:
+    """The human-readable summary of one results.json."""
+    print(f"\n{result['strategy']} on {result['benchmark']}, seeds {result['seeds']}")
+    for dom in result["domains"]:
+        a_t = result["a_t"][dom]
+        per_exp = " ".join(f"{sum(col) / len(col):5.1f}" for col in zip(*a_t, strict=True))
+        print(f"  A_T[{dom:<10}] {_fmt(result['A_T'][dom])}   a_t: {per_exp}")
+        print(f"  final[{dom:<8}] {_fmt(result['final'][dom])}")
+    for dom, runs in result.get("fused_a_t", {}).items():
+        per_exp = " ".join(f"{sum(col) / len(col):5.1f}" for col in zip(*runs, strict=True))
+        print(f"  fused a_t[{dom}] {per_exp}")
+    print(f"  A_D            {_fmt(result['A_D'])}")
+    print(f"  pre-training   {comparison.pretrain_line(result)}")
+    print(f"  fused          {_fmt(result['fused'])}")
+    print(f"  forgetting     {_fmt(result['forgetting'])}")
+    print(
+        f"  memory         {result['memory_bytes'] / 1e6:.2f} MB   "
+        f"stream {result['seconds']['mean']:.2f} s/seed   prepare {result['prepare_seconds']:.1f} s"
+    )
+    ssl = result.get("ssl", {})
+    if ssl.get("protocol", "none") != "none":
+        print(
+            f"  ssl            {ssl['protocol']}, {ssl['labeled']:.0%} labeled, "
+            f"domains {','.join(ssl['domains'])}, unlabeled rows routed by "
+            f"{ssl.get('unlabeled', 'pool')}"
+        )
+        print(
+            f"  pseudo-labels  accepted {_fmt(ssl['accepted'])} of {ssl['offered']['mean']:.0f} "
+            f"offered, correct {_fmt(ssl['pseudo_label_accuracy'])} %"
+        )
+        per_exp = [r["ssl"]["per_experience"] for r in result["per_seed"]]
+        cells = []
+        for col in zip(*per_exp, strict=True):
+            acc = sum(e["accepted"] for e in col) / len(col)
+            off = sum(e["offered"] for e in col) / len(col)
+            if off:
+                cells.append(f"{col[0]['domain']}:{acc:.0f}/{off:.0f}")
+        print(f"  accepted/exp   {' '.join(cells)}")
+
+
+def _write_comparison(
+    out: Path, bench_name: str, n_seeds: int, results: list[dict], labels: list[str]
+) -> None:
+    """comparison.md and the paper-style table of several runs."""
+    seeds = ", ".join(str(s) for s in range(n_seeds))
+    protocol = comparison.pretrain_line(results[0])
+    md = (
+        f"# {bench_name}: comparison over seeds {seeds}\n\nmean ± std over seeds, percent; "
+        f"pre-training {protocol}\n\n"
+    )
+    atomic_write(out / "comparison.md", md + comparison.markdown(results, labels))
+    print(f"\n{bench_name}, seeds [{seeds}] (mean ± std over seeds, percent)")
+    print(f"pre-training {protocol}")
+    print(comparison.text(results, labels))
+    print(
+        f"wrote {out}/<strategy>/results.json for {len(results)} runs and {out / 'comparison.md'}"
+    )
+
+

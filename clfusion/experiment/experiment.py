@@ -1,0 +1,294 @@
+"""An experiment as a library object: one strategy over a benchmark's stream, for every seed.
+
+``clfusion bench``, ``clfusion tune`` and :meth:`clfusion.Model.fit` are thin callers of
+:class:`Experiment`, and a notebook uses it directly::
+
+    from clfusion import Experiment
+    results = Experiment("exfecam", "av-digits", seeds=3).run()
+    results.A_D  # {"mean": ..., "std": ...}
+
+It owns what makes runs comparable: the one seed rule (each seed gets a fresh strategy from
+:meth:`~clfusion.core.strategy.Strategy.for_stream_seed`), checkpoints after every experience
+and ``resume``, the results (results.json and experiences.csv in ``out``) and their
+provenance. Everything it is given is resolved and checked when it is built
+(:mod:`clfusion.experiment.plan`), its loggers and evaluator included, on a plugin manager of
+its own (:class:`~clfusion.experiment.hooks.Hooks`): a bad value is one line before any work.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+from typing import Any
+
+from clfusion.core.errors import UsageError
+from clfusion.experiment import provenance
+from clfusion.experiment.evaluation import Evaluator
+from clfusion.experiment.hooks import Hooks
+from clfusion.experiment.loop import run_seed, summarise
+from clfusion.experiment.plan import (
+    check_counts,
+    resolve_loggers,
+    resolve_source,
+    resolve_ssl,
+    resolve_strategy,
+    strategy_name,
+)
+from clfusion.experiment.prepare import Prepared, check_noise, prepare
+from clfusion.experiment.recorders import ExperienceTable
+from clfusion.experiment.results import Results
+from clfusion.experiment.resume import Checkpoint
+from clfusion.experiment.ssl import check_groups
+from clfusion.experiment.stream import PRETRAIN_PROTOCOLS
+from clfusion.experiment.validation import validation_view
+
+#: what an experiment evaluates on: the test rows, or a validation split of the training rows
+SPLITS = ("test", "validation")
+CHECKPOINT = ".checkpoint"
+
+
+class Experiment:
+    """One strategy over one benchmark's stream, for ``seeds`` seeds (module docstring).
+
+    ``strategy``: a registered name, a :class:`~clfusion.core.strategy.Strategy` subclass or
+    an instance (unregistered classes work: nothing needs packaging); ``params`` go over its
+    parameters. ``benchmark``: a registered name, a :class:`~clfusion.core.source.Source` or
+    ``None`` (the ``data`` folder or ``.npz``, else the default benchmark). ``ssl``: ``None``,
+    ``"random"``, ``"unseen"`` or an :class:`~clfusion.experiment.ssl.SSLConfig`.
+    ``loggers``: names, classes or objects observing the lifecycle hooks; ``evaluator``: the
+    class that measures each seed (:class:`~clfusion.experiment.evaluation.Evaluator`).
+    ``out``: the folder results go to (``None``: nothing is written); ``resume`` continues
+    the run there from its last finished experience, ``force`` replaces an earlier run.
+    ``split="validation"`` evaluates on a validation split of the training rows (tuning).
+    """
+
+    def __init__(
+        self,
+        strategy: Any,
+        benchmark: Any = None,
+        *,
+        data: str | Path | None = None,
+        params: dict[str, Any] | None = None,
+        seeds: int = 3,
+        experiences: int | None = None,
+        batch_size: int = 32,
+        ssl: Any = None,
+        pretrain: str = "disjoint",
+        noise: tuple[str, float] | None = None,
+        evaluator: type = Evaluator,
+        loggers: Any = (),
+        out: str | Path | None = None,
+        resume: bool = False,
+        force: bool = False,
+        split: str = "test",
+        progress: bool = True,
+        cache: Path | None = None,
+        threads: int | None = None,
+        tuning: bool = False,
+    ) -> None:
+        check_counts(seeds=seeds, experiences=experiences, batch_size=batch_size)
+        self.strategy_cls, self.params = resolve_strategy(strategy, params)
+        self.benchmark, self.source = resolve_source(benchmark, data)
+        self.data = Path(data).resolve() if data is not None else None
+        self.seeds, self.experiences, self.batch_size = seeds, experiences, batch_size
+        self.ssl = resolve_ssl(ssl)
+        self._check_choices(pretrain, split)
+        self.pretrain, self.split, self.noise = pretrain, split, noise
+        self.noise_record = check_noise(self.source, noise)
+        self.evaluator, self.tuning = evaluator, tuning
+        self.hooks = Hooks(resolve_loggers(loggers))
+        self.out = Path(out) if out is not None else None
+        self.resume, self.force, self.progress, self.cache = resume, force, progress, cache
+        self.threads = threads
+        #: the command line and options results.json's provenance records (set by the CLI)
+        self.command: list[str] | None = None
+        self.options: dict[str, Any] | None = None
+        self._checkpoint = self._open_checkpoint()
+
+    @property
+    def name(self) -> str:
+        """The strategy's name, as results.json records it."""
+        return strategy_name(self.strategy_cls)
+
+    def _check_choices(self, pretrain: str, split: str) -> None:
+        if pretrain not in PRETRAIN_PROTOCOLS:
+            raise UsageError(
+                f"pretrain must be one of {', '.join(PRETRAIN_PROTOCOLS)}, got {pretrain!r}"
+            )
+        if split not in SPLITS:
+            raise UsageError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
+        names = [d.name for d in self.source.domains]
+        self.ssl.selected(names)
+        has_groups = {d.name: bool((d.groups != "").any()) for d in self.source.domains}
+        check_groups(self.ssl, names, has_groups)
+
+    def settings(self) -> dict[str, Any]:
+        """Everything that decides the outcome (a checkpoint continues only the same run)."""
+        return {
+            "strategy": self.name,
+            "params": self.params,
+            "benchmark": self.benchmark,
+            "data": str(self.data) if self.data is not None else None,
+            "seeds": self.seeds,
+            "experiences": self.experiences,
+            "batch_size": self.batch_size,
+            "ssl": self.ssl.as_dict([d.name for d in self.source.domains]),
+            "pretrain": self.pretrain,
+            "noise": self.noise_record,
+            "split": self.split,
+            "threads": self.threads,
+        }
+
+    def strategy_for(self, seed: int) -> Any:
+        """A fresh strategy for ``seed``, by the one seed rule."""
+        return self.strategy_cls.for_stream_seed(self.params, seed)
+
+    # -- preparation ------------------------------------------------------------------------
+    @property
+    def layers(self) -> int:
+        return int(self.strategy_cls.from_params(self.params).layers)
+
+    def prepare(self, layers: set[int] | None = None, keep_inputs: bool | None = None) -> Prepared:
+        """Decode, pre-train and extract (:func:`~clfusion.experiment.prepare.prepare`), for
+        this strategy's ``layers`` or every value of ``layers``; with ``split="validation"``
+        the test rows are replaced by a validation split of the training rows."""
+        keep = self.strategy_cls.uses_inputs if keep_inputs is None else keep_inputs
+        prepared = prepare(
+            self.source,
+            layers or {self.layers},
+            progress=self.progress,
+            cache=self.cache,
+            noise=self.noise,
+            pretrain_protocol=self.pretrain,
+            keep_inputs=keep,
+        )
+        return validation_view(prepared) if self.split == "validation" else prepared
+
+    # -- the run ----------------------------------------------------------------------------
+    def run(self, prepared: Prepared | None = None) -> Results:
+        """Every seed not yet done (all of them, unless resuming); the summarised results,
+        written to ``out`` when there is one. ``prepared`` (from :meth:`prepare`, shared by
+        several experiments on one benchmark) saves preparing again."""
+        prepared = prepared if prepared is not None else self.prepare()
+        per_seed, current, strategy = self._resume_point()
+        info = {"strategy": self.name, "benchmark": self.benchmark}
+        info.update({"tuning": True} if self.tuning else {})
+        table = ExperienceTable(self.out) if self.out is not None else None
+        if table is not None:
+            self.hooks.add(table)
+        for seed in range(len(per_seed), self.seeds):
+            strategy = self.strategy_for(seed)
+            per_seed.append(self._seed(strategy, prepared, seed, info, per_seed, current))
+            self._save(per_seed, None, strategy.state_arrays())
+        return self._finish(prepared, per_seed, strategy)
+
+    def _seed(
+        self, strategy: Any, prepared: Prepared, seed: int, info: dict, done: list, current: Any
+    ) -> dict[str, Any]:
+        """One seed's run, checkpointed after every experience."""
+        finished = list(done)
+        return run_seed(
+            strategy,
+            prepared,
+            seed,
+            hooks=self.hooks,
+            evaluator=self.evaluator,
+            n_experiences=self.experiences,
+            batch_size=self.batch_size,
+            run_info=info,
+            out=self.out,
+            progress=self.progress,
+            ssl=self.ssl if self.ssl.active else None,
+            checkpoint=(lambda p: self._save(finished, p)) if self._checkpoint else None,
+            resumed=current if current and current["seed"] == seed else None,
+        )
+
+    def _finish(self, prepared: Prepared, per_seed: list[dict], strategy: Any) -> Results:
+        import torch
+
+        from clfusion.core.device import current_device
+
+        result = summarise(self.name, self.benchmark, self.recorded_params(), per_seed, prepared)
+        result["threads"] = self.threads if self.threads is not None else torch.get_num_threads()
+        result["device"] = current_device()
+        result["provenance"] = provenance.collect(
+            self.command, self.options if self.options is not None else self.settings(), prepared
+        )
+        results = Results(result, strategy)
+        if self.out is not None:
+            results.write(self.out / "results.json")
+            if self._checkpoint is not None:
+                self._checkpoint.remove()
+        return results
+
+    def recorded_params(self) -> dict[str, Any]:
+        """Every parameter of the strategy, defaults filled in (results.json's ``params``)."""
+        return self.strategy_cls.from_params(self.params).get_params()
+
+    # -- checkpoints ------------------------------------------------------------------------
+    def _open_checkpoint(self) -> Checkpoint | None:
+        """The checkpoint of ``out``; an earlier run there is refused without ``force`` (or
+        ``resume``), and ``resume`` with other settings than the checkpoint's, here."""
+        if self.out is None:
+            if self.resume:
+                raise UsageError("--resume needs --out: the folder of the run to continue")
+            return None
+        checkpoint = Checkpoint(self.out / CHECKPOINT, self.settings())
+        if self.resume and checkpoint.exists():
+            checkpoint.load()  # other settings: one line now, before any work
+        elif self.resume and (self.out / "results.json").exists():
+            raise UsageError(f"--resume: the run in {self.out} is complete (results.json)")
+        elif (self.out / "results.json").exists() and not self.force:
+            raise UsageError(
+                f"--out {self.out} already holds a run ({self.out / 'results.json'}); choose "
+                "another folder or pass --force to replace it"
+            )
+        return checkpoint
+
+    def _resume_point(self) -> tuple[list[dict], dict | None, Any]:
+        """The seeds done, the current seed's progress and (all seeds done) the last seed's
+        strategy; a fresh start removes an old checkpoint."""
+        checkpoint = self._checkpoint
+        loaded = checkpoint.load() if checkpoint is not None and self.resume else None
+        if loaded is None:
+            if checkpoint is not None:
+                if self.resume:
+                    self._say(f"--resume: no checkpoint in {self.out}: starting from the start")
+                checkpoint.remove()
+            return [], None, None
+        progress, arrays = loaded
+        per_seed, current = list(progress["per_seed"]), progress.get("current")
+        current = {**current, "arrays": arrays} if current is not None else None
+        self._say(_where(self.name, per_seed, current, self.seeds))
+        strategy = None
+        if len(per_seed) >= self.seeds:
+            strategy = self.strategy_for(self.seeds - 1)
+            strategy.load_state_arrays(arrays)
+        return per_seed, current, strategy
+
+    def _save(self, per_seed: list[dict], current: dict | None, arrays: Any = None) -> None:
+        """The checkpoint: the seeds done and the current seed's progress (its strategy's
+        arrays travel in ``current["arrays"]``, or ``arrays`` when a seed has just ended)."""
+        if self._checkpoint is None:
+            return
+        if current is not None:
+            current = dict(current)
+            arrays = current.pop("arrays")
+        self._checkpoint.save({"per_seed": per_seed, "current": current}, arrays)
+
+    def remove_checkpoint(self) -> None:
+        if self.out is not None:
+            shutil.rmtree(self.out / CHECKPOINT, ignore_errors=True)
+
+    def _say(self, line: str) -> None:
+        print(line, file=sys.stderr)
+
+
+def _where(name: str, per_seed: list[dict], current: dict | None, seeds: int) -> str:
+    """Where a resumed run continues, in one line."""
+    if len(per_seed) >= seeds:
+        return f"resuming {name}: every seed was done; writing the results"
+    seed = len(per_seed)
+    done = int(current["done"]) if current is not None and current["seed"] == seed else 0
+    return f"resuming {name}: seed {seed}, after {done} experience(s) of it"

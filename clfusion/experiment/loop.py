@@ -1,0 +1,233 @@
+"""The run loop: a strategy over one seed's stream.
+
+Each seed replays the stream (:func:`clfusion.experiment.stream.experiences`, plain numpy
+experiences) in a short loop that learns an experience batch by batch between the lifecycle
+hooks; evaluation is a plugin on those hooks (:mod:`clfusion.experiment.evaluation`), as
+Avalanche's ``EvaluationPlugin`` sits outside its training template. The hooks are called on
+the plugin manager of the run's own :class:`~clfusion.experiment.hooks.Hooks`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clfusion.core.errors import UsageError
+from clfusion.experiment import metrics, pairing
+from clfusion.experiment.evaluation import Evaluator
+from clfusion.experiment.hooks import Hooks
+from clfusion.experiment.prepare import Prepared
+from clfusion.experiment.ssl import SSLConfig, offer_unlabeled
+from clfusion.experiment.ssl import apply as ssl_split
+from clfusion.experiment.ssl import seed_record as ssl_seed_record
+from clfusion.experiment.ssl import summary as ssl_summary
+from clfusion.experiment.stream import DomainFeatures, Experience, experience_plan, experiences
+
+
+def strategy_view(strategy: Any, prepared: Prepared, seed: int) -> list[DomainFeatures]:
+    """The domains as ``strategy`` learns them: its ``layers``' frozen features, paired into
+    fused observations for a ``fuses_domains`` strategy, the prepared inputs in place of the
+    features for a ``uses_inputs`` one (``Strategy``'s docstring says what each receives).
+    Hands such a strategy what it declared it needs, once, before the stream."""
+    domains = prepared.domains(int(strategy.layers))
+    if strategy.uses_inputs:
+        if any(not d.inputs for d in domains):
+            raise UsageError(
+                f"strategy {strategy.name!r} learns from the prepared inputs, which this run "
+                "did not keep (prepare(..., keep_inputs=True))"
+            )
+        strategy.set_extractors({d.name: prepared.extractors[d.name] for d in domains})
+        domains = [DomainFeatures(d.name, d.inputs, d.y, d.groups, d.classes) for d in domains]
+    if strategy.fuses_domains:
+        strategy.set_fused_layout({d.name: int(d.X["train"].shape[1]) for d in domains})
+        domains = pairing.fused_view(domains, seed)
+    return domains
+
+
+@dataclass
+class SeedRun:
+    """What every lifecycle hook of one seed receives besides its own arguments."""
+
+    hooks: Hooks
+    run: dict[str, Any]
+    out: Path | None
+    strategy: Any
+
+    def call(self, hook: str, **kwargs: Any) -> None:
+        """Call lifecycle ``hook`` with the common arguments (:mod:`clfusion.core.hookspecs`)."""
+        getattr(self.hooks.hook, hook)(
+            run=self.run, strategy=self.strategy, out=self.out,
+            params=self.strategy.get_params(), **kwargs,
+        )  # fmt: skip
+
+
+def run_seed(
+    strategy: Any,
+    prepared: Prepared,
+    seed: int,
+    *,
+    hooks: Hooks | None = None,
+    evaluator: type = Evaluator,
+    n_experiences: int | None = None,
+    batch_size: int = 32,
+    run_info: dict | None = None,
+    out: Path | None = None,
+    progress: bool = True,
+    ssl: SSLConfig | None = None,
+    checkpoint: Any = None,
+    resumed: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Replay the stream once for ``seed`` and return that seed's measurements.
+
+    The loop learns each experience of :func:`clfusion.experiment.stream.experiences` and
+    calls the lifecycle hooks (:mod:`clfusion.core.hookspecs`) on ``hooks`` (a fresh
+    :class:`Hooks` when not given); what a run measures is recorded by an ``evaluator``
+    (:class:`clfusion.experiment.evaluation.Evaluator`) registered on them for this seed, and
+    the results are assembled from it. ``run_info`` is what the hooks' ``run`` holds (``seed``
+    added); ``out`` the run's output folder, handed to the hooks as their own argument.
+
+    With an active ``ssl`` protocol, the seed's labeled/unlabeled split is made here (not in
+    preparation, which all seeds share), and each experience's unlabeled rows are offered to
+    ``strategy.partial_fit_unlabeled`` after all its labeled batches, before
+    ``end_experience``.
+
+    Resuming (:mod:`clfusion.experiment.resume`): ``checkpoint(progress)`` is called after
+    every experience with the seed's progress (:func:`seed_progress`); ``resumed``, such a
+    progress with ``resumed["arrays"]`` the strategy's saved state, continues the seed after
+    its last learned experience. The stream is replayed from its seed, the learned
+    experiences skipped (their hooks are not called again), so the rest of the run sees
+    exactly what an uninterrupted one would.
+    """
+    domains, hidden = _seed_domains(strategy, prepared, seed, ssl)
+    plan = experience_plan(domains, prepared.n_classes, n_experiences, seed)
+    ctx = SeedRun(hooks or Hooks(), dict(run_info or {}, seed=seed), out, strategy)
+    routing = ssl.unlabeled if hidden else "pool"
+    stream = experiences(domains, plan, seed, hidden=hidden, routing=routing)
+    measure = evaluator(ctx.run, domains, plan, prepared.n_classes, seed)
+    resume = _restore(strategy, measure, resumed, checkpoint)
+    with ctx.hooks.registered(measure):
+        ssl_rows = _replay(stream, len(plan), measure, ctx, batch_size, progress, resume)
+        ctx.call("clfusion_after_stream")
+    result = measure.results()
+    if hidden:
+        result["ssl"] = ssl_seed_record(ssl, [d.name for d in domains], ssl_rows)
+    ctx.call("clfusion_after_run", results=result)
+    return result
+
+
+def _seed_domains(
+    strategy: Any, prepared: Prepared, seed: int, ssl: SSLConfig | None
+) -> tuple[list[DomainFeatures], dict[str, np.ndarray]]:
+    """The domains as this seed's ``strategy`` learns them, and per domain the hidden labels
+    of its unlabeled pool (empty without an active ``ssl`` protocol)."""
+    domains = strategy_view(strategy, prepared, seed)
+    if ssl is None or not ssl.active:
+        return domains, {}
+    domains, hidden_list = ssl_split(domains, ssl, seed)
+    return domains, {d.name: h for d, h in zip(domains, hidden_list, strict=True)}
+
+
+def _replay(
+    stream: Any,
+    total: int,
+    evaluator: Any,
+    ctx: SeedRun,
+    batch_size: int,
+    progress: bool,
+    resume: tuple[int, list[dict], Any],
+) -> list[dict]:
+    """The run loop: learn each experience between its lifecycle hooks; return per experience
+    what its unlabeled rows gave (empty without a semi-supervised protocol)."""
+    from tqdm.auto import tqdm
+
+    desc = f"{ctx.run.get('strategy')} seed {ctx.run['seed']}"
+    done, ssl_rows, save = resume
+    for exp in tqdm(stream, total=total, desc=desc, disable=not progress, leave=False):
+        if exp.index < done:  # learned before the interruption: replayed, not relearned
+            continue
+        at = {"experience": exp.as_dict(), "exp": exp}
+        ctx.call("clfusion_before_experience", **at)
+        ssl_rows += _learn(ctx.strategy, exp, batch_size)
+        ctx.call("clfusion_after_training_experience", **at)
+        if save is not None:
+            save(seed_progress(ctx.run["seed"], exp.index + 1, evaluator, ssl_rows, ctx.strategy))
+        ctx.call("clfusion_after_experience", metrics=evaluator.metrics(exp.index), **at)
+    return ssl_rows
+
+
+def seed_progress(
+    seed: int, done: int, evaluator: Any, ssl_rows: list[dict], strategy: Any
+) -> dict[str, Any]:
+    """One seed's progress after ``done`` experiences, as a checkpoint stores it (JSON)."""
+    return {
+        "seed": seed,
+        "done": done,
+        "evaluator": evaluator.state(),
+        "ssl_rows": ssl_rows,
+        "strategy": strategy.resume_state(),
+        "arrays": strategy.state_arrays(),
+    }
+
+
+def _restore(
+    strategy: Any, evaluator: Any, resumed: dict[str, Any] | None, checkpoint: Any
+) -> tuple[int, list[dict], Any]:
+    """``(experiences done, ssl rows so far, checkpoint callback)`` for :func:`_replay`, the
+    strategy and the evaluator brought back to ``resumed`` first."""
+    if not resumed or not resumed.get("done"):
+        return 0, [], checkpoint
+    strategy.load_state_arrays(resumed["arrays"])
+    strategy.restore_resume_state(resumed.get("strategy") or {})
+    evaluator.restore(resumed["evaluator"])
+    return int(resumed["done"]), list(resumed.get("ssl_rows") or []), checkpoint
+
+
+def _learn(strategy: Any, exp: Experience, batch_size: int) -> list[dict]:
+    """One experience: its labeled rows in batches, then its routed unlabeled rows (whose
+    outcome is returned as one record), then ``end_experience``."""
+    for b in range(0, len(exp.y), batch_size):
+        strategy.partial_fit(exp.X[b : b + batch_size], exp.y[b : b + batch_size], exp.domain)
+    records = []
+    if exp.unlabeled is not None:
+        rows = np.arange(len(exp.unlabeled))
+        counts = offer_unlabeled(
+            strategy, exp.unlabeled, rows, exp.unlabeled_hidden, exp.domain, batch_size
+        )
+        records.append({"index": exp.index, "domain": exp.domain, **counts})
+    strategy.end_experience(exp.domain)
+    return records
+
+
+def summarise(
+    strategy_name: str, benchmark: str, params: dict, per_seed: list[dict], prepared: Prepared
+) -> dict:
+    """Aggregate per-seed results into results.json's shape (mean and std over seeds)."""
+    domains = list(per_seed[0]["A_T"])
+    return {
+        "strategy": strategy_name,
+        "params": params,
+        "benchmark": benchmark,
+        "seeds": [r["seed"] for r in per_seed],
+        "classes": prepared.source.classes,
+        "domains": domains,
+        "A_D": metrics.mean_std([r["A_D"] for r in per_seed]),
+        "A_T": {d: metrics.mean_std([r["A_T"][d] for r in per_seed]) for d in domains},
+        "a_t": {d: [r["a_t"][d] for r in per_seed] for d in domains},
+        "final": {d: metrics.mean_std([r["final"][d] for r in per_seed]) for d in domains},
+        "fused": metrics.mean_std([r["fused"] for r in per_seed]),
+        "fused_a_t": {d: [r["fused_a_t"][d] for r in per_seed] for d in per_seed[0]["fused_a_t"]},
+        "noise": prepared.noise,
+        "pretrain_protocol": prepared.pretrain.get("protocol"),
+        "pretrain_classes": prepared.pretrain.get("classes", []),
+        "pretrain_overlap": prepared.pretrain.get("overlap"),
+        "forgetting": metrics.mean_std([r["forgetting"] for r in per_seed]),
+        "memory_bytes": int(max(r["memory_bytes"] for r in per_seed)),
+        "seconds": metrics.mean_std([r["seconds"] for r in per_seed]),
+        "prepare_seconds": prepared.seconds,
+        "per_seed": per_seed,
+        "notes": prepared.notes,
+        "ssl": ssl_summary(per_seed),
+    }

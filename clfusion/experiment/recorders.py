@@ -1,0 +1,50 @@
+"""What an experiment writes beside results.json while it runs: ``experiences.csv``, one row
+per seed and experience, rewritten whole after each experience (an interrupted run leaves a
+valid file of the experiences it finished). A results file like results.json, written by the
+experiment itself, not a logger a user chooses."""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+from typing import Any
+
+from clfusion.core.files import atomic_write
+from clfusion.core.hookspecs import hookimpl
+
+COLUMNS = (
+    "strategy", "seed", "experience", "domain", "domain_index", "classes", "a_t",
+    "accuracy_row", "memory_bytes",
+)  # fmt: skip
+
+
+class ExperienceTable:
+    """``out/experiences.csv`` of one experiment, on its lifecycle hooks."""
+
+    def __init__(self, out: Path) -> None:
+        self.path = Path(out) / "experiences.csv"
+        self.rows: list[dict[str, Any]] = []
+
+    @hookimpl
+    def clfusion_after_experience(
+        self, run: dict, experience: dict, metrics: dict, strategy: Any
+    ) -> None:
+        self.rows.append(
+            {
+                "strategy": run.get("strategy"),
+                "seed": run["seed"],
+                "experience": experience["index"],
+                "domain": experience["domain"],
+                "domain_index": experience["domain_index"],
+                "classes": " ".join(str(c) for c in experience["classes"]),
+                "a_t": f"{metrics['a_t']:.4f}",
+                "accuracy_row": " ".join(f"{a:.4f}" for a in metrics["accuracy_row"]),
+                "memory_bytes": int(strategy.memory_bytes()),
+            }
+        )
+        text = io.StringIO()
+        writer = csv.DictWriter(text, fieldnames=COLUMNS, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(self.rows)
+        atomic_write(self.path, text.getvalue())
