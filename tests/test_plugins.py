@@ -148,49 +148,6 @@ def test_entry_points_named_like_builtins_add_and_never_replace(tmp_path, fresh_
     assert {"tp-radar.png", "tp-noise.png", "matrix-fetril.png", "radar-b.png"} <= written
 
 
-def test_two_plugins_offering_one_strategy_name_is_an_error(tmp_path, fresh_registry, capsys):
-    install_distribution(
-        tmp_path,
-        "thirdparty-dup",
-        {"tp_dup": strategy_module("fecam")},
-        {"clfusion.strategies": {"my-fecam": "tp_dup"}},
-    )
-    fresh_registry.syspath_prepend(str(tmp_path))
-    with pytest.raises(UsageError, match="two plugins offer the strategy 'fecam'") as info:
-        registry.strategies()
-    assert "'clfusion'" in str(info.value) and "'thirdparty-dup'" in str(info.value)
-    assert main(["bench", "--strategy", "fecam"]) == 2
-    err = capsys.readouterr().err
-    assert "thirdparty-dup" in err and len(err.strip().splitlines()) == 1
-
-
-def test_two_plugins_offering_one_benchmark_name_is_an_error(tmp_path, fresh_registry, capsys):
-    install_distribution(
-        tmp_path,
-        "thirdparty-bench",
-        {
-            "tp_bench": """
-            from clfusion.core.hookspecs import hookimpl
-
-            class Folder:
-                name = "folder"
-                description = "someone else's folder"
-                needs_data = True
-
-            @hookimpl
-            def clfusion_benchmarks():
-                return [Folder()]
-            """
-        },
-        {"clfusion.benchmarks": {"tp-folder": "tp_bench"}},
-    )
-    fresh_registry.syspath_prepend(str(tmp_path))
-    assert main(["list"]) == 2
-    err = capsys.readouterr().err
-    assert "benchmark 'folder'" in err and "'thirdparty-bench'" in err and "'clfusion'" in err
-    assert len(err.strip().splitlines()) == 1
-
-
 MISSPELLED = """
 from clfusion.core.hookspecs import hookimpl
 

@@ -328,16 +328,21 @@ def cmd_list() -> int:
     for entry in registry.plugin_list():
         hooks = ", ".join(registry.hooks_of(entry)) or "no hooks"
         print(f"  {entry.name}  {entry.module}  hooks: {hooks}")
+    for name in registry.blocked():
+        print(f"  {name}  blocked by {registry.ENV_RESTRICT}")
     return 0
 
 
 def _print_items(kind: str) -> None:
-    """One registry's items with what they are and where they come from."""
+    """One registry's items with what they are and where they come from (an item whose bare
+    name another plugin holds is shown as DISTRIBUTION:NAME), then a note per name clash."""
     table = getattr(registry, kind)()
     origins = registry.origins(kind)
     print(f"{kind}:")
     for name, item in table.items():
         print(f"  {name:<16} {item.description}  [{_where(origins[name])}]")
+    for note in registry.notes(kind):
+        print(f"  note: {note}")
 
 
 def _print_group(group: str, header: bool = True) -> None:
@@ -560,7 +565,8 @@ def _bench_one(
     from clfusion.experiment import comparison
     from clfusion.experiment.runner import run_seed, summarise
 
-    run_info = {"strategy": cls.name, "benchmark": bench_name, "out": folder}
+    name = registry.name_of("strategies", cls)  # mydist:fecam where the bare name is taken
+    run_info = {"strategy": name, "benchmark": bench_name, "out": folder}
     checkpoint, per_seed, current, model = _bench_checkpoint(args, cls, params, folder)
     for seed in range(len(per_seed), args.seeds):
         model = comparison.seeded(cls, params, seed)
@@ -580,14 +586,14 @@ def _bench_one(
         )
         _save_progress(checkpoint, per_seed, None, model.state_arrays())
     recorded = cls.from_params(params).get_params()
-    result = summarise(cls.name, bench_name, recorded, per_seed, prepared)
+    result = summarise(name, bench_name, recorded, per_seed, prepared)
     result["threads"] = args.threads
     result["device"] = current_device()
     if args.save_model:
         from clfusion.cli.model import save_bench_bundle
 
         model.save(folder / "model.safetensors")
-        bundle = save_bench_bundle(cls.name, params, source, args.pretrain, folder)
+        bundle = save_bench_bundle(name, params, source, args.pretrain, folder)
         if bundle is not None:
             print(f"wrote the model bundle {bundle}", file=sys.stderr)
     return result
@@ -605,7 +611,8 @@ def _bench_checkpoint(
     from clfusion.experiment import comparison
     from clfusion.experiment.resume import Checkpoint, settings_of
 
-    settings = {**settings_of(args), "strategy": cls.name, "params": params}
+    name = registry.name_of("strategies", cls)
+    settings = {**settings_of(args), "strategy": name, "params": params}
     checkpoint = Checkpoint(_checkpoint_path(folder), settings)
     loaded = checkpoint.load() if args.resume else None
     if check_only:
@@ -683,7 +690,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
     ssl = _ssl_config(args)
     bench_name, benchmark = _benchmark(args)
     _check_ssl_on(benchmark.build(args.data), ssl)
-    out = args.out or Path("runs") / f"tune-{bench_name}-{args.strategy}"
+    from clfusion.experiment.comparison import folder_label
+
+    out = args.out or Path("runs") / f"tune-{bench_name}-{folder_label(args.strategy)}"
     job = tune.TuneJob(
         strategy=args.strategy,
         benchmark=bench_name,

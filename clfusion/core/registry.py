@@ -5,21 +5,22 @@ clfusion distribution itself, so a third-party package registers the same way. E
 is registered with pluggy as ``"<group>:<distribution>:<entry point>"``
 (``clfusion.strategies:clfusion:fecam``): pluggy skips a name it already holds, so a bare entry
 point name would let one distribution silently replace another's plugin. Names of strategies,
-modalities and benchmarks are checked here, by the host: two plugins offering the same name is
-an error naming both distributions.
+modalities, benchmarks and loggers are kept apart here, by the host: every item is reachable as
+``DISTRIBUTION:NAME`` (``mydist:fecam``), and by its bare name when the built-in offers it or a
+single plugin does (:func:`_registry`); a clash is a notice, never an error.
 
-``CLFUSION_PLUGINS`` (comma-separated selectors) restricts what loads, per group; see
-:func:`parse_restriction`.
+``CLFUSION_PLUGINS`` (comma-separated selectors and ``-`` exclusions) restricts what loads, per
+group; see :func:`parse_restriction`.
 """
 
 from __future__ import annotations
 
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cache, lru_cache
 from importlib.metadata import EntryPoint, distributions
-from typing import Any
+from typing import Any, NamedTuple
 
 import pluggy
 
@@ -35,6 +36,8 @@ GROUPS = (
     "clfusion.loggers",
 )
 ENV_RESTRICT = "CLFUSION_PLUGINS"
+#: the distribution whose items keep their bare name whatever else offers that name
+BUILTIN = "clfusion"
 #: registries filled by a registration hook, and what one item of each is called
 KINDS = {
     "strategies": "strategy",
@@ -77,30 +80,56 @@ def _group(text: str) -> str:
     return group
 
 
-def parse_restriction(text: str | None) -> list[tuple[str | None, str | None, str]]:
-    """``CLFUSION_PLUGINS`` as ``(group, distribution, entry point)`` selectors.
+class Selector(NamedTuple):
+    """One item of ``CLFUSION_PLUGINS``: which entry points it matches, and whether it lets
+    them through (a selector) or blocks them (an exclusion, written with a leading ``-``)."""
+
+    group: str | None
+    distribution: str | None
+    name: str
+    exclude: bool = False
+
+    def matches(self, dist: str, ep: EntryPoint) -> bool:
+        return (
+            self.name == ep.name
+            and self.group in (None, ep.group)
+            and (self.distribution is None or _canonical(self.distribution) == _canonical(dist))
+        )
+
+    def __str__(self) -> str:
+        parts = (self.group and _short(self.group), self.distribution, self.name)
+        return ("-" if self.exclude else "") + ":".join(p for p in parts if p)
+
+
+def parse_restriction(text: str | None) -> list[Selector]:
+    """``CLFUSION_PLUGINS`` as selectors and exclusions.
 
     Each comma-separated item is ``NAME`` (an entry point of any group: it restricts only the
     groups that have an entry point of that name), ``GROUP:NAME`` or
     ``GROUP:DISTRIBUTION:NAME`` (GROUP as ``strategies`` or ``clfusion.strategies``). A group
-    no selector applies to loads in full. Unset or empty: everything loads.
+    no selector applies to loads in full. The same forms with a leading ``-`` (``-fecam``,
+    ``-strategies:mydist:fecam``) are exclusions: the entry points they match are blocked
+    (pluggy's ``set_blocked``, never imported) and everything else loads as the selectors say.
+    Unset or empty: everything loads.
     """
-    selectors: list[tuple[str | None, str | None, str]] = []
+    selectors: list[Selector] = []
     for item in (text or "").split(","):
-        parts = [p.strip() for p in item.strip().split(":")]
-        if parts == [""]:
+        item = item.strip()
+        exclude = item.startswith("-")
+        parts = [p.strip() for p in item.removeprefix("-").split(":")]
+        if parts == [""] and not exclude:
             continue
         if len(parts) > 3 or not all(parts):
             raise UsageError(
-                f"{ENV_RESTRICT}: {item.strip()!r} is not NAME, GROUP:NAME or "
-                "GROUP:DISTRIBUTION:NAME"
+                f"{ENV_RESTRICT}: {item!r} is not NAME, GROUP:NAME or GROUP:DISTRIBUTION:NAME "
+                "(each optionally after '-', which excludes it)"
             )
         if len(parts) == 1:
-            selectors.append((None, None, parts[0]))
+            selectors.append(Selector(None, None, parts[0], exclude))
         elif len(parts) == 2:
-            selectors.append((_group(parts[0]), None, parts[1]))
+            selectors.append(Selector(_group(parts[0]), None, parts[1], exclude))
         else:
-            selectors.append((_group(parts[0]), parts[1], parts[2]))
+            selectors.append(Selector(_group(parts[0]), parts[1], parts[2], exclude))
     return selectors
 
 
@@ -126,28 +155,23 @@ def _installed() -> list[tuple[str, EntryPoint]]:
 
 
 def _selected(
-    installed: list[tuple[str, EntryPoint]], selectors: list[tuple[str | None, str | None, str]]
-) -> list[tuple[str, EntryPoint]]:
-    """The entry points ``selectors`` let through (all when there are none)."""
-
-    def matches(sel: tuple[str | None, str | None, str], dist: str, ep: EntryPoint) -> bool:
-        group, dist_name, name = sel
-        return (
-            name == ep.name
-            and group in (None, ep.group)
-            and (dist_name is None or _canonical(dist_name) == _canonical(dist))
-        )
-
+    installed: list[tuple[str, EntryPoint]], selectors: list[Selector]
+) -> tuple[list[tuple[str, EntryPoint]], list[tuple[str, EntryPoint]]]:
+    """The entry points ``selectors`` let through (all when there are none), and those its
+    exclusions block."""
     for sel in selectors:
-        if not any(matches(sel, dist, ep) for dist, ep in installed):
-            shown = ":".join(s for s in (sel[0] and _short(sel[0]), sel[1], sel[2]) if s)
-            raise UsageError(f"{ENV_RESTRICT}: no installed plugin matches {shown!r}")
-    restricted = {ep.group for sel in selectors for d, ep in installed if matches(sel, d, ep)}
-    return [
+        if not any(sel.matches(dist, ep) for dist, ep in installed):
+            raise UsageError(f"{ENV_RESTRICT}: no installed plugin matches {str(sel)!r}")
+    keep = [s for s in selectors if not s.exclude]
+    drop = [s for s in selectors if s.exclude]
+    restricted = {ep.group for sel in keep for d, ep in installed if sel.matches(d, ep)}
+    chosen = [
         (dist, ep)
         for dist, ep in installed
-        if ep.group not in restricted or any(matches(sel, dist, ep) for sel in selectors)
+        if ep.group not in restricted or any(sel.matches(dist, ep) for sel in keep)
     ]
+    blocked = [(d, ep) for d, ep in installed if any(sel.matches(d, ep) for sel in drop)]
+    return [c for c in chosen if c not in blocked], blocked
 
 
 @lru_cache(maxsize=1)
@@ -156,7 +180,10 @@ def _load() -> tuple[pluggy.PluginManager, dict[str, PluginInfo]]:
     pm.add_hookspecs(hookspecs)
     infos: dict[str, PluginInfo] = {}
     selectors = parse_restriction(os.environ.get(ENV_RESTRICT))
-    for dist, ep in _selected(_installed(), selectors):
+    chosen, blocked = _selected(_installed(), selectors)
+    for dist, ep in blocked:
+        pm.set_blocked(f"{ep.group}:{dist}:{ep.name}")
+    for dist, ep in chosen:
         name = f"{ep.group}:{dist}:{ep.name}"
         try:
             plugin = ep.load()
@@ -217,16 +244,52 @@ def plugin_list() -> list[PluginInfo]:
     """Every plugin loaded from an entry point (in group order), then those registered at run
     time (tests, embedding code)."""
     pm, infos = _load()
-    runtime = [info(name) for name, _ in pm.list_name_plugin() if name not in infos]
+    runtime = [
+        info(name)
+        for name, plugin in pm.list_name_plugin()
+        if name not in infos and plugin is not None  # None: blocked
+    ]
     return [*infos.values(), *runtime]
 
 
-@cache
-def _registry(kind: str) -> dict[str, tuple[Any, PluginInfo]]:
-    """Items of ``kind`` by name, each with the plugin that offered it. Each implementation is
-    called on its own so that a duplicate name can be blamed on both distributions."""
+def blocked() -> list[str]:
+    """The pluggy names ``CLFUSION_PLUGINS`` exclusions blocked (never imported)."""
+    pm = get_plugin_manager()
+    return [name for name, plugin in pm.list_name_plugin() if plugin is None]
+
+
+@dataclass
+class _Table:
+    """One registry: every item under its qualified name, and what a bare name means."""
+
+    #: each item once, by the name it is listed and run under: its bare name where it has
+    #: one, else its qualified name (``clfusion list``, ``bench --strategy all``)
+    items: dict[str, tuple[Any, PluginInfo]] = field(default_factory=dict)
+    #: every item by ``DISTRIBUTION:NAME`` (the distribution canonicalised)
+    qualified: dict[str, tuple[Any, PluginInfo]] = field(default_factory=dict)
+    #: bare names two or more non-built-in plugins offer, with their qualified names
+    ambiguous: dict[str, list[str]] = field(default_factory=dict)
+    #: one line per clash, for ``clfusion list``
+    notes: list[str] = field(default_factory=list)
+
+
+def _qualifier(origin: PluginInfo) -> str:
+    """The ``DISTRIBUTION`` of ``DISTRIBUTION:NAME``: the canonical distribution name (the
+    pluggy name of a plugin registered at run time)."""
+    return _canonical(origin.distribution or origin.name)
+
+
+def qualify(name: str) -> str:
+    """``MyDist_X:fecam`` -> ``mydist-x:fecam`` (a bare name is returned as it is)."""
+    dist, sep, rest = name.partition(":")
+    return f"{_canonical(dist)}:{rest}" if sep else name
+
+
+def _offers(kind: str) -> dict[str, list[tuple[Any, PluginInfo]]]:
+    """Every item of ``kind`` by its own name, in registration order (built-ins first). Each
+    implementation is called on its own so that an item is known by the plugin offering it."""
     caller = getattr(get_plugin_manager().hook, f"clfusion_{kind}")
-    found: dict[str, tuple[Any, PluginInfo]] = {}
+    offers: dict[str, list[tuple[Any, PluginInfo]]] = {}
     for impl in caller.get_hookimpls():  # in registration order
         if impl.hookwrapper or impl.wrapper:
             continue
@@ -243,48 +306,112 @@ def _registry(kind: str) -> dict[str, tuple[Any, PluginInfo]]:
                 raise ClfusionError(
                     f"{origin.describe()}: clfusion_{kind}() returned {item!r}, which has no name"
                 )
-            if name in found:
-                first = found[name][1]
-                raise UsageError(
-                    f"two plugins offer the {KINDS[kind]} {name!r}: {first.describe()} and "
-                    f"{origin.describe()}; uninstall one of them"
+            offers.setdefault(name, []).append((item, origin))
+    return offers
+
+
+@cache
+def _registry(kind: str) -> _Table:
+    """The registry of ``kind``. Every item is kept under ``DISTRIBUTION:NAME``; the bare
+    ``NAME`` goes to the built-in (distribution ``clfusion``) where it offers one, else to the
+    single plugin offering it; a name two or more other plugins offer has no bare form. A
+    distribution offering one name twice keeps the first (and a note says so)."""
+    what = KINDS[kind]
+    table = _Table()
+    for name, offered in sorted(_offers(kind).items()):
+        own: list[tuple[str, Any, PluginInfo]] = []
+        for item, origin in offered:
+            key = f"{_qualifier(origin)}:{name}"
+            if key in table.qualified:
+                table.notes.append(
+                    f"{origin.describe()} offers the {what} {name!r} twice: only the first "
+                    f"is used (as {key!r})"
                 )
-            found[name] = (item, origin)
-    return dict(sorted(found.items()))
+                continue
+            table.qualified[key] = (item, origin)
+            own.append((key, item, origin))
+        builtin = [o for o in own if o[0] == f"{BUILTIN}:{name}"]
+        bare = builtin[0] if builtin else own[0] if len(own) == 1 else None
+        if bare is None:
+            table.ambiguous[name] = [key for key, _, _ in own]
+            table.notes.append(
+                f"{len(own)} distributions offer the {what} {name!r} "
+                f"({', '.join(repr(_qualifier(o)) for _, _, o in own)}): use "
+                + " or ".join(repr(key) for key, _, _ in own)
+            )
+        else:
+            table.items[name] = bare[1:]
+        for key, item, origin in own:
+            if bare is not None and key == bare[0]:
+                continue
+            if bare is not None:
+                table.notes.append(
+                    f"distribution {_qualifier(origin)!r} also offers the {what} {name!r}: "
+                    f"use {key!r}"
+                )
+            if not any(item is listed for listed, _ in table.items.values()):
+                table.items[key] = (item, origin)  # one object offered twice is listed once
+    table.items = dict(sorted(table.items.items()))
+    return table
 
 
 def strategies() -> dict[str, type]:
-    """Registered strategy classes by name."""
-    return {name: item for name, (item, _) in _registry("strategies").items()}
+    """Registered strategy classes by the name they are listed under (each class once)."""
+    return {name: item for name, (item, _) in _registry("strategies").items.items()}
 
 
 def modalities() -> dict[str, Any]:
-    """Registered modality instances by name."""
-    return {name: item for name, (item, _) in _registry("modalities").items()}
+    """Registered modality instances by the name they are listed under."""
+    return {name: item for name, (item, _) in _registry("modalities").items.items()}
 
 
 def benchmarks() -> dict[str, Any]:
-    """Registered benchmark instances by name."""
-    return {name: item for name, (item, _) in _registry("benchmarks").items()}
+    """Registered benchmark instances by the name they are listed under."""
+    return {name: item for name, (item, _) in _registry("benchmarks").items.items()}
 
 
 def loggers() -> dict[str, type]:
-    """Registered logger classes by name (``--logger``)."""
-    return {name: item for name, (item, _) in _registry("loggers").items()}
+    """Registered logger classes by the name they are listed under (``--logger``)."""
+    return {name: item for name, (item, _) in _registry("loggers").items.items()}
 
 
 def origins(kind: str) -> dict[str, PluginInfo]:
-    """Which plugin offered each registered item of ``kind``, by item name."""
-    return {name: origin for name, (_, origin) in _registry(kind).items()}
+    """Which plugin offered each listed item of ``kind``, by the name it is listed under."""
+    return {name: origin for name, (_, origin) in _registry(kind).items.items()}
+
+
+def notes(kind: str) -> list[str]:
+    """One line per name clash of ``kind`` (what ``clfusion list`` shows under it)."""
+    return list(_registry(kind).notes)
 
 
 def lookup(kind: str, name: str) -> Any:
-    """One registered item, or a :class:`UsageError` naming what is available."""
+    """One registered item by its bare or qualified (``DISTRIBUTION:NAME``) name, or a
+    :class:`UsageError` naming what is available (the qualified names, for an ambiguous
+    bare name)."""
     table = _registry(kind)
-    if name not in table:
-        known = ", ".join(table) or "none"
-        raise UsageError(f"unknown {KINDS[kind]} {name!r} (registered: {known})")
-    return table[name][0]
+    if name in table.items:
+        return table.items[name][0]
+    if qualify(name) in table.qualified:
+        return table.qualified[qualify(name)][0]
+    if name in table.ambiguous:
+        choices = " or ".join(repr(key) for key in table.ambiguous[name])
+        raise UsageError(f"several plugins offer the {KINDS[kind]} {name!r}: use {choices}")
+    known = ", ".join(table.items) or "none"
+    raise UsageError(f"unknown {KINDS[kind]} {name!r} (registered: {known})")
+
+
+def name_of(kind: str, item: Any) -> str:
+    """The name ``item`` is listed under (what a result or a saved model records, so that
+    :func:`lookup` finds the same item again): its bare name, or ``DISTRIBUTION:NAME`` where
+    the bare name belongs to another plugin. An item not registered keeps its ``name``."""
+    for name, (listed, _) in _registry(kind).items.items():
+        if listed is item:
+            return name
+    for name, (listed, _) in _registry(kind).qualified.items():
+        if listed is item:
+            return name
+    return item.name
 
 
 def group_plugins(group: str) -> list[PluginInfo]:

@@ -16,7 +16,9 @@ from clfusion.core.errors import UsageError
 
 
 def strategy_names(spec: str) -> list[str]:
-    """``all``, one name or a comma-separated list, each checked against the registry."""
+    """``all``, one name or a comma-separated list, each checked against the registry.
+    ``all`` is every listed strategy, each class once: the bare-named ones and those reachable
+    only as ``DISTRIBUTION:NAME`` (a clash's other side)."""
     installed = registry.strategies()
     if spec.strip() == "all":
         if not installed:
@@ -25,9 +27,16 @@ def strategy_names(spec: str) -> list[str]:
     names = [n.strip() for n in spec.split(",") if n.strip()]
     if not names:
         raise UsageError("--strategy needs a name, a comma-separated list or 'all'")
-    for name in names:
-        registry.lookup("strategies", name)
-    return list(dict.fromkeys(names))
+    chosen: dict[type, str] = {}
+    for name in names:  # fecam,clfusion:fecam is one class: run once
+        chosen.setdefault(registry.lookup("strategies", name), name)
+    return list(chosen.values())
+
+
+def folder_label(name: str) -> str:
+    """A run's label, also its folder's name: the strategy's name, ``mydist-fecam`` for the
+    qualified ``mydist:fecam`` (a colon is not allowed in a file name everywhere)."""
+    return name.replace(":", "-")
 
 
 def ablation_values(text: str | None) -> list[int] | None:
@@ -62,8 +71,9 @@ def plan_runs(
         params = (
             given if len(names) == 1 else {k: v for k, v in given.items() if k in cls.param_names()}
         )
+        label = folder_label(name)
         if ablate is None:
-            jobs.append((name, cls, params, None))
+            jobs.append((label, cls, params, None))
             continue
         if "layers" not in cls.param_names():
             raise UsageError(f"--ablate-layers: strategy {name!r} has no parameter 'layers'")
@@ -71,7 +81,7 @@ def plan_runs(
             raise UsageError("--ablate-layers sets 'layers'; do not also pass --param layers=")
         for k in ablate:
             jobs.append(
-                (f"{name}-k{k}", cls, {**params, "layers": k}, {"param": "layers", "value": k})
+                (f"{label}-k{k}", cls, {**params, "layers": k}, {"param": "layers", "value": k})
             )
     for _, cls, params, _ in jobs:
         cls.from_params(params)  # reject bad parameters before any work
