@@ -249,3 +249,15 @@ def test_an_exclusion_matching_nothing_is_one_line(fresh_registry, capsys, value
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
 
+
+def test_a_saved_qualified_strategy_loads_as_itself(tmp_path, fresh_registry):
+    """A saved model records the name the registry lists the class under, not ``cls.name``."""
+    import numpy as np
+
+    from clfusion.core.strategy import load_strategy
+
+    _third_party_fecam(tmp_path / "site", fresh_registry)
+    other = registry.lookup("strategies", "mydist:fecam")
+    X, y = np.arange(12, dtype=np.float32).reshape(6, 2), np.array([0, 0, 0, 1, 1, 1])
+    other().partial_fit(X, y, "d").save(tmp_path / "m.safetensors")
+    assert type(load_strategy(tmp_path / "m.safetensors", registry.strategies())) is other

@@ -383,7 +383,10 @@ class Strategy(metaclass=_Checked):
 
         self.check_finalised("saving")
         arrays = {k: np.ascontiguousarray(v) for k, v in self.state_arrays().items()}
-        meta = {"clfusion_strategy": self.name, "params": json.dumps(self.get_params())}
+        from clfusion.core import registry
+
+        name = registry.name_of("strategies", type(self))  # mydist:fecam beside the built-in
+        meta = {"clfusion_strategy": name, "params": json.dumps(self.get_params())}
         atomic_write(path, lambda tmp: save_file(arrays, str(tmp), metadata=meta))
 
 

@@ -495,7 +495,10 @@ class Model:
                 "model.json",
                 {
                     "classes": self.classes,
-                    "strategy": {"name": self.strategy.name, "params": self.strategy.get_params()},
+                    "strategy": {
+                        "name": registry.name_of("strategies", type(self.strategy)),
+                        "params": self.strategy.get_params(),
+                    },
                     "domains": described,
                     "unknown_quantile": self.unknown_quantile,
                     "history": self.history,
