@@ -25,7 +25,9 @@ hookimpl = pluggy.HookimplMarker("clfusion")
 def clfusion_strategies() -> list[type]:
     """Return strategy classes (subclasses of :class:`clfusion.core.strategy.Strategy`).
 
-    Called once when the registry is first used; each class's ``name`` must be unique.
+    Called once when the registry is first used. A ``name`` another plugin also offers is
+    reachable as ``DISTRIBUTION:NAME`` (the built-in keeps the bare name; see
+    :func:`clfusion.core.registry._registry`).
     """
 
 
