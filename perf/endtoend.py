@@ -90,7 +90,6 @@ def bench_split(
     """Preparation phases ``{phase: (wall, cpu)}`` and per strategy (``None``: every
     registered one) ``strategy, learning_s, evaluation_s, *_cpu_s, A_D``."""
     from clfusion.core import registry
-    from clfusion.experiment import comparison
     from clfusion.experiment.loop import run_seed
 
     installed = registry.strategies()
@@ -110,7 +109,7 @@ def bench_split(
         wall, cpu = time.perf_counter(), time.process_time()
         scores = []
         for seed in range(seeds):
-            model = comparison.seeded(installed[name], {}, seed)
+            model = installed[name].for_stream_seed({}, seed)
             _timed_model(model, clock)
             scores.append(run_seed(model, prepared, seed, progress=False)["A_D"])
         wall, cpu = time.perf_counter() - wall, time.process_time() - cpu

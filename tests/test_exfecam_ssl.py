@@ -10,8 +10,8 @@ from clfusion_strategies.exfecam import ExFeCAM
 from clfusion.core import registry
 from clfusion.core.errors import UsageError
 from clfusion.core.hookspecs import hookimpl
-from clfusion.experiment.prepare import prepare
 from clfusion.experiment.loop import run_seed
+from clfusion.experiment.prepare import prepare
 from clfusion.experiment.ssl import SSLConfig
 
 

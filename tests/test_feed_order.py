@@ -13,8 +13,8 @@ import pytest
 
 from clfusion.core.source import Source
 from clfusion.core.strategy import Strategy
-from clfusion.experiment.prepare import Prepared
 from clfusion.experiment.loop import run_seed
+from clfusion.experiment.prepare import Prepared
 from clfusion.experiment.ssl import SSLConfig
 from clfusion.experiment.stream import DomainFeatures
 

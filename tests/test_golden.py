@@ -27,8 +27,8 @@ import pytest
 
 from clfusion.core.source import Source
 from clfusion.core.strategy import Strategy
-from clfusion.experiment.prepare import Prepared
 from clfusion.experiment.loop import run_seed, summarise
+from clfusion.experiment.prepare import Prepared
 from clfusion.experiment.stream import DomainFeatures
 
 TEST_COUNTS = {"A": {0: 4, 1: 2, 2: 4, 3: 2}, "B": {0: 2, 1: 4, 2: 2}}

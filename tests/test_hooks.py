@@ -6,8 +6,8 @@ import numpy as np
 
 from clfusion.core import registry
 from clfusion.core.hookspecs import hookimpl
-from clfusion.experiment.prepare import prepare
 from clfusion.experiment.loop import run_seed
+from clfusion.experiment.prepare import prepare
 
 
 class Recorder:

@@ -14,8 +14,8 @@ from clfusion.core import registry
 from clfusion.core.errors import DataError, UsageError
 from clfusion.core.strategy import load_strategy
 from clfusion.experiment.extractor import Extractor
-from clfusion.experiment.prepare import Prepared
 from clfusion.experiment.loop import run_seed
+from clfusion.experiment.prepare import Prepared
 from clfusion.experiment.stream import DomainFeatures
 
 SHAPE = (2, 40)  # two channels of 40 steps: small enough to train in a second

@@ -21,8 +21,8 @@ from clfusion.cli.main import main
 from clfusion.core import hookspecs, registry
 from clfusion.core.errors import UsageError
 from clfusion.experiment.data import load_npz
-from clfusion.experiment.prepare import prepare
 from clfusion.experiment.loop import run_seed, summarise
+from clfusion.experiment.prepare import prepare
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -11,8 +11,8 @@ from clfusion_strategies.naive_concat import NaiveConcat
 
 from clfusion.core.errors import DataError
 from clfusion.experiment import pairing
-from clfusion.experiment.prepare import Prepared
 from clfusion.experiment.loop import run_seed
+from clfusion.experiment.prepare import Prepared
 from clfusion.experiment.stream import DomainFeatures
 
 

@@ -13,7 +13,8 @@ from test_plugins import FIGURE, _results
 from clfusion.cli.main import main
 from clfusion.core import registry
 from clfusion.core.errors import UsageError
-from clfusion.experiment import comparison, observers
+from clfusion.experiment import comparison
+from clfusion.experiment.plan import resolve_loggers
 
 
 @pytest.fixture
@@ -152,7 +153,7 @@ def clfusion_{kind}():
 
 @pytest.mark.parametrize(
     "kind, name",
-    [("modalities", "features"), ("benchmarks", "folder"), ("loggers", "csv")],
+    [("modalities", "features"), ("benchmarks", "folder"), ("loggers", "tensorboard")],
 )
 def test_a_modality_benchmark_or_logger_named_like_a_builtin(
     tmp_path, fresh_registry, capsys, kind, name
@@ -177,9 +178,9 @@ def test_a_modality_benchmark_or_logger_named_like_a_builtin(
         in section
     )
     assert any(line.startswith(f"other-dist:{name} ") for line in section)
-    if kind == "loggers":  # --logger other-dist:csv beside the always-on built-in csv
-        chosen = observers.resolve(observers.parse([f"other-dist:{name}"]))
-        assert chosen == [registry.lookup(kind, "csv"), qualified]
+    if kind == "loggers":  # --logger other-dist:tensorboard gives the other distribution's
+        [chosen] = resolve_loggers([f"other-dist:{name}"])
+        assert type(chosen) is qualified
 
 
 def test_figure_plugins_of_one_entry_point_name_from_two_distributions_both_run(

@@ -217,7 +217,7 @@ def test_list_shows_every_plugin_with_distribution_and_hooks(tmp_path, fresh_reg
     assert sections["loggers"][-1] == (
         "tp-log           clfusion_after_experience, clfusion_after_run  [thirdparty-log]"
     )
-    assert sections["loggers"][0].startswith("csv              per-experience a_t")
+    assert sections["loggers"][0].startswith("mlflow           MLflow runs")
     assert "radar            clfusion_report_figures  [clfusion]" in sections["reports"]
     assert (
         "clfusion.loggers:thirdparty-log:tp-log  tp_log  hooks: clfusion_after_experience, "

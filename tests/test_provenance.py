@@ -170,7 +170,7 @@ def test_an_unknown_logger_is_one_line(digits_npz, tmp_path, capsys):
         capsys, "--strategy", "fecam", "--data", str(digits_npz), "--logger", "wandb",
         "--out", str(tmp_path / "o"),
     )  # fmt: skip
-    assert code == 2 and "unknown logger 'wandb' (registered: csv, mlflow, tensorboard)" in err
+    assert code == 2 and "unknown logger 'wandb' (registered: mlflow, tensorboard)" in err
 
 
 def test_report_writes_a_csv_of_the_comparison(run, tmp_path, capsys):

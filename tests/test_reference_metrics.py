@@ -19,8 +19,8 @@ import pytest
 
 from clfusion.core.source import Source
 from clfusion.core.strategy import Strategy
-from clfusion.experiment.prepare import Prepared
 from clfusion.experiment.loop import run_seed, summarise
+from clfusion.experiment.prepare import Prepared
 from clfusion.experiment.stream import DomainFeatures
 
 CLASSES = {"A": [0, 1, 2, 3], "B": [0, 1]}

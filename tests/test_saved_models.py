@@ -14,7 +14,8 @@ import pytest
 
 from clfusion.cli.main import main
 from clfusion.core import registry
-from clfusion.experiment import comparison, pairing
+from clfusion.experiment import pairing
+from clfusion.experiment.experiment import Experiment
 from clfusion.experiment.prepare import prepare
 
 LOAD_AND_SCORE = textwrap.dedent(
@@ -46,13 +47,13 @@ def test_every_strategy_scores_the_same_after_loading_in_a_fresh_process(
     digits_npz, tmp_path, capsys, monkeypatch, one_thread
 ):
     trained: dict[str, object] = {}
-    seeded = comparison.seeded
+    strategy_for = Experiment.strategy_for
 
-    def keep(cls, params, seed):  # the last seed's model is the one --save-model writes
-        trained[cls.name] = model = seeded(cls, params, seed)
+    def keep(self, seed):  # the last seed's model is the one --save-model writes
+        trained[self.name] = model = strategy_for(self, seed)
         return model
 
-    monkeypatch.setattr(comparison, "seeded", keep)
+    monkeypatch.setattr(Experiment, "strategy_for", keep)
     with np.load(digits_npz) as full:  # classes 0-3 of the two real domains: quicker
         keep_rows = full["y"] < 4
         np.savez(tmp_path / "digits.npz", **{k: full[k][keep_rows] for k in full.files})

@@ -14,8 +14,8 @@ from clfusion.core import registry
 from clfusion.core.errors import UsageError
 from clfusion.core.strategy import Strategy
 from clfusion.experiment import ssl as ssl_module
-from clfusion.experiment.prepare import prepare
 from clfusion.experiment.loop import run_seed
+from clfusion.experiment.prepare import prepare
 from clfusion.experiment.ssl import MIXED_OTHER_SHARE, SSLConfig, apply, route, unlabeled_mask
 
 

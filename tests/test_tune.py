@@ -13,6 +13,7 @@ from clfusion.cli.main import main
 from clfusion.core import registry
 from clfusion.core.errors import UsageError
 from clfusion.experiment.prepare import prepare
+from clfusion.experiment.validation import validation_view
 from clfusion.tune import study as tune
 
 
@@ -63,7 +64,7 @@ def test_parse_space_refuses(items, message):
 def test_validation_view_holds_no_test_row(digits_npz):
     source = registry.lookup("benchmarks", "folder").build(digits_npz)
     prepared = prepare(source, {1, 2}, progress=False)
-    view = tune.validation_view(prepared)
+    view = validation_view(prepared)
     assert "test rows unused" in view.notes[-1]
     for k in (1, 2):
         for real, val in zip(prepared.domains(k), view.domains(k), strict=True):

@@ -9,16 +9,16 @@ import functools
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from clfusion.cli.parsing import add_stream_options, noise, param, ssl_config
 from clfusion.core.device import DEFAULT_DEVICE, use_device
 from clfusion.core.errors import UsageError
 from clfusion.core.files import atomic_write
 from clfusion.core.threads import limit_threads
-from clfusion.experiment import comparison, parallel
-from clfusion.experiment.experiment import Experiment
-from clfusion.experiment.plan import default_benchmark
+
+if TYPE_CHECKING:
+    from clfusion.experiment.experiment import Experiment
 
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
@@ -128,6 +128,8 @@ def _how_options(bench: argparse.ArgumentParser) -> None:
 def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str] | None) -> int:
     """Plan the runs, build one :class:`Experiment` each (every option checked before any
     work), prepare the benchmark once, run them (``--jobs`` at a time), then print."""
+    from clfusion.experiment import comparison, parallel
+
     if args.strategy is None:
         raise UsageError("bench needs --strategy (or 'strategy' in --config)")
     _check_bench_args(args)
@@ -160,6 +162,8 @@ def _experiment(
     options: dict[str, Any],
 ) -> Experiment:
     """The experiment of one planned run, its provenance the command line and options."""
+    from clfusion.experiment.experiment import Experiment
+
     exp = Experiment(
         cls,
         args.benchmark,
@@ -184,6 +188,7 @@ def _experiment(
 
 def _prepare_once(args: argparse.Namespace, experiments: list[Experiment]) -> Any:
     """One preparation for every run: every layer count any of them needs."""
+    from clfusion.experiment import comparison
     from clfusion.experiment.prepare import check_ablation
 
     first = experiments[0]
@@ -260,6 +265,8 @@ def _bench_out(args: argparse.Namespace, jobs: list, single: bool) -> Path:
     folder is checked by its experiment)."""
     if args.resume and args.out is None:
         raise UsageError("--resume needs --out: the folder of the run to continue")
+    from clfusion.experiment.plan import default_benchmark
+
     tag = jobs[0][0] if single else ("all" if args.strategy.strip() == "all" else "compare")
     name = args.benchmark or ("folder" if args.data is not None else default_benchmark())
     out = args.out or Path("runs") / f"{name}-{tag}-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -277,6 +284,8 @@ def _fmt(ms: dict[str, float]) -> str:
 
 def print_table(result: dict[str, Any]) -> None:
     """The human-readable summary of one results.json."""
+    from clfusion.experiment import comparison
+
     print(f"\n{result['strategy']} on {result['benchmark']}, seeds {result['seeds']}")
     for dom in result["domains"]:
         a_t = result["a_t"][dom]
@@ -319,6 +328,8 @@ def _write_comparison(
     out: Path, bench_name: str, n_seeds: int, results: list[dict], labels: list[str]
 ) -> None:
     """comparison.md and the paper-style table of several runs."""
+    from clfusion.experiment import comparison
+
     seeds = ", ".join(str(s) for s in range(n_seeds))
     protocol = comparison.pretrain_line(results[0])
     md = (

@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from clfusion.cli.parsing import add_stream_options, ssl_config
 from clfusion.core.errors import UsageError
-from clfusion.experiment import comparison
-from clfusion.experiment.experiment import Experiment
+
+if TYPE_CHECKING:
+    from clfusion.experiment.experiment import Experiment
 
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
@@ -54,6 +55,7 @@ def _storage_options(tune: argparse.ArgumentParser) -> None:
 def cmd_tune(args: argparse.Namespace) -> int:
     """Check everything as the trials' experiments will, then run the study and print the
     best trial."""
+    from clfusion.experiment.experiment import Experiment
     from clfusion.tune import study as tune
 
     for name in ("trials", "workers", "threads"):
@@ -88,6 +90,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 def _job(args: argparse.Namespace, exp: Experiment, space: dict, fixed: dict) -> Any:
     """The study's settings (what every worker process rebuilds its experiments from)."""
+    from clfusion.experiment import comparison
     from clfusion.tune import study as tune
 
     label = comparison.folder_label(args.strategy)

@@ -88,13 +88,6 @@ def plan_runs(
     return jobs
 
 
-def seeded(cls: type, params: dict, seed: int) -> Any:
-    """A fresh strategy for one stream seed
-    (:meth:`clfusion.core.strategy.Strategy.for_stream_seed`:
-    a strategy whose ``seed`` parameter is unset gets the stream seed)."""
-    return cls.for_stream_seed(params, seed)
-
-
 def fmt_ms(ms: dict[str, float] | None, digits: int = 2) -> str:
     """``mean ± std`` of a results field, ``—`` where it is missing or NaN."""
     if ms is None:

@@ -40,8 +40,10 @@ def resolve_strategy(spec: Any, params: dict[str, Any] | None) -> tuple[type, di
 
 
 def strategy_name(cls: type) -> str:
-    """What results.json calls the strategy: its declared ``name``, else its class name."""
-    return cls.name or cls.__name__
+    """What results.json calls the strategy: the name the registry lists it under
+    (``DIST:NAME`` where another plugin holds the bare name), else its declared ``name``, else
+    its class name (an unregistered class)."""
+    return registry.name_of("strategies", cls) or cls.__name__
 
 
 def default_benchmark() -> str:

@@ -113,7 +113,7 @@ class Model:
     @classmethod
     def fit(
         cls,
-        strategy: str,
+        strategy: Any,
         *,
         benchmark: str | None = None,
         data: str | Path | None = None,
@@ -123,12 +123,14 @@ class Model:
         ``benchmark`` a registered benchmark. The other keywords are :meth:`fit_source`'s
         (``params``, ``pretrain_protocol``, ``progress``, ``cache``, ``unknown_quantile``,
         ``checkpoint``)."""
-        return cls.fit_source(strategy, _source(benchmark, data), **options)
+        from clfusion.experiment.plan import resolve_source
+
+        return cls.fit_source(strategy, resolve_source(benchmark, data)[1], **options)
 
     @classmethod
     def fit_source(
         cls,
-        strategy: str,
+        strategy: Any,
         source: Any,
         *,
         params: dict[str, Any] | None = None,
@@ -168,9 +170,10 @@ class Model:
         """Continue learning from a manifest folder: more rows of known classes, new classes,
         new domains. A domain the model lacks is pre-trained first, by the model's protocol
         (:meth:`_new_domain`); rows marked ``test`` or ``pretrain`` are not learned."""
+        from clfusion.experiment.plan import resolve_source
         from clfusion.experiment.prepare import load_domain
 
-        source = _source(None, data)
+        source = resolve_source(None, data)[1]
         for dom in source.domains:
             if dom.name in self.domains:
                 self._check_domain(dom.name, dom.modality)
@@ -588,24 +591,16 @@ class Model:
 # -- helpers --------------------------------------------------------------------------------
 
 
-def _source(benchmark: str | None, data: str | Path | None) -> Any:
-    if data is not None:
-        data = Path(data)
-        if not data.exists():
-            raise UsageError(f"data not found: {data}")
-    name = benchmark or ("folder" if data is not None else "av-digits")
-    bench = registry.lookup("benchmarks", name)
-    if bench.needs_data and data is None:
-        raise UsageError(f"benchmark {name!r} needs --data DIR")
-    return bench.build(Path(data) if data is not None else None)
+def _strategy(spec: Any, params: dict[str, Any]) -> Strategy:
+    """The strategy a model learns with, resolved as an experiment resolves it (a registered
+    name, a class or an instance: nothing needs packaging), seeded by the one seed rule."""
+    from clfusion.experiment.plan import resolve_strategy, strategy_name
 
-
-def _strategy(name: str, params: dict[str, Any]) -> Strategy:
-    cls = registry.lookup("strategies", name)
+    cls, params = resolve_strategy(spec, params)
     if cls.fuses_domains or cls.uses_inputs:
         raise UsageError(
-            f"strategy {name!r} learns from paired or raw inputs; a saved model supports "
-            "strategies over per-domain frozen features (exfecam, fecam, fetril)"
+            f"strategy {strategy_name(cls)!r} learns from paired or raw inputs; a saved model "
+            "supports strategies over per-domain frozen features (exfecam, fecam, fetril)"
         )
     return cls.for_stream_seed(params, 0)
 

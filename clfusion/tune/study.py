@@ -60,7 +60,7 @@ from clfusion.core.errors import ClfusionError, DataError, UsageError
 from clfusion.core.files import atomic_write
 from clfusion.core.threads import DEFAULT_THREADS, limit_threads, per_worker
 from clfusion.experiment.ssl import SSLConfig
-from clfusion.experiment.validation import VALIDATION_FRACTION, VALIDATION_SEED, validation_view
+from clfusion.experiment.validation import VALIDATION_FRACTION, VALIDATION_SEED
 
 DEFAULT_JOURNAL = "study.journal"
 BEST_FILE = "best_params.json"
@@ -342,34 +342,39 @@ def open_study(job: TuneJob, worker: int) -> tuple[Any, str]:
     return study, shown
 
 
-def evaluate(
-    strategy_cls: type,
-    params: dict[str, Any],
-    view: Any,
-    job: TuneJob,
-) -> tuple[float, dict[str, Any]]:
-    """Mean validation A_D over the job's seeds, and what else a trial records."""
-    from clfusion.experiment.loop import run_seed
+def experiment(job: TuneJob, params: dict[str, Any], source: Any = None) -> Any:
+    """The :class:`~clfusion.experiment.experiment.Experiment` a trial of ``job`` with
+    ``params`` runs: the job's stream and seeds, scored on the validation split."""
+    from clfusion.experiment.experiment import Experiment
 
-    ssl = job.ssl_config()
-    a_d, accuracy = [], []
-    for seed in range(job.seeds):
-        result = run_seed(
-            strategy_cls.from_params(params),
-            view,
-            seed,
-            n_experiences=job.experiences,
-            batch_size=job.batch_size,
-            progress=False,
-            ssl=ssl,
-            run_info={"strategy": job.strategy, "benchmark": job.benchmark, "tuning": True},
-        )
-        a_d.append(result["A_D"])
-        if "ssl" in result:
-            accuracy.append(result["ssl"]["pseudo_label_accuracy"])
+    return Experiment(
+        job.strategy,
+        source if source is not None else job.benchmark,
+        data=job.data if source is None else None,
+        params=params,
+        seeds=job.seeds,
+        experiences=job.experiences,
+        batch_size=job.batch_size,
+        ssl=job.ssl_config(),
+        pretrain=job.pretrain,
+        split="validation",
+        progress=False,
+        tuning=True,
+    )
+
+
+def evaluate(
+    job: TuneJob, params: dict[str, Any], view: Any, source: Any = None
+) -> tuple[float, dict[str, Any]]:
+    """A trial: the mean validation A_D over the job's seeds (its experiment's), and what
+    else a trial records."""
+    results = experiment(job, params, source).run(prepared=view)
+    a_d = [r["A_D"] for r in results.per_seed]
     info: dict[str, Any] = {"A_D_per_seed": a_d}
-    if accuracy:
-        info["pseudo_label_accuracy_per_seed"] = accuracy
+    if "ssl" in results.per_seed[0]:
+        info["pseudo_label_accuracy_per_seed"] = [
+            r["ssl"]["pseudo_label_accuracy"] for r in results.per_seed
+        ]
     return float(np.mean(a_d)), info
 
 
@@ -389,33 +394,24 @@ class Worker:
         self.job, self.worker, self.progress, self.threads = job, worker, progress, threads
         self.study: Any = None
         self.view: Any = None
+        self.source: Any = None
         self.strategy_cls: Any = None
 
     def setup(self) -> bool:
         """False when the study is already complete (nothing is prepared then)."""
         import optuna
 
-        from clfusion.core import registry
-        from clfusion.experiment.prepare import prepare
-
         job = self.job
         optuna.logging.set_verbosity(optuna.logging.WARNING)
         limit_threads(self.threads)
-        self.strategy_cls = registry.lookup("strategies", job.strategy)
-        benchmark = registry.lookup("benchmarks", job.benchmark)
         self.study, _ = open_study(job, self.worker)  # a bad storage fails before the features
         if len(complete_trials(self.study)) >= job.trials:
             return False
-        source = benchmark.build(Path(job.data) if job.data else None)
+        exp = experiment(job, job.fixed)
+        exp.progress = self.progress
+        self.source, self.strategy_cls = exp.source, exp.strategy_cls
         layers = layer_values(job.space, job.fixed, self.strategy_cls)
-        prepared = prepare(
-            source,
-            layers,
-            progress=self.progress,
-            pretrain_protocol=self.job.pretrain,
-            keep_inputs=bool(getattr(self.strategy_cls, "uses_inputs", False)),
-        )
-        self.view = validation_view(prepared)
+        self.view = exp.prepare(layers=layers)
         if self.worker == 0:
             for note in self.view.notes:
                 print(note, file=sys.stderr)
@@ -452,7 +448,7 @@ class Worker:
                 try:
                     params = {**job.fixed, **trial.params}
                     with heartbeat(_storage_of(study), study, trial):
-                        value, info = evaluate(self.strategy_cls, params, self.view, job)
+                        value, info = evaluate(job, params, self.view, self.source)
                     for key, val in info.items():
                         trial.set_user_attr(key, val)
                 except BaseException:
@@ -529,14 +525,6 @@ def _fail_stale_heartbeats(study: Any) -> list[int]:
         optuna.storages.fail_stale_trials(study)
     failed = study.get_trials(deepcopy=False, states=(TrialState.FAIL,))
     return sorted(t.number for t in failed if t.number in running)
-
-
-def run_worker(
-    job: TuneJob, worker: int = 0, progress: bool = True, threads: int | None = None
-) -> int:
-    """Prepare once, then run trials; returns how many this process completed."""
-    one = Worker(job, worker, progress, threads)
-    return one.loop() if one.setup() else 0
 
 
 def _child(job: TuneJob, worker: int, threads: int, ready: Any, go: Any) -> None:
