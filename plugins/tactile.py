@@ -72,21 +72,7 @@ def read_csv(path: Path) -> np.ndarray:
         raise DataError(f"cannot read {path}: {exc.strerror or type(exc).__name__}") from None
     except UnicodeDecodeError as exc:
         raise DataError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
-    reader = csv.reader(io.StringIO(text, newline=""))
-    records: list[tuple[int, list[str]]] = []
-    line = 1
-    try:
-        for record in reader:
-            if any(cell.strip() for cell in record):
-                records.append((line, record))
-            line = reader.line_num + 1
-    except csv.Error as exc:
-        raise DataError(f"{path} row {line}: cannot parse CSV ({exc})") from None
-    if not records:
-        raise DataError(
-            f"{path}: empty CSV (expected a header row of channel names, then one row per "
-            "time step)"
-        )
+    records = _records(text, path)
     header_line, header = records[0]
     names = [cell.strip() for cell in header]
     if all(_is_number(name) for name in names):
@@ -105,19 +91,43 @@ def read_csv(path: Path) -> np.ndarray:
             )
         for c, cell in enumerate(record):
             where = f"{path} row {number}, column {c + 1} ({names[c] or 'unnamed'})"
-            cell = cell.strip()
-            if not cell:
-                raise DataError(f"{where}: empty cell (every time step needs every channel)")
-            try:
-                value = float(cell)
-            except ValueError:
-                raise DataError(f"{where}: {cell!r} is not a number") from None
-            if not math.isfinite(value):
-                raise DataError(f"{where}: {cell!r} is not a finite number")
-            if abs(value) > FLOAT32_MAX:
-                raise DataError(f"{where}: {cell!r} is beyond float32's range (about 3.4e38)")
-            values[r, c] = value
+            values[r, c] = _cell_value(cell.strip(), where)
     return values
+
+
+def _records(text: str, path: Path) -> list[tuple[int, list[str]]]:
+    """The CSV's non-blank records with their editor row numbers; at least one, or raise."""
+    reader = csv.reader(io.StringIO(text, newline=""))
+    records: list[tuple[int, list[str]]] = []
+    line = 1
+    try:
+        for record in reader:
+            if any(cell.strip() for cell in record):
+                records.append((line, record))
+            line = reader.line_num + 1
+    except csv.Error as exc:
+        raise DataError(f"{path} row {line}: cannot parse CSV ({exc})") from None
+    if not records:
+        raise DataError(
+            f"{path}: empty CSV (expected a header row of channel names, then one row per "
+            "time step)"
+        )
+    return records
+
+
+def _cell_value(cell: str, where: str) -> float:
+    """One stripped cell as a finite number within float32's range, or a DataError at ``where``."""
+    if not cell:
+        raise DataError(f"{where}: empty cell (every time step needs every channel)")
+    try:
+        value = float(cell)
+    except ValueError:
+        raise DataError(f"{where}: {cell!r} is not a number") from None
+    if not math.isfinite(value):
+        raise DataError(f"{where}: {cell!r} is not a finite number")
+    if abs(value) > FLOAT32_MAX:
+        raise DataError(f"{where}: {cell!r} is beyond float32's range (about 3.4e38)")
+    return value
 
 
 def read_npy(path: Path) -> np.ndarray:
