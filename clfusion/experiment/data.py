@@ -143,56 +143,11 @@ def load_manifest(
     seen_paths: dict[str, int] = {}
     for line, cells in rows:
         at = f"{where} row {line}"
-        rel = check_relative(cells["path"], at)
-        if rel in seen_paths:
-            raise DataError(f"{at}: {rel} is already listed in row {seen_paths[rel]}")
-        seen_paths[rel] = line
-
-        modality = cells["modality"].strip().lower()
-        if not modality:
-            raise DataError(f"{at}: empty modality")
-        if modality not in known:
-            raise DataError(
-                f"{at}: unknown modality {modality!r} (known: {', '.join(sorted(known)) or 'none'})"
-            )
-        ext = PurePosixPath(rel).suffix.lower()
-        if ext not in known[modality]:
-            raise DataError(
-                f"{at}: {rel} has extension {ext or '(none)'!r}, which modality {modality!r} "
-                f"does not load (it loads {', '.join(known[modality]) or 'nothing'})"
-            )
-
-        split = cells["split"].strip().lower()
-        if split not in SPLITS:
-            allowed = ", ".join(repr(s) for s in SPLITS)
-            raise DataError(f"{at}: unknown split {cells['split']!r} (allowed: {allowed})")
-
-        label = cells["label"].strip()
-        if not label and split != "unlabeled":
-            raise DataError(f"{at}: empty label (only rows with split 'unlabeled' may omit it)")
-
+        rel, modality, split, label = _check_row(cells, at, line, known, seen_paths)
         item = root / rel
         if not item.is_file():
             raise DataError(f"{at}: {rel} does not exist (looked for {item})")
-
-        domain_name = cells["domain"].strip() or modality
-        domain = domains.get(domain_name)
-        if domain is None:
-            domain = domains[domain_name] = {
-                "modality": modality,
-                "first": line,
-                "items": [],
-                "labels": [],
-                "groups": [],
-                "splits": [],
-                "origins": [],
-                "lines": [],
-            }
-        elif domain["modality"] != modality:
-            raise DataError(
-                f"{at}: domain {domain_name!r} has modality {domain['modality']!r} (row "
-                f"{domain['first']}) but this row says {modality!r}; a domain has one modality"
-            )
+        domain = _manifest_domain(domains, cells["domain"].strip() or modality, modality, line, at)
         samples = _expand(expanders.get(modality), item, rel, at)
         group = cells["group"].strip()
         if samples is None:
@@ -201,14 +156,89 @@ def load_manifest(
             group_of_file = group or rel
             origins = [f"{MANIFEST} row {line} ({rel}) frame {k}" for k in range(len(samples))]
         for sample, origin in zip(samples, origins, strict=True):
-            domain["items"].append(sample)
-            domain["labels"].append(label)
-            domain["groups"].append(group_of_file)
-            domain["splits"].append(split)
-            domain["origins"].append(origin)
-            domain["lines"].append(f"row {line}")
+            _add_sample(domain, sample, label, group_of_file, split, origin, f"row {line}")
 
     return _build_source(name or folder.name, where, domains)
+
+
+def _check_row(
+    cells: dict[str, str],
+    at: str,
+    line: int,
+    known: Mapping[str, Sequence[str]],
+    seen_paths: dict[str, int],
+) -> tuple[str, str, str, str]:
+    """Check one manifest row's path, modality, extension, split and label (in that order),
+    recording its path in ``seen_paths``; return ``(relative path, modality, split, label)``."""
+    rel = check_relative(cells["path"], at)
+    if rel in seen_paths:
+        raise DataError(f"{at}: {rel} is already listed in row {seen_paths[rel]}")
+    seen_paths[rel] = line
+
+    modality = cells["modality"].strip().lower()
+    if not modality:
+        raise DataError(f"{at}: empty modality")
+    if modality not in known:
+        raise DataError(
+            f"{at}: unknown modality {modality!r} (known: {', '.join(sorted(known)) or 'none'})"
+        )
+    ext = PurePosixPath(rel).suffix.lower()
+    if ext not in known[modality]:
+        raise DataError(
+            f"{at}: {rel} has extension {ext or '(none)'!r}, which modality {modality!r} "
+            f"does not load (it loads {', '.join(known[modality]) or 'nothing'})"
+        )
+
+    split = cells["split"].strip().lower()
+    if split not in SPLITS:
+        allowed = ", ".join(repr(s) for s in SPLITS)
+        raise DataError(f"{at}: unknown split {cells['split']!r} (allowed: {allowed})")
+
+    label = cells["label"].strip()
+    if not label and split != "unlabeled":
+        raise DataError(f"{at}: empty label (only rows with split 'unlabeled' may omit it)")
+    return rel, modality, split, label
+
+
+def _manifest_domain(
+    domains: dict[str, dict[str, Any]], domain_name: str, modality: str, line: int, at: str
+) -> dict[str, Any]:
+    """The domain a manifest row adds to, created at its first row; one modality per domain."""
+    domain = domains.get(domain_name)
+    if domain is None:
+        domain = domains[domain_name] = _new_domain(modality)
+        domain["first"] = line
+    elif domain["modality"] != modality:
+        raise DataError(
+            f"{at}: domain {domain_name!r} has modality {domain['modality']!r} (row "
+            f"{domain['first']}) but this row says {modality!r}; a domain has one modality"
+        )
+    return domain
+
+
+def _new_domain(modality: str) -> dict[str, Any]:
+    """An empty domain being gathered: its modality and one list per per-sample column."""
+    return {
+        "modality": modality,
+        "items": [],
+        "labels": [],
+        "groups": [],
+        "splits": [],
+        "origins": [],
+        "lines": [],
+    }
+
+
+def _add_sample(
+    domain: dict[str, Any], item: Any, label: str, group: str, split: str, origin: str, line: str
+) -> None:
+    """Append one sample's columns to a domain being gathered (``line``: ``"row N"``)."""
+    domain["items"].append(item)
+    domain["labels"].append(label)
+    domain["groups"].append(group)
+    domain["splits"].append(split)
+    domain["origins"].append(origin)
+    domain["lines"].append(line)
 
 
 def _expand(expander: Expander | None, item: Path, rel: str, at: str) -> list[Any] | None:
@@ -336,42 +366,7 @@ def load_npz(path: Path, name: str | None = None) -> Source:
     """
     path = Path(path)
     where = str(path)
-    try:
-        with open(path, "rb") as handle:
-            magic = handle.read(6)
-    except FileNotFoundError:
-        raise DataError(f"{where}: file does not exist") from None
-    except OSError as exc:
-        raise DataError(f"{where}: cannot read ({_first_line(exc)})") from None
-    if magic.startswith(b"\x93NUMPY"):
-        raise DataError(f"{where}: a single .npy array, not an .npz archive with X and y")
-    if not magic.startswith(b"PK"):
-        raise DataError(f"{where}: not an .npz archive (save one with numpy.savez)")
-    try:
-        archive = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
-        raise DataError(f"{where}: cannot read as .npz ({_first_line(exc)})") from None
-    if not isinstance(archive, np.lib.npyio.NpzFile):
-        raise DataError(f"{where}: not an .npz archive (save one with numpy.savez)")
-    with archive:
-        arrays: dict[str, np.ndarray] = {}
-        for key in ("X", "y", "domain", "group", "split"):
-            if key not in archive.files:
-                continue
-            try:
-                arrays[key] = archive[key]
-            except ValueError as exc:
-                raise DataError(
-                    f"{where}: array {key!r} cannot be loaded without pickle (object arrays are "
-                    f"not accepted; save strings as a numpy str array) ({_first_line(exc)})"
-                ) from None
-    for key in ("X", "y"):
-        if key not in arrays:
-            raise DataError(
-                f"{where}: no array {key!r} (found: {', '.join(sorted(archive.files)) or 'none'};"
-                " expected X (N x D features) and y (N labels))"
-            )
-
+    arrays = _read_npz(path, where)
     X = arrays["X"]
     if X.dtype.kind not in "iuf" or X.ndim != 2:
         raise DataError(
@@ -411,26 +406,52 @@ def load_npz(path: Path, name: str | None = None) -> Source:
         domain_name = domain_names[i].strip()
         if not domain_name:
             raise DataError(f"{at}: empty domain name")
-        domain = domains.setdefault(
-            domain_name,
-            {
-                "modality": NPZ_MODALITY,
-                "items": [],
-                "labels": [],
-                "groups": [],
-                "splits": [],
-                "origins": [],
-                "lines": [],
-            },
-        )
-        domain["items"].append(items[i])
-        domain["labels"].append(label)
-        domain["groups"].append(groups[i].strip())
-        domain["splits"].append(splits[i])
-        domain["origins"].append(f"{file_name} row {i}")
-        domain["lines"].append(f"row {i}")
+        domain = domains.setdefault(domain_name, _new_domain(NPZ_MODALITY))
+        origin = f"{file_name} row {i}"
+        _add_sample(domain, items[i], label, groups[i].strip(), splits[i], origin, f"row {i}")
 
     return _build_source(name or path.stem, where, domains)
+
+
+def _read_npz(path: Path, where: str) -> dict[str, np.ndarray]:
+    """The archive's ``X``, ``y`` and optional per-row arrays, read without pickle; a file that
+    is not an ``.npz`` archive, an object array or a missing ``X``/``y`` is a DataError."""
+    try:
+        with open(path, "rb") as handle:
+            magic = handle.read(6)
+    except FileNotFoundError:
+        raise DataError(f"{where}: file does not exist") from None
+    except OSError as exc:
+        raise DataError(f"{where}: cannot read ({_first_line(exc)})") from None
+    if magic.startswith(b"\x93NUMPY"):
+        raise DataError(f"{where}: a single .npy array, not an .npz archive with X and y")
+    if not magic.startswith(b"PK"):
+        raise DataError(f"{where}: not an .npz archive (save one with numpy.savez)")
+    try:
+        archive = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise DataError(f"{where}: cannot read as .npz ({_first_line(exc)})") from None
+    if not isinstance(archive, np.lib.npyio.NpzFile):
+        raise DataError(f"{where}: not an .npz archive (save one with numpy.savez)")
+    with archive:
+        arrays: dict[str, np.ndarray] = {}
+        for key in ("X", "y", "domain", "group", "split"):
+            if key not in archive.files:
+                continue
+            try:
+                arrays[key] = archive[key]
+            except ValueError as exc:
+                raise DataError(
+                    f"{where}: array {key!r} cannot be loaded without pickle (object arrays are "
+                    f"not accepted; save strings as a numpy str array) ({_first_line(exc)})"
+                ) from None
+    for key in ("X", "y"):
+        if key not in arrays:
+            raise DataError(
+                f"{where}: no array {key!r} (found: {', '.join(sorted(archive.files)) or 'none'};"
+                " expected X (N x D features) and y (N labels))"
+            )
+    return arrays
 
 
 def _domain_columns(X: np.ndarray, domain_names: list[str], where: str) -> list[np.ndarray]:
