@@ -92,8 +92,19 @@ def add_commands(sub: Any) -> None:
     """``ros`` and its five subcommands on the main parser's subparsers."""
     ros = sub.add_parser("ros", help="real time under ROS 1: classify, learn, publish, bags")
     rsub = ros.add_subparsers(dest="ros_command", required=True, parser_class=type(ros))
+    _add_classify(rsub)
+    _add_learn(rsub)
+    _add_publish(rsub)
+    _add_record(rsub)
+    _add_export(rsub)
+
+
+def _add_classify(rsub: Any) -> None:
     classify = rsub.add_parser("classify", help="the classifying subscriber")
     _listen_options(classify)
+
+
+def _add_learn(rsub: Any) -> None:
     learn = rsub.add_parser("learn", help="record windows of one object, learn it, classify on")
     _listen_options(learn)
     learn.add_argument("--label", required=True, help="the object's class name")
@@ -105,6 +116,9 @@ def add_commands(sub: Any) -> None:
     )
     learn.add_argument("--windows", type=int, default=None, help="record N windows")
     learn.add_argument("--out", type=Path, default=None, help="model folder (default --model)")
+
+
+def _add_publish(rsub: Any) -> None:
     publish = rsub.add_parser("publish", help="replay a manifest folder as P1/P2/P3")
     publish.add_argument("--data", type=Path, required=True, help="a manifest folder")
     publish.add_argument("--split", default=None, help="only rows of this split (e.g. test)")
@@ -156,6 +170,9 @@ def add_commands(sub: Any) -> None:
     publish.add_argument(
         "--subscribers", type=int, default=1, help="subscribers each topic waits for (default 1)"
     )
+
+
+def _add_record(rsub: Any) -> None:
     record = rsub.add_parser("record", help="record topics under /clfusion to a ROS 1 bag")
     record.add_argument("--out", type=Path, required=True, help="the bag file")
     record.add_argument(
@@ -166,6 +183,9 @@ def add_commands(sub: Any) -> None:
     )
     record.add_argument("--duration", type=_positive, default=None, help="stop after S seconds")
     record.add_argument("--force", action="store_true", help="replace an existing bag")
+
+
+def _add_export(rsub: Any) -> None:
     export = rsub.add_parser("export", help="a bag to a manifest folder of grasp windows")
     export.add_argument("bag", type=Path)
     export.add_argument("--out", type=Path, required=True, help="the folder to write (new)")
