@@ -34,13 +34,6 @@ def limit_threads(threads: int | None) -> None:
     torch.set_num_threads(threads)
 
 
-def threads_in_force() -> int:
-    """torch's intra-op thread count now (what pre-training and extraction run with)."""
-    import torch
-
-    return int(torch.get_num_threads())
-
-
 def per_worker(threads: int, workers: int) -> int:
     """Threads of each of ``workers`` processes sharing ``threads`` in all (at least one)."""
     return max(1, threads // max(1, workers))
