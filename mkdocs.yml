@@ -17,6 +17,7 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - Concepts: concepts.md
+  - Architecture: architecture.md
   - Tutorials:
       - Bring your own data: data.md
       - A model a robot can use: model.md
