@@ -57,14 +57,8 @@ WORDS = {"vision", "audio", "features", "tactile", "folder", "csv", "noise", "ra
 #: over the limits now, in files other developers are rewriting (issue 20): "file" -> module
 #: lines, "file:function" -> function lines. Remove an entry once its file or function fits.
 PENDING = {
-    # the commands: one small builder per command (build_parser), the work moved below
-    "clfusion/cli/main.py": 793,
-    "clfusion/cli/main.py:build_parser": 138,
-    "clfusion/cli/main.py:_add_stream_options": 62,
     # the saved model
     "clfusion/model/model.py": 862,
-    # tuning (run_worker is dead code there, too)
-    "clfusion/tune/study.py": 704,
 }
 
 
@@ -217,7 +211,7 @@ def _strings(tree: ast.AST):
 
 def test_core_names_no_plugin():
     names = builtin_plugin_names()
-    assert {"exfecam", "tactile", "av-digits", "csv", "radar"} <= names
+    assert {"exfecam", "tactile", "av-digits", "tensorboard", "radar"} <= names
     distinctive = [n for n in names if n not in WORDS]
     word = re.compile(r"(?<![\w-])(" + "|".join(map(re.escape, distinctive)) + r")(?![\w-])")
     bad = []

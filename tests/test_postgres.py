@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from clfusion.tune import study as tune
+from clfusion.tune import storage as tune_storage
 
 
 def _bindir() -> Path | None:
@@ -108,7 +108,7 @@ def postgres_url():
 def _load(url: str):
     import optuna
 
-    storage, _ = tune.open_storage(url, Path("."))
+    storage, _ = tune_storage.open_storage(url, Path("."))
     return optuna.load_study(study_name="shared", storage=storage)
 
 

@@ -14,6 +14,8 @@ from clfusion.core import registry
 from clfusion.core.errors import UsageError
 from clfusion.experiment.prepare import prepare
 from clfusion.experiment.validation import validation_view
+from clfusion.tune import space as tune_space
+from clfusion.tune import storage as tune_storage
 from clfusion.tune import study as tune
 
 
@@ -24,7 +26,7 @@ def _run(capsys, *argv: str) -> tuple[int, str, str]:
 
 
 def test_parse_space_ranges_choices_and_fixed():
-    space, fixed = tune.parse_space(
+    space, fixed = tune_space.parse_space(
         [
             "threshold=0.3:0.95",
             "buffer_per_class=2:20",
@@ -39,7 +41,7 @@ def test_parse_space_ranges_choices_and_fixed():
     assert space["floor"]["log"] and space["floor"]["type"] == "float"
     assert space["mode"] == {"type": "categorical", "choices": ["exact", "paper"]}
     assert fixed == {"layers": 2, "beta": 0.5}
-    dists = tune.distributions(space)
+    dists = tune_space.distributions(space)
     assert isinstance(dists["buffer_per_class"], optuna.distributions.IntDistribution)
     assert isinstance(dists["mode"], optuna.distributions.CategoricalDistribution)
 
@@ -58,7 +60,7 @@ def test_parse_space_ranges_choices_and_fixed():
 )
 def test_parse_space_refuses(items, message):
     with pytest.raises(UsageError, match=message):
-        tune.parse_space(items)
+        tune_space.parse_space(items)
 
 
 def test_validation_view_holds_no_test_row(digits_npz):
@@ -385,19 +387,19 @@ def test_a_database_trial_without_heartbeat_is_failed_and_retried(tmp_path, monk
     stopped beating is failed by the next reap, and its parameters are queued once more."""
     import time
 
-    monkeypatch.setattr(tune, "HEARTBEAT_S", 1)
-    monkeypatch.setattr(tune, "GRACE_S", 1)
-    storage, _ = tune.open_storage(f"sqlite:///{tmp_path / 'db.sqlite'}", tmp_path)
+    monkeypatch.setattr(tune_storage, "HEARTBEAT_S", 1)
+    monkeypatch.setattr(tune_storage, "GRACE_S", 1)
+    storage, _ = tune_storage.open_storage(f"sqlite:///{tmp_path / 'db.sqlite'}", tmp_path)
     study = optuna.create_study(storage=storage, study_name="s", direction="maximize")
     dists = {"x": optuna.distributions.FloatDistribution(0.0, 1.0)}
     with pytest.warns(UserWarning, match="Heartbeat"):
         trial = study.ask(dists)
     trial.set_user_attr("worker", "another-machine:1")
-    with tune.heartbeat(storage, study, trial):  # beats, then the worker "dies"
+    with tune_storage.heartbeat(storage, study, trial):  # beats, then the worker "dies"
         time.sleep(0.2)
-    assert tune.reap_dead_trials(study) == []  # beat 0.2 s ago: alive
+    assert tune_storage.reap_dead_trials(study) == []  # beat 0.2 s ago: alive
     time.sleep(2.5)
-    assert tune.reap_dead_trials(study) == [trial.number]
+    assert tune_storage.reap_dead_trials(study) == [trial.number]
     trials = study.get_trials(deepcopy=False)
     assert trials[trial.number].state.name == "FAIL"
     waiting = [t for t in trials if t.state.name == "WAITING"]

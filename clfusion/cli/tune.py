@@ -56,13 +56,14 @@ def cmd_tune(args: argparse.Namespace) -> int:
     """Check everything as the trials' experiments will, then run the study and print the
     best trial."""
     from clfusion.experiment.experiment import Experiment
+    from clfusion.tune import space as tune_space
     from clfusion.tune import study as tune
 
     for name in ("trials", "workers", "threads"):
         value = getattr(args, name)
         if value < 1:
             raise UsageError(f"--{name} must be an integer of at least 1, got {value!r}")
-    space, fixed = tune.parse_space(args.param)
+    space, fixed = tune_space.parse_space(args.param)
     exp = Experiment(
         args.strategy,
         args.benchmark,
@@ -75,7 +76,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
         pretrain=args.pretrain,
         split="validation",
     )
-    for params in tune.corner_params(space, fixed):
+    for params in tune_space.corner_params(space, fixed):
         exp.strategy_cls.from_params(params)  # a bound the strategy refuses fails now
     best = tune.run(_job(args, exp, space, fixed), workers=args.workers, progress=not args.quiet)
     shown = ", ".join(f"{k}={v}" for k, v in best["params"].items() if k in space)

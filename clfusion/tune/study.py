@@ -46,10 +46,7 @@ import math
 import os
 import socket
 import sys
-import threading
 import warnings
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -61,197 +58,15 @@ from clfusion.core.files import atomic_write
 from clfusion.core.threads import DEFAULT_THREADS, limit_threads, per_worker
 from clfusion.experiment.ssl import SSLConfig
 from clfusion.experiment.validation import VALIDATION_FRACTION, VALIDATION_SEED
+from clfusion.tune.space import distributions, layer_values
+from clfusion.tune.storage import (
+    heartbeat,
+    open_storage,
+    reap_dead_trials,
+    storage_of,
+)
 
-DEFAULT_JOURNAL = "study.journal"
 BEST_FILE = "best_params.json"
-
-
-# -- search space ---------------------------------------------------------------------------
-def _json_or_text(text: str) -> Any:
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
-def _number(text: str) -> int | float | None:
-    value = _json_or_text(text.strip())
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return None
-    return value
-
-
-def parse_space(items: list[str]) -> tuple[dict[str, dict], dict[str, Any]]:
-    """Split ``--param`` texts into a search space (name -> spec) and fixed parameters."""
-    space: dict[str, dict] = {}
-    fixed: dict[str, Any] = {}
-    for text in items:
-        if "=" not in text:
-            raise UsageError(f"--param takes name=low:high, name=a|b|c or name=value, got {text!r}")
-        name, value = (part.strip() for part in text.split("=", 1))
-        if not name:
-            raise UsageError(f"--param {text!r} has no parameter name")
-        if name in space or name in fixed:
-            raise UsageError(f"--param {name} is given twice")
-        parts = value.split(":")
-        if "|" in value:
-            choices = [_json_or_text(c.strip()) for c in value.split("|")]
-            if len(set(map(json.dumps, choices))) != len(choices):
-                raise UsageError(f"--param {name}: repeated choice in {value!r}")
-            space[name] = {"type": "categorical", "choices": choices}
-        elif len(parts) in (2, 3) and all(_number(p) is not None for p in parts[:2]):
-            low, high = _number(parts[0]), _number(parts[1])
-            log = len(parts) == 3
-            if log and parts[2].strip() != "log":
-                raise UsageError(f"--param {name}: the third part of a range can only be 'log'")
-            if not low < high:
-                raise UsageError(f"--param {name}: the range needs low < high, got {value!r}")
-            if log and low <= 0:
-                raise UsageError(f"--param {name}: a log range needs bounds > 0, got {value!r}")
-            kind = "int" if isinstance(low, int) and isinstance(high, int) else "float"
-            space[name] = {"type": kind, "low": low, "high": high, "log": log}
-        else:
-            fixed[name] = _json_or_text(value)
-    if not space:
-        raise UsageError("nothing to tune: give at least one --param name=low:high or name=a|b")
-    return space, fixed
-
-
-def distributions(space: dict[str, dict]) -> dict[str, Any]:
-    """The Optuna distributions of a parsed search space."""
-    from optuna.distributions import (
-        CategoricalDistribution,
-        FloatDistribution,
-        IntDistribution,
-    )
-
-    out: dict[str, Any] = {}
-    for name, spec in space.items():
-        if spec["type"] == "categorical":
-            out[name] = CategoricalDistribution(spec["choices"])
-        elif spec["type"] == "int":
-            out[name] = IntDistribution(spec["low"], spec["high"], log=spec["log"])
-        else:
-            out[name] = FloatDistribution(spec["low"], spec["high"], log=spec["log"])
-    return out
-
-
-def corner_params(space: dict[str, dict], fixed: dict[str, Any]) -> list[dict[str, Any]]:
-    """Parameter sets at the edges of the space (every bound, every choice), to reject a
-    space the strategy cannot take before any trial runs."""
-    base = dict(fixed)
-    for name, spec in space.items():
-        base[name] = spec["choices"][0] if spec["type"] == "categorical" else spec["low"]
-    out = [base]
-    for name, spec in space.items():
-        values = spec["choices"] if spec["type"] == "categorical" else [spec["high"]]
-        out += [{**base, name: v} for v in values]
-    return out
-
-
-def layer_values(space: dict[str, dict], fixed: dict[str, Any], strategy_cls: type) -> set[int]:
-    """Every intra-layer depth a trial may ask for, so features are extracted once for all."""
-    layers = set()
-    for params in corner_params(space, fixed):
-        layers.add(int(strategy_cls.from_params(params).layers))
-    spec = space.get("layers")
-    if spec and spec["type"] == "int":
-        layers |= set(range(int(spec["low"]), int(spec["high"]) + 1))
-    return layers
-
-
-# -- storage ----------------------------------------------------------------------------------
-def open_storage(url: str | None, out: Path) -> tuple[Any, str]:
-    """The Optuna storage for ``--storage`` (see the module docstring) and a printable name
-    with any password hidden."""
-    import optuna
-
-    if url is None:
-        out.mkdir(parents=True, exist_ok=True)
-        path = out / DEFAULT_JOURNAL
-        backend = optuna.storages.journal.JournalFileBackend(str(path))
-        return optuna.storages.JournalStorage(backend), str(path)
-    if "://" not in url:
-        path = Path(url)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        backend = optuna.storages.journal.JournalFileBackend(str(path))
-        return optuna.storages.JournalStorage(backend), str(path)
-    from sqlalchemy.engine import make_url
-    from sqlalchemy.exc import ArgumentError
-
-    try:
-        parsed = make_url(url)
-    except ArgumentError as exc:
-        raise UsageError(f"--storage: not a database URL: {exc}") from None
-    shown = parsed.render_as_string(hide_password=True)
-    if parsed.drivername == "postgresql":
-        # SQLAlchemy 2.1 reads plain postgresql:// as psycopg 3; clfusion[postgres] installs
-        # psycopg2, so use it unless psycopg 3 is there
-        try:
-            import psycopg  # noqa: F401
-        except ImportError:
-            parsed = parsed.set(drivername="postgresql+psycopg2")
-            url = parsed.render_as_string(hide_password=False)
-    try:
-        return _rdb_storage(url), shown
-    except ImportError as exc:
-        raise UsageError(
-            f"--storage {shown}: database driver missing ({exc}); for PostgreSQL install "
-            "clfusion[postgres] (psycopg2-binary)"
-        ) from None
-    except Exception as exc:  # connection refused, unknown database, bad credentials
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise UsageError(f"--storage {shown}: cannot open the study storage: {first}") from None
-
-
-#: database storages: a worker records a heartbeat every HEARTBEAT_S seconds while it runs a
-#: trial; a RUNNING trial without one for GRACE_S seconds (its worker killed, on any machine)
-#: is failed by the next worker to ask for a trial, and its parameters retried once
-HEARTBEAT_S = 60
-GRACE_S = 180
-
-
-def _rdb_storage(url: str) -> Any:
-    import optuna
-
-    with warnings.catch_warnings():  # heartbeats are "experimental" in Optuna since 2.8
-        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        return optuna.storages.RDBStorage(
-            url,
-            heartbeat_interval=HEARTBEAT_S,
-            grace_period=GRACE_S,
-            heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(
-                max_retry=1
-            ),
-        )
-
-
-@contextmanager
-def heartbeat(storage: Any, study: Any, trial: Any) -> Iterator[None]:
-    """While the block runs, record ``trial``'s heartbeat every ``HEARTBEAT_S`` seconds in a
-    storage that keeps heartbeats (Optuna drives this only inside ``study.optimize``; clfusion
-    runs an ask-and-tell loop, so it beats itself). Elsewhere (journal file) a no-op."""
-    interval = getattr(storage, "get_heartbeat_interval", lambda: None)()
-    if not interval:
-        yield
-        return
-    study_id = storage.get_study_id_from_name(study.study_name)
-    trial_id = storage.get_trial_id_from_study_id_trial_number(study_id, trial.number)
-    stop = threading.Event()
-
-    def beat() -> None:
-        while True:
-            storage.record_heartbeat(trial_id)
-            if stop.wait(interval):
-                return
-
-    thread = threading.Thread(target=beat, daemon=True)
-    thread.start()
-    try:
-        yield
-    finally:
-        stop.set()
-        thread.join()
 
 
 # -- the work of one worker -------------------------------------------------------------------
@@ -447,7 +262,7 @@ class Worker:
                 trial.set_user_attr("worker", who)
                 try:
                     params = {**job.fixed, **trial.params}
-                    with heartbeat(_storage_of(study), study, trial):
+                    with heartbeat(storage_of(study), study, trial):
                         value, info = evaluate(job, params, self.view, self.source)
                     for key, val in info.items():
                         trial.set_user_attr(key, val)
@@ -466,65 +281,6 @@ class Worker:
         finally:
             bar.close()
         return mine
-
-
-def _alive(pid: int) -> bool:
-    """Whether process ``pid`` of this machine runs (a zombie, killed but not yet reaped by
-    its parent, does not)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return True
-    return stat.rpartition(")")[2].split()[0] != "Z"
-
-
-def reap_dead_trials(study: Any) -> list[int]:
-    """Mark FAIL every RUNNING trial whose worker process on this machine has died (module
-    docstring), queue each one's parameters again unless it was itself a retry, and return
-    the numbers of the trials failed."""
-    from optuna.trial import TrialState
-
-    reaped = _fail_stale_heartbeats(study)
-    host = socket.gethostname()
-    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-        name, _, pid = str(trial.user_attrs.get("worker", "")).rpartition(":")
-        if name != host or not pid.isdigit() or _alive(int(pid)):
-            continue
-        try:
-            study.tell(trial.number, state=TrialState.FAIL)
-        except (RuntimeError, ValueError):  # another worker reaped it first
-            continue
-        reaped.append(trial.number)
-        if "retry_of" not in trial.user_attrs and "failed_trial" not in trial.system_attrs:
-            study.enqueue_trial(trial.params, user_attrs={"retry_of": trial.number})
-    return reaped
-
-
-def _storage_of(study: Any) -> Any:
-    """The storage a study was opened on (Optuna keeps it as ``Study._storage``)."""
-    return study._storage
-
-
-def _fail_stale_heartbeats(study: Any) -> list[int]:
-    """Optuna's own check, in a database storage: RUNNING trials whose heartbeat is older
-    than ``GRACE_S`` are marked FAIL (and retried once by the storage's callback)."""
-    import optuna
-    from optuna.trial import TrialState
-
-    if not getattr(_storage_of(study), "get_heartbeat_interval", lambda: None)():
-        return []
-    running = {t.number for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        optuna.storages.fail_stale_trials(study)
-    failed = study.get_trials(deepcopy=False, states=(TrialState.FAIL,))
-    return sorted(t.number for t in failed if t.number in running)
 
 
 def _child(job: TuneJob, worker: int, threads: int, ready: Any, go: Any) -> None:
