@@ -53,7 +53,8 @@ def _prepare(benchmark: str, layers: set[int], keep_inputs: bool, clock: Clock):
     from unittest import mock
 
     from clfusion.core import registry
-    from clfusion.experiment import extractor, runner
+    from clfusion.experiment import extractor
+    from clfusion.experiment import prepare as runner
 
     patches = [
         mock.patch.object(runner, "load_domain", clock.wrap("decode", runner.load_domain)),

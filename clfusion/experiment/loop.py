@@ -148,7 +148,7 @@ def _replay(
     for exp in tqdm(stream, total=total, desc=desc, disable=not progress, leave=False):
         if exp.index < done:  # learned before the interruption: replayed, not relearned
             continue
-        at = {"experience": exp.as_dict(), "exp": exp}
+        at = {"experience": exp.as_dict(), "exp": exp.observed()}
         ctx.call("clfusion_before_experience", **at)
         ssl_rows += _learn(ctx.strategy, exp, batch_size)
         ctx.call("clfusion_after_training_experience", **at)

@@ -13,8 +13,9 @@ from typing import Any
 import numpy as np
 
 from clfusion.core import registry
-from clfusion.core.errors import ClfusionError, DataError, SampleError, UsageError
+from clfusion.core.errors import DataError, UsageError
 from clfusion.core.source import Source
+from clfusion.experiment.decode import load_domain, wrap_sample_errors
 from clfusion.experiment.extractor import Extractor, pretrain
 from clfusion.experiment.stream import (
     DomainFeatures,
@@ -46,19 +47,6 @@ class Prepared:
         return self.features[layers]
 
 
-def load_raw(modality: Any, item: Any, origin: str) -> np.ndarray:
-    """One sample decoded by ``modality`` (an in-memory array as it is), a decoder's error
-    naming ``origin``. Shared: :mod:`clfusion.model.model` reads a predicted row the same way."""
-    if isinstance(item, np.ndarray):
-        return item
-    try:
-        return modality.load(Path(item))
-    except ClfusionError as exc:
-        raise DataError(f"{origin}: {exc}") from None
-    except Exception as exc:  # a decoder's own exception still names the row
-        raise DataError(f"{origin}: cannot read {item}: {exc}") from None
-
-
 #: seed of the Gaussian input noise of :func:`prepare` (fixed: every stream seed and every
 #: strategy then sees the same noisy samples, so a clean and a noisy run differ only by noise)
 NOISE_SEED = 0
@@ -76,20 +64,6 @@ def check_noise(source: Source, noise: tuple[str, float] | None) -> dict[str, An
     if not (np.isfinite(sigma) and sigma >= 0):
         raise UsageError(f"--noise: sigma must be a finite number >= 0, got {sigma!r}")
     return {"domain": domain, "sigma": float(sigma)}
-
-
-def wrap_sample_errors(dom: Any, call: Any, *args: Any, index: np.ndarray | None = None) -> Any:
-    """``call(*args)`` (a modality's ``fit_prepare`` or ``prepare``), naming the failing
-    sample's origin; ``index`` maps batch positions back to the domain's samples when the
-    batch is a subset (the pre-training rows). Shared: :mod:`clfusion.model.model` prepares a
-    saved model's rows with the same error messages."""
-    try:
-        return call(*args)
-    except SampleError as exc:
-        i = int(exc.index if index is None else index[exc.index])
-        raise DataError(f"domain {dom.name!r}: {dom.origins[i]}: {exc.reason}") from None
-    except ClfusionError as exc:
-        raise DataError(f"domain {dom.name!r}: {exc}") from None
 
 
 def prepare(
@@ -179,16 +153,6 @@ def _prepare_domain(
         notes.append(_add_noise(inputs, noise["sigma"], dom.name, j))
     made = _features(dom, extractor, inputs, splits, layers, keep_inputs)
     return splits, extractor, made, notes
-
-
-def load_domain(dom: Any, modality: Any, progress: bool) -> list[np.ndarray]:
-    """Every sample of one domain decoded by its modality, a bad file named by its row.
-    Shared: :mod:`clfusion.model.model` decodes the data it fits and learns the same way."""
-    from tqdm.auto import tqdm
-
-    pairs = list(zip(dom.items, dom.origins, strict=True))
-    bar = tqdm(pairs, desc=f"load {dom.name}", disable=not progress, leave=False)
-    return [load_raw(modality, item, origin) for item, origin in bar]
 
 
 def _pretrain_domain(

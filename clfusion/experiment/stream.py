@@ -24,6 +24,7 @@ arrays (``clfusion.interop.avalanche`` turns it into an Avalanche scenario).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -254,10 +255,10 @@ class Experience:
 
     ``X``/``y``: its training rows, in the seeded order they are learned; ``unlabeled``: the
     unlabeled rows routed to it (:func:`clfusion.experiment.ssl.route`), in the order they are
-    offered,
-    ``None`` without a semi-supervised protocol; ``unlabeled_hidden``: their hidden labels,
-    for scoring pseudo-labels only (never handed to a strategy); ``test``: per domain seen so
-    far, in stream order, its test rows of the classes learned so far.
+    offered, ``None`` without a semi-supervised protocol; ``unlabeled_hidden``: their hidden
+    labels, for scoring pseudo-labels only (never handed to a strategy or an observer);
+    ``test``: per domain seen so far, in stream order, its test rows of the classes learned so
+    far.
     """
 
     info: ExperienceInfo
@@ -282,6 +283,11 @@ class Experience:
     def as_dict(self) -> dict:
         """``index``, ``domain``, ``domain_index``, ``classes``: the hooks' ``experience``."""
         return vars(self.info).copy()
+
+    def observed(self) -> Experience:
+        """The experience as an observer (a lifecycle hook's ``exp``) sees it: without the
+        hidden labels of its unlabeled rows, which only the scoring of pseudo-labels reads."""
+        return dataclasses.replace(self, unlabeled_hidden=None)
 
 
 def _test_so_far(by_name: dict[str, DomainFeatures], seen: list[ExperienceInfo]) -> dict:

@@ -59,7 +59,7 @@ class DomainPart:
         return weights_digest(self.weights())
 
     def features(self, raws: list[np.ndarray], layers: int, origins: list[str]) -> np.ndarray:
-        from clfusion.experiment.prepare import wrap_sample_errors
+        from clfusion.experiment.decode import wrap_sample_errors
 
         modality = registry.lookup("modalities", self.modality)
         dom = _Origins(self.name, origins)
@@ -170,8 +170,8 @@ class Model:
         """Continue learning from a manifest folder: more rows of known classes, new classes,
         new domains. A domain the model lacks is pre-trained first, by the model's protocol
         (:meth:`_new_domain`); rows marked ``test`` or ``pretrain`` are not learned."""
+        from clfusion.experiment.decode import load_domain
         from clfusion.experiment.plan import resolve_source
-        from clfusion.experiment.prepare import load_domain
 
         source = resolve_source(None, data)[1]
         for dom in source.domains:
@@ -615,7 +615,7 @@ def _fit_domain(
 ) -> tuple[DomainPart, np.ndarray, np.ndarray]:
     """Pre-train one domain and return its part with the prepared rows it learns and their
     labels: ``train`` rows and undeclared ones (none held out), never ``test`` rows."""
-    from clfusion.experiment.prepare import load_domain, wrap_sample_errors
+    from clfusion.experiment.decode import load_domain, wrap_sample_errors
     from clfusion.experiment.stream import assign_splits
 
     declared = np.asarray(dom.splits).copy()
@@ -773,7 +773,7 @@ def _load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
 
 
 def _load(modality: Any, row: dict[str, Any]) -> np.ndarray:
-    from clfusion.experiment.prepare import load_raw
+    from clfusion.experiment.decode import load_raw
 
     return load_raw(modality, row["file"], row["origin"])
 

@@ -39,7 +39,7 @@ class Group:
 def read_groups(folder: Path, split: str | None, domains: list[str] | None) -> list[Group]:
     """The manifest's rows as groups (a row without a group is a group of its own)."""
     from clfusion.experiment.data import MANIFEST, check_relative, read_manifest
-    from clfusion.experiment.prepare import load_raw
+    from clfusion.experiment.decode import load_raw
 
     manifest = folder / MANIFEST
     if not manifest.is_file():
