@@ -182,6 +182,8 @@ class TactileModality(ModalityBase):
     name = "tactile"
     description = "time series (csv with header / npy, T x C, any length) -> 150-step Conv1d"
     extensions = (".csv", ".npy")
+    #: a sample is a (steps, channels) series: over ROS, one message per reading
+    takes_readings = True
     #: time steps every channel is resampled to (paper: 150).
     steps = 150
     # iCub grasps: 40 pre-training series of 9 or 60 channels; about 0.1 s an epoch on 2 CPU

@@ -150,6 +150,8 @@ class VisionModality(ModalityBase):
         "at 10 fps) -> 32x32 RGB CNN"
     )
     extensions = (".png", ".jpg", ".jpeg", ".bmp", *VIDEO_EXTENSIONS)
+    #: a sample is one image: over ROS, one message per frame
+    takes_frames = True
     #: frames per second taken from a video (paper: 10); ``CLFUSION_VIDEO_FPS`` overrides it.
     default_video_fps = 10.0
     #: side of the square network input; the Table 1 strides need at least 26 pixels.

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from clfusion.core import registry
+from clfusion.core import capabilities, registry
 from clfusion.core.device import DEFAULT_DEVICE, current_device, use_device
 from clfusion.core.errors import ClfusionError, UsageError
 from clfusion.core.files import atomic_write
@@ -158,7 +158,7 @@ def _benchmark(args: argparse.Namespace) -> tuple[str, Any]:
     else:
         bench_name = args.benchmark or "av-digits"
     benchmark = registry.lookup("benchmarks", bench_name)
-    if benchmark.needs_data and args.data is None:
+    if capabilities.has(benchmark, "needs_data") and args.data is None:
         raise UsageError(f"benchmark {bench_name!r} needs --data DIR")
     return bench_name, benchmark
 

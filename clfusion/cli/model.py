@@ -147,11 +147,11 @@ def save_bench_bundle(
     (``folder/model``) fitted on the same data, protocol and parameters from every train row
     (the extractors come from the cache ``bench`` filled). ``None`` for a strategy a bundle
     cannot hold (one over paired or raw inputs)."""
-    from clfusion.core import registry
+    from clfusion.core import capabilities, registry
     from clfusion.model.model import Model
 
     cls = registry.lookup("strategies", strategy)
-    if cls.fuses_domains or cls.uses_inputs:
+    if capabilities.has(cls, "fuses_domains") or capabilities.has(cls, "uses_inputs"):
         return None
     model = Model.fit_source(strategy, source, params=params, pretrain_protocol=pretrain)
     return model.save(folder / "model")

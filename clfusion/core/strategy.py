@@ -27,6 +27,7 @@ from urllib.parse import quote, unquote
 
 import numpy as np
 
+from clfusion.core import capabilities
 from clfusion.core.errors import DataError, UsageError
 from clfusion.core.files import atomic_write
 from clfusion.core.params import Constraint
@@ -307,7 +308,7 @@ class Strategy(metaclass=_Checked):
         (scikit-learn's ``fit``; a stream is learned with ``partial_fit`` and
         ``end_experience``). A strategy that learns from prepared inputs needs the stream's
         extractors, so it has no ``fit``."""
-        if self.uses_inputs:
+        if capabilities.has(self, "uses_inputs"):
             raise UsageError(
                 f"strategy {self.name!r} learns from prepared inputs and extractors; "
                 "fit it through clfusion bench or clfusion fit"
@@ -315,7 +316,7 @@ class Strategy(metaclass=_Checked):
         X = check_features(X)
         y = check_labels(y, X.shape[0])
         self._forget()
-        if self.fuses_domains:
+        if capabilities.has(self, "fuses_domains"):
             self.set_fused_layout({domain: X.shape[1]})
         self.partial_fit(X, y, domain)
         self.end_experience(domain)

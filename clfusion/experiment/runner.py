@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from clfusion.core import registry
+from clfusion.core import capabilities, registry
 from clfusion.core.errors import ClfusionError, DataError, SampleError, UsageError
 from clfusion.core.source import Source
 from clfusion.experiment import metrics, pairing
@@ -134,7 +134,7 @@ def prepare(
     start = time.perf_counter()
     noise_info = check_noise(source, noise)
     modalities = [registry.lookup("modalities", dom.modality) for dom in source.domains]
-    trainable = [bool(getattr(m, "trainable", True)) for m in modalities]
+    trainable = [capabilities.has(m, "trainable") for m in modalities]
     raws = [load_domain(d, m, progress) for d, m in zip(source.domains, modalities, strict=True)]
     plan = source_pretrain_plan(source, pretrain_protocol, any(trainable))
     held = plan.classes if plan.protocol == "disjoint" else None
@@ -226,7 +226,7 @@ def _pretrain_domain(
     X_all = wrap_sample_errors(dom, modality.prepare, raws, state)
     pre_labels = dom.labels[pre]
     remap = {c: i for i, c in enumerate(np.unique(pre_labels))}
-    if bool(getattr(modality, "trainable", True)) and len(remap) < 2:
+    if capabilities.has(modality, "trainable") and len(remap) < 2:
         raise DataError(
             f"domain {dom.name!r}: pre-training needs rows of at least two classes "
             "(mark rows split=pretrain, or leave splits empty to let clfusion carve them)"
@@ -326,7 +326,7 @@ def strategy_view(strategy: Any, prepared: Prepared, seed: int) -> list[DomainFe
     features for a ``uses_inputs`` one (``Strategy``'s docstring says what each receives).
     Hands such a strategy what it declared it needs, once, before the stream."""
     domains = prepared.domains(int(strategy.layers))
-    if strategy.uses_inputs:
+    if capabilities.has(strategy, "uses_inputs"):
         if any(not d.inputs for d in domains):
             raise UsageError(
                 f"strategy {strategy.name!r} learns from the prepared inputs, which this run "
@@ -334,7 +334,7 @@ def strategy_view(strategy: Any, prepared: Prepared, seed: int) -> list[DomainFe
             )
         strategy.set_extractors({d.name: prepared.extractors[d.name] for d in domains})
         domains = [DomainFeatures(d.name, d.inputs, d.y, d.groups, d.classes) for d in domains]
-    if strategy.fuses_domains:
+    if capabilities.has(strategy, "fuses_domains"):
         strategy.set_fused_layout({d.name: int(d.X["train"].shape[1]) for d in domains})
         domains = pairing.fused_view(domains, seed)
     return domains

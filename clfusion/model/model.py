@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from clfusion.core import registry
+from clfusion.core import capabilities, registry
 from clfusion.core.bundle import BundleReader, BundleWriter
 from clfusion.core.errors import ClfusionError, DataError, UsageError
 from clfusion.core.strategy import Strategy, flatten_state, parse_state
@@ -147,7 +147,7 @@ class Model:
             raise UsageError(f"unknown quantile must be in (0, 1], got {unknown_quantile!r}")
         learner = _strategy(strategy, params or {})
         modalities = [registry.lookup("modalities", d.modality) for d in source.domains]
-        trainable = [bool(getattr(m, "trainable", True)) for m in modalities]
+        trainable = [capabilities.has(m, "trainable") for m in modalities]
         plan = source_pretrain_plan(source, pretrain_protocol, any(trainable))
         held = plan.classes if plan.protocol == "disjoint" else None
         model = cls(learner, list(source.classes), {}, unknown_quantile=unknown_quantile)
@@ -210,7 +210,7 @@ class Model:
         if dom.name in self.domains:
             return None
         modality = registry.lookup("modalities", dom.modality)
-        trainable = bool(getattr(modality, "trainable", True))
+        trainable = capabilities.has(modality, "trainable")
         labelled = dom.labels >= 0
         pre = labelled & (np.asarray(dom.splits) == "pretrain")
         names = set(self.pretrain_classes)
@@ -260,7 +260,7 @@ class Model:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Pre-train a domain the model lacks (as :meth:`fit` does, held classes from
         :meth:`_held_classes`) and add it; return its prepared rows to learn, their labels."""
-        trainable = bool(getattr(modality, "trainable", True))
+        trainable = capabilities.has(modality, "trainable")
         part, X, y = _fit_domain(dom, modality, trainable, held, progress, cache)
         self.domains[dom.name] = part
         for c in held or ():
@@ -592,7 +592,7 @@ def _source(benchmark: str | None, data: str | Path | None) -> Any:
             raise UsageError(f"data not found: {data}")
     name = benchmark or ("folder" if data is not None else "av-digits")
     bench = registry.lookup("benchmarks", name)
-    if bench.needs_data and data is None:
+    if capabilities.has(bench, "needs_data") and data is None:
         raise UsageError(f"benchmark {name!r} needs --data DIR")
     return bench.build(Path(data) if data is not None else None)
 

@@ -57,6 +57,7 @@ from typing import Any
 
 import numpy as np
 
+from clfusion.core import capabilities
 from clfusion.core.errors import ClfusionError, DataError, UsageError
 from clfusion.core.files import atomic_write
 from clfusion.core.threads import DEFAULT_THREADS, limit_threads, per_worker
@@ -458,7 +459,7 @@ class Worker:
             layers,
             progress=self.progress,
             pretrain_protocol=self.job.pretrain,
-            keep_inputs=bool(getattr(self.strategy_cls, "uses_inputs", False)),
+            keep_inputs=capabilities.has(self.strategy_cls, "uses_inputs"),
         )
         self.view = validation_view(prepared)
         if self.worker == 0:

@@ -31,6 +31,7 @@ from urllib.parse import quote, unquote
 
 import numpy as np
 
+from clfusion.core import capabilities
 from clfusion.core.device import current_device
 from clfusion.core.errors import DataError, UsageError
 from clfusion.core.params import LAYERS, OPTIONAL_SEED, POSITIVE, POSITIVE_INT
@@ -380,20 +381,20 @@ class FusionNetStrategy(Strategy):
         self.layout_ = {str(d): int(w) for d, w in dims.items()}
 
     def _width(self, domain: str) -> int | None:
-        if self.fuses_domains:
+        if capabilities.has(self, "fuses_domains"):
             return sum(self.layout_.values()) or None
         return self._dims.get(domain)
 
     def _parts(self, X: np.ndarray, domain: str) -> dict[str, np.ndarray]:
         """A batch's rows split into slots: the fused row's slices, or the row itself."""
-        if not self.fuses_domains:
+        if not capabilities.has(self, "fuses_domains"):
             return {domain: X}
         bounds = np.cumsum([0, *self.layout_.values()])
         return {d: X[:, bounds[j] : bounds[j + 1]] for j, d in enumerate(self.layout_)}
 
     # -- learning -------------------------------------------------------------------------
     def partial_fit(self, X: Any, y: Any, domain: str) -> FusionNetStrategy:
-        if self.fuses_domains and not self.layout_:
+        if capabilities.has(self, "fuses_domains") and not self.layout_:
             raise UsageError(
                 f"{self.name} learns fused observations: call set_fused_layout"
                 "({domain: width, ...}) first (the runner does)"
@@ -455,7 +456,8 @@ class FusionNetStrategy(Strategy):
         if "net|size" in net:
             self.net_ = FusionNet.from_arrays(self.fusion, net)
             self._dims = dict(self.net_.slots)
-            if self.fuses_domains:  # every slot is a slice of the fused row, in slot order
+            # every slot is a slice of the fused row, in slot order
+            if capabilities.has(self, "fuses_domains"):
                 self.layout_ = dict(self.net_.slots)
         self.load_domain_state(domains)
 
