@@ -17,8 +17,9 @@ from typing import Any
 
 import numpy as np
 
+from clfusion.core import capabilities
 from clfusion.core.hookspecs import hookimpl
-from clfusion.experiment import metrics, pairing
+from clfusion.experiment import fusion, metrics, pairing
 from clfusion.experiment.stream import DomainFeatures, Experience, ExperienceInfo
 
 
@@ -154,17 +155,16 @@ def fused_accuracy(
     seed: int,
     classes: set[int] | None = None,
 ) -> float:
-    """Accuracy when every observation is seen by all ``domains`` and the per-domain class
-    scores (normalised to [0, 1]) are averaged. Test samples that share a group across all
-    domains are one observation; otherwise each class's test samples are paired across domains
-    by the seed (the shorter side cycled). ``classes`` keeps only the observations of those
-    classes (all when ``None``); the pairing is drawn the same way either way.
+    """Accuracy when every observation is seen by all ``domains`` and their class scores are
+    fused (:func:`clfusion.experiment.fusion.fuse`, the rule ``predict`` and ROS use too), on
+    the observations of :func:`fused_predictions`. ``classes`` keeps only the observations of
+    those classes (all when ``None``); the pairing is drawn the same way either way.
 
     A ``fuses_domains`` strategy already holds these observations as its test rows (the last
     domain's entry, whose learned classes are the widest): it is scored on them directly."""
     if len(domains) < 2:
         return float("nan")
-    if strategy.fuses_domains:
+    if capabilities.has(strategy, "fuses_domains"):
         last = domains[-1]
         keep = np.isin(last.y["test"], sorted(classes if classes is not None else last.classes))
         if not keep.any():
@@ -172,51 +172,58 @@ def fused_accuracy(
         return metrics.accuracy(
             last.y["test"][keep], strategy.predict(last.X["test"][keep], last.name)
         )
-    known = strategy.classes_
-    scores = [
-        metrics.normalise_scores(strategy.decision_function(d.X["test"], d.name)) for d in domains
-    ]
+    pred, truth = fused_predictions(strategy, domains, n_classes, seed, classes)
+    return metrics.accuracy(truth, pred) if len(truth) else float("nan")
+
+
+def fused_predictions(
+    strategy: Any,
+    domains: list[DomainFeatures],
+    n_classes: int,
+    seed: int,
+    classes: set[int] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The fused prediction and the class of every test observation of ``domains``: the
+    rows of each group shared by all domains (in sorted group order), else each class's test
+    rows paired across domains by the seed (the shorter side cycled; in the order of
+    :func:`clfusion.experiment.pairing.by_class`). ``classes`` as in :func:`fused_accuracy`."""
+    scores = [strategy.decision_function(d.X["test"], d.name) for d in domains]
     shared = pairing.shared_groups([d.groups["test"] for d in domains])
     if shared:
-        fused_rows, truth = _by_group(domains, scores, shared, classes)
+        rows, members, truth = _by_group(domains, shared, classes)
     else:
-        fused_rows, truth = _by_class(domains, scores, n_classes, seed, classes)
-    if not truth:
-        return float("nan")
-    pred = known[np.argmax(np.stack(fused_rows), axis=1)]
-    return metrics.accuracy(np.array(truth), pred)
+        rows, members, truth = _by_class(domains, n_classes, seed, classes)
+    if not len(truth):
+        return np.zeros(0, dtype=np.int64), truth
+    fused = fusion.fuse([s[r] for s, r in zip(scores, rows, strict=True)], members)
+    return strategy.classes_[np.argmax(fused, axis=1)], truth
 
 
 def _by_group(
-    domains: list[DomainFeatures], scores: list[np.ndarray], shared: Any, classes: set[int] | None
-) -> tuple[list[np.ndarray], list[int]]:
-    """One fused observation per shared group: each domain's mean scores over its rows."""
-    fused_rows, truth = [], []
+    domains: list[DomainFeatures], shared: list[str], classes: set[int] | None
+) -> tuple[list[np.ndarray], list[np.ndarray] | None, np.ndarray]:
+    """One observation per shared group (of ``classes``): every domain's rows of it."""
+    kept = []
     for g in shared:
-        labels = [d.y["test"][d.groups["test"] == g][0] for d in domains]
-        if classes is not None and int(labels[0]) not in classes:
-            continue
-        parts = [
-            s[d.groups["test"] == g].mean(axis=0) for s, d in zip(scores, domains, strict=True)
-        ]
-        fused_rows.append(np.mean(parts, axis=0))
-        truth.append(labels[0])
-    return fused_rows, truth
+        label = int(domains[0].y["test"][domains[0].groups["test"] == g][0])
+        if classes is None or label in classes:
+            kept.append((g, label))
+    index = {g: k for k, (g, _) in enumerate(kept)}
+    rows, members = [], []
+    for d in domains:
+        mine = np.flatnonzero(np.isin(d.groups["test"], list(index)))
+        rows.append(mine)
+        members.append(np.array([index[g] for g in d.groups["test"][mine]], dtype=np.int64))
+    return rows, members, np.array([label for _, label in kept], dtype=np.int64)
 
 
 def _by_class(
-    domains: list[DomainFeatures],
-    scores: list[np.ndarray],
-    n_classes: int,
-    seed: int,
-    classes: set[int] | None,
-) -> tuple[list[np.ndarray], list[int]]:
-    """Each class's test rows paired across domains by the seed, scores averaged."""
+    domains: list[DomainFeatures], n_classes: int, seed: int, classes: set[int] | None
+) -> tuple[list[np.ndarray], None, np.ndarray]:
+    """Each class's test rows paired across domains by the seed: row ``r`` of every domain's
+    selection is observation ``r``."""
     pairs = pairing.by_class(
         [d.y["test"] for d in domains], range(n_classes), pairing.split_rng(seed, "test")
     )
     keep = np.ones(len(pairs.y), bool) if classes is None else np.isin(pairs.y, list(classes))
-    fused_rows = list(
-        np.mean([s[i[keep]] for s, i in zip(scores, pairs.index, strict=True)], axis=0)
-    )
-    return fused_rows, pairs.y[keep].tolist()
+    return [i[keep] for i in pairs.index], None, pairs.y[keep]

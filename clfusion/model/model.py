@@ -10,7 +10,9 @@ reads one with every check first.
 
 Unknown objects: per domain and class, ``cut`` is the ``1 - unknown_quantile`` quantile of
 the class's own score over its training rows; a row whose score is below the cut of every
-class it could be is flagged unknown.
+class it could be is flagged unknown (:func:`clfusion.experiment.fusion.unknown`). A group's
+rows are fused by :func:`clfusion.experiment.fusion.fuse`, the rule of ``bench``'s fused
+accuracy and of ROS: each domain's scores rescaled per row to [0, 1] and averaged.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from clfusion.core import capabilities, registry
 from clfusion.core.bundle import BundleReader, BundleWriter
 from clfusion.core.errors import ClfusionError, DataError, UsageError
 from clfusion.core.strategy import Strategy, flatten_state, parse_state
+from clfusion.experiment import fusion
 from clfusion.experiment.extractor import Extractor, pretrain
 
 #: default share of a class's training rows inside its unknown cut (module docstring)
@@ -422,18 +425,22 @@ class Model:
         F = self.domains[domain].features(raws, self.layers, origins)
         scores = self.strategy.decision_function(F, domain)
         classes = self.strategy.classes_
-        cut = self.cuts.get(domain, {})
-        cuts = np.array([cut.get(int(c), -np.inf) for c in classes])
         best = np.argmax(scores, axis=1)
-        unknown = np.all((scores < cuts) | ~np.isfinite(scores), axis=1)
         names = [self.classes[int(classes[b])] for b in best]
+        unknown = fusion.unknown(scores, self.class_cuts(domain))
         return names, scores[np.arange(len(best)), best], unknown, scores
 
+    def class_cuts(self, domain: str) -> np.ndarray:
+        """The unknown cut of each learned class (``strategy.classes_`` order) in ``domain``,
+        ``-inf`` for a class without one (:func:`clfusion.experiment.fusion.unknown`)."""
+        cut = self.cuts.get(domain, {})
+        return np.array([cut.get(int(c), -np.inf) for c in self.strategy.classes_])
+
     def _fuse(self, out: list[dict[str, Any]], scores_of: dict[int, np.ndarray]) -> None:
-        """``fused``: per group with rows in several domains, each domain's mean scores,
-        summed over the domains, on the classes every one of them knows (as the runner's
-        fused accuracy); a row without such a group keeps its own prediction."""
-        classes = self.strategy.classes_
+        """``fused``: per group with rows in several domains, the domains' scores of its rows
+        fused by :func:`clfusion.experiment.fusion.fuse` (the rule of ``bench``'s fused
+        accuracy, over the domains the group has rows in); a row without such a group keeps
+        its own prediction."""
         groups: dict[str, list[int]] = {}
         for i, r in enumerate(out):
             r["fused"] = r["prediction"]
@@ -445,12 +452,9 @@ class Model:
                 per_domain.setdefault(out[i]["domain"], []).append(scores_of[i])
             if len(per_domain) < 2:  # one sensor's rows of a group: not a fused observation
                 continue
-            parts = np.stack([np.mean(v, axis=0) for v in per_domain.values()])
-            ok = np.all(np.isfinite(parts), axis=0)
-            if not ok.any():
-                continue
-            total = np.where(ok, parts.sum(axis=0), -np.inf)
-            name = self.classes[int(classes[int(np.argmax(total))])]
+            parts = [np.stack(v) for v in per_domain.values()]
+            fused = fusion.fuse(parts, [np.zeros(len(p), dtype=np.int64) for p in parts])[0]
+            name = self.classes[int(self.strategy.classes_[int(np.argmax(fused))])]
             for i in members:
                 out[i]["fused"] = name
 
