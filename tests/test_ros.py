@@ -450,7 +450,7 @@ def test_a_domain_no_message_carries_is_refused_at_start(digits_npz, tmp_path, c
     path = Model.fit("exfecam", data=digits_npz).save(tmp_path / "m")
     assert main(["ros", "classify", "--model", str(path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert "ros classify reads tactile and vision" in err and "\n" not in err
+    assert "a modality that takes readings or frames" in err and "\n" not in err
 
 
 @needs_ros

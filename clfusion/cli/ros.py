@@ -185,6 +185,15 @@ def add_commands(sub: Any) -> None:
         metavar="TOPIC=DOMAIN",
         help="domain name of a topic",
     )
+    export.add_argument(
+        "--modality",
+        type=_pairs("--modality"),
+        action="append",
+        default=[],
+        metavar="DOMAIN=MODALITY",
+        help="modality of a domain in the manifest (default: the one installed modality that "
+        "takes the domain's readings or frames: tactile, vision)",
+    )
 
 
 def _ros_available() -> None:
@@ -210,7 +219,7 @@ def strip_ros_args(argv: list[str]) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    for name in ("topic", "format", "domain"):
+    for name in ("topic", "format", "domain", "modality"):
         if hasattr(args, name):
             setattr(args, name, dict(getattr(args, name)))
     if args.ros_command == "export":
@@ -236,7 +245,7 @@ def _listen(args: argparse.Namespace) -> int:
 
     limit_threads(args.threads)
     model = Model.load(args.model)
-    node.check_model(model)  # before any ROS call: a model the node cannot serve is one line
+    node.kinds(model)  # before any ROS call: a model the node cannot serve is one line
     _ros_available()
     learning = None
     if args.ros_command == "learn":

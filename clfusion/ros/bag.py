@@ -27,12 +27,13 @@ from clfusion.ros import decode
 from clfusion.ros.node import PREFIX
 from clfusion.ros.windows import Windower, write_windows
 
-#: bag message types that carry samples, and the modality and format of each
+#: bag message types that carry samples, and the kind of sample (:func:`decode.kind`) and
+#: format of each
 SAMPLE_TYPES = {
-    "std_msgs/msg/Float32MultiArray": ("tactile", "array"),
-    "std_msgs/msg/String": ("tactile", "csv"),
-    "sensor_msgs/msg/Image": ("vision", "image"),
-    "sensor_msgs/msg/CompressedImage": ("vision", "compressed"),
+    "std_msgs/msg/Float32MultiArray": ("readings", "array"),
+    "std_msgs/msg/String": ("readings", "csv"),
+    "sensor_msgs/msg/Image": ("frames", "image"),
+    "sensor_msgs/msg/CompressedImage": ("frames", "compressed"),
 }
 TRUTH = f"{PREFIX}/replay/truth"
 ACTUATION = f"{PREFIX}/actuation"
@@ -130,6 +131,25 @@ def domain_of(topic: str, names: dict[str, str]) -> str:
     return parts[-1] if parts else topic
 
 
+def modality_for(domain: str, kind: str, named: dict[str, str]) -> str:
+    """The manifest's modality of a domain whose messages carry ``kind``: ``--modality
+    DOMAIN=NAME`` (a modality of that kind), else the one installed modality of that kind."""
+    from clfusion.core import registry
+
+    if domain in named:
+        if decode.kind(registry.lookup("modalities", named[domain])) != kind:
+            raise UsageError(f"--modality {domain}={named[domain]}: it does not take {kind}")
+        return named[domain]
+    found = sorted(n for n, m in registry.modalities().items() if decode.kind(m) == kind)
+    if len(found) != 1:
+        have = ", ".join(found) or "none installed"
+        raise UsageError(
+            f"domain {domain!r} carries {kind}: name its modality with --modality "
+            f"{domain}=NAME ({have})"
+        )
+    return found[0]
+
+
 def export(args: Any) -> int:
     """Read the bag, cut windows, write the folder beside ``--out`` and rename it there."""
     from rosbags.rosbag1 import Reader, ReaderError
@@ -191,14 +211,15 @@ def _add_sample(
     t: float,
     msg: Any,
 ) -> bool:
-    """Add one sample message; ``False`` when it is malformed (a tactile domain's channel
+    """Add one sample message; ``False`` when it is malformed (a readings domain's channel
     count is that of its first reading)."""
     modality_of, width = seen
-    modality, fmt = SAMPLE_TYPES[conn.msgtype]
+    kind, fmt = SAMPLE_TYPES[conn.msgtype]
     domain = domain_of(conn.topic, args.domain)
-    modality_of.setdefault(domain, modality)
+    if domain not in modality_of:
+        modality_of[domain] = modality_for(domain, kind, getattr(args, "modality", {}))
     try:
-        if modality == "tactile":
+        if kind == "readings":
             n = len(str(msg.data).split(",")) if fmt == "csv" else len(msg.data)
             value = decode.reading(fmt, msg, width.setdefault(domain, n))
         else:

@@ -1,11 +1,14 @@
 """ROS messages to the samples a modality reads, and back (no ROS import: messages are
 duck-typed, so the rules are tested without a roscore).
 
-A tactile reading is one value per channel: ``std_msgs/Float32MultiArray`` or, as the
-authors' serial bridge sends it, ``std_msgs/String`` of comma-separated numbers. A frame is
-``sensor_msgs/Image`` (mono8, rgb8, bgr8, rgba8, bgra8) or ``sensor_msgs/CompressedImage``
-(JPEG/PNG), decoded to the RGB (or gray) array the vision modality's ``load`` gives. Anything
-else raises :class:`Malformed`, which the node counts and skips.
+What a domain's messages carry follows from its modality's capabilities
+(:mod:`clfusion.core.capabilities`), never from its name. A ``takes_readings`` modality
+(tactile) gets one reading per message, one value per channel: ``std_msgs/Float32MultiArray``
+or, as the authors' serial bridge sends it, ``std_msgs/String`` of comma-separated numbers. A
+``takes_frames`` modality (vision) gets one frame per message: ``sensor_msgs/Image`` (mono8,
+rgb8, bgr8, rgba8, bgra8) or ``sensor_msgs/CompressedImage`` (JPEG/PNG), decoded to the RGB
+(or gray) array the vision modality's ``load`` gives. Anything else raises
+:class:`Malformed`, which the node counts and skips.
 """
 
 from __future__ import annotations
@@ -15,8 +18,10 @@ from typing import Any
 
 import numpy as np
 
-#: message formats per modality; the first is the default
-FORMATS = {"tactile": ("array", "csv"), "vision": ("image", "compressed")}
+from clfusion.core import capabilities
+
+#: message formats per kind of sample (:func:`kind`); the first is the default
+FORMATS = {"readings": ("array", "csv"), "frames": ("image", "compressed")}
 #: ROS message type of each format
 MSG_TYPES = {
     "array": "std_msgs/Float32MultiArray",
@@ -39,7 +44,7 @@ class Malformed(ValueError):
 
 
 def reading(fmt: str, msg: Any, channels: int) -> np.ndarray:
-    """One tactile reading as float64 ``(channels,)``."""
+    """One reading as float64 ``(channels,)``."""
     if fmt == "csv":
         cells = str(msg.data).strip().split(",")
         try:
@@ -89,9 +94,19 @@ def frame(fmt: str, msg: Any) -> np.ndarray:
     return np.ascontiguousarray(image)
 
 
-def sample(modality: str, fmt: str, msg: Any, channels: int) -> np.ndarray:
-    """A message of ``fmt`` as one sample of a domain of ``modality``."""
-    return reading(fmt, msg, channels) if modality == "tactile" else frame(fmt, msg)
+def kind(modality: Any) -> str | None:
+    """``readings`` or ``frames``: what a modality's messages carry (its capabilities);
+    ``None`` for a modality ROS carries no message of (audio, features)."""
+    if capabilities.has(modality, "takes_readings"):
+        return "readings"
+    if capabilities.has(modality, "takes_frames"):
+        return "frames"
+    return None
+
+
+def sample(kind: str, fmt: str, msg: Any, channels: int) -> np.ndarray:
+    """A message of ``fmt`` as one sample of a domain whose messages carry ``kind``."""
+    return reading(fmt, msg, channels) if kind == "readings" else frame(fmt, msg)
 
 
 # -- the other way: what the replay publisher and the tests send --------------------------

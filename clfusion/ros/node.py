@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from clfusion.core import registry
 from clfusion.core.errors import ClfusionError, UsageError
 from clfusion.ros import decode
 from clfusion.ros.windows import Window, Windower, predict_window, write_windows
@@ -70,14 +71,20 @@ class Learning:
         return self.until is not None and now >= self.until and bool(self.recorded)
 
 
-def check_model(model: Any) -> None:
-    """Refuse, before any ROS call, a domain whose modality no message format carries."""
+def kinds(model: Any) -> dict[str, str]:
+    """What each domain's messages carry (:func:`clfusion.ros.decode.kind`), read from the
+    modality the model records for it; a domain whose modality no message carries is refused,
+    before any ROS call."""
+    out = {}
     for name, part in model.domains.items():
-        if part.modality not in decode.FORMATS:
+        found = decode.kind(registry.lookup("modalities", part.modality))
+        if found is None:
             raise UsageError(
-                f"domain {name!r} is {part.modality}: ros classify reads tactile and vision "
-                "domains (docs/ros.md); fit a model without it"
+                f"domain {name!r} is {part.modality}: ros classify reads domains of a modality "
+                "that takes readings or frames (docs/ros.md); fit a model without it"
             )
+        out[name] = found
+    return out
 
 
 def settings_for(model: Any, args: Any) -> Settings:
@@ -88,19 +95,18 @@ def settings_for(model: Any, args: Any) -> Settings:
         return flag if flag is not None else rospy.get_param(f"~{name}", default)
 
     topics, formats, rates = {}, {}, {}
-    for name, part in model.domains.items():
+    for name, kind in kinds(model).items():
         topics[name] = args.topic.get(name) or param(f"topics/{name}", None, f"{PREFIX}/{name}")
         fmt = args.format.get(name) or param(f"formats/{name}", None, None)
-        formats[name] = fmt or decode.FORMATS[part.modality][0]
-        if formats[name] not in decode.FORMATS[part.modality]:
+        formats[name] = fmt or decode.FORMATS[kind][0]
+        if formats[name] not in decode.FORMATS[kind]:
             raise UsageError(
-                f"domain {name!r} ({part.modality}) takes formats "
-                f"{', '.join(decode.FORMATS[part.modality])}, not {formats[name]!r}"
+                f"domain {name!r} ({model.domains[name].modality}) takes formats "
+                f"{', '.join(decode.FORMATS[kind])}, not {formats[name]!r}"
             )
-        tactile = part.modality == "tactile"
         rates[name] = float(
             param("sensor_rate", args.sensor_rate, SENSOR_RATE)
-            if tactile
+            if kind == "readings"
             else param("camera_rate", args.camera_rate, CAMERA_RATE)
         )
     return Settings(
@@ -120,6 +126,7 @@ class ClassifierNode:
     def __init__(self, model: Any, settings: Settings, learning: Learning | None) -> None:
         self.model, self.settings, self.learning = model, settings, learning
         self.domains = list(model.domains)
+        self.kinds = kinds(model)
         self.windower = Windower(settings.window, settings.threshold, settings.max_frames)
         self.lock = threading.Lock()
         now = time.time()
@@ -136,7 +143,7 @@ class ClassifierNode:
         part = self.model.domains[domain]
         try:
             value = decode.sample(
-                part.modality, self.settings.formats[domain], msg, int(part.input_shape[0])
+                self.kinds[domain], self.settings.formats[domain], msg, int(part.input_shape[0])
             )
         except Exception as exc:  # untrusted bytes: whatever fails, the message is skipped
             import rospy
@@ -258,7 +265,7 @@ def run(model: Any, args: Any, learning: Learning | None = None) -> int:
     import rospy
     from std_msgs.msg import Float32, String
 
-    check_model(model)
+    kinds(model)
     rospy.init_node(args.name, anonymous=False)
     settings = settings_for(model, args)
     node = ClassifierNode(model, settings, learning)

@@ -3,9 +3,10 @@ manifest folder group by group at the real rates, so a demo or a test runs witho
 
 Per group, in the order the manifest first names the groups: the truth JSON on
 ``/clfusion/replay/truth``, the actuation command closing the finger, a gap, every domain's
-samples interleaved at their rates (a tactile file's rows at the sensor rate, images and video
-frames at the camera rate), a gap, the command opening the finger, a gap. The actuation
-command is repeated at its own rate (0.2 Hz) in between, as P3 does.
+samples interleaved at their rates (the rows of a readings file, tactile's, at the sensor
+rate; images and video frames at the camera rate; :func:`clfusion.ros.decode.kind`), a gap,
+the command opening the finger, a gap. The actuation command is repeated at its own rate
+(0.2 Hz) in between, as P3 does.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ CLOSE, OPEN = 1.0, 0.0
 class Group:
     name: str
     label: str
-    #: per domain: modality and its samples (tactile readings or frames) in order
+    #: per domain: what its messages carry (readings or frames) and its samples in order
     streams: dict[str, tuple[str, list[np.ndarray]]]
 
 
@@ -53,12 +54,14 @@ def read_groups(folder: Path, split: str | None, domains: list[str] | None) -> l
         domain = cells["domain"].strip() or modality_name
         if domains is not None and domain not in domains:
             continue
-        if modality_name not in decode.FORMATS:
+        modality = registry.lookup("modalities", modality_name)
+        kind = decode.kind(modality)
+        if kind is None:
             raise DataError(
-                f"{at}: ros publish replays tactile and vision rows, not {modality_name!r}"
+                f"{at}: ros publish replays rows of a modality that takes readings or frames, "
+                f"not {modality_name!r}"
             )
         rel = check_relative(cells["path"], at)
-        modality = registry.lookup("modalities", modality_name)
         file = folder / rel
         if not file.is_file():
             raise DataError(f"{at}: {rel} does not exist")
@@ -66,8 +69,8 @@ def read_groups(folder: Path, split: str | None, domains: list[str] | None) -> l
         group = groups.setdefault(key, Group(key, cells["label"].strip(), {}))
         frames = modality.expand(file) if hasattr(modality, "expand") else None
         raw = frames if frames is not None else [load_raw(modality, file, f"{at} ({rel})")]
-        samples = list(raw[0]) if modality_name == "tactile" else list(raw)
-        group.streams.setdefault(domain, (modality_name, []))[1].extend(samples)
+        samples = list(raw[0]) if kind == "readings" else list(raw)
+        group.streams.setdefault(domain, (kind, []))[1].extend(samples)
     if not groups:
         which = f" with split {split}" if split else ""
         raise DataError(f"{manifest}: no rows to replay{which}")
@@ -98,18 +101,18 @@ class Replayer:
 
         self.args, self.groups = args, groups
         domains = dict.fromkeys(d for g in groups for d in g.streams)
-        modality = {d: m for g in groups for d, (m, _) in g.streams.items()}
-        self.formats = {d: args.format.get(d) or decode.FORMATS[modality[d]][0] for d in domains}
+        kind = {d: k for g in groups for d, (k, _) in g.streams.items()}
+        self.formats = {d: args.format.get(d) or decode.FORMATS[kind[d]][0] for d in domains}
         for d, fmt in self.formats.items():
-            if fmt not in decode.FORMATS[modality[d]]:
+            if fmt not in decode.FORMATS[kind[d]]:
                 raise UsageError(
-                    f"domain {d!r} ({modality[d]}) takes formats "
-                    f"{', '.join(decode.FORMATS[modality[d]])}, not {fmt!r}"
+                    f"domain {d!r} ({kind[d]}) takes formats "
+                    f"{', '.join(decode.FORMATS[kind[d]])}, not {fmt!r}"
                 )
         self.rates = {
-            d: args.sensor_rate if modality[d] == "tactile" else args.camera_rate for d in domains
+            d: args.sensor_rate if kind[d] == "readings" else args.camera_rate for d in domains
         }
-        self.modality = modality
+        self.kind = kind
         self.classes = {d: message_class(f) for d, f in self.formats.items()}
         self.pubs = {
             d: rospy.Publisher(
@@ -198,7 +201,7 @@ class Replayer:
         if every and self.sent[domain] % every == 0:
             self.bad[domain] += 1
             return malformed(fmt, cls, value, self.bad[domain])
-        if self.modality[domain] == "tactile":
+        if self.kind[domain] == "readings":
             return decode.encode_reading(fmt, value, cls)
         return decode.encode_frame(fmt, value, cls, self.args.encoding)
 

@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from clfusion.core import capabilities, registry
+from clfusion.experiment import fusion
 from clfusion.ros.decode import finite
 
 
@@ -125,40 +127,40 @@ class Windower:
 # -- prediction ----------------------------------------------------------------------------
 
 
-def window_raws(modality: str, samples: list[np.ndarray]) -> list[np.ndarray]:
-    """A domain's samples as the modality's raw samples: a tactile window is one
-    ``(steps, channels)`` series (the model resamples it to its steps), frames are one sample
-    each."""
-    return [np.stack(samples)] if modality == "tactile" else list(samples)
+def window_raws(modality: Any, samples: list[np.ndarray]) -> list[np.ndarray]:
+    """A domain's samples as the modality's raw samples: the readings of a window of a
+    ``takes_readings`` modality are one ``(steps, channels)`` series (tactile: the model
+    resamples it to its steps); frames are one sample each."""
+    return [np.stack(samples)] if capabilities.has(modality, "takes_readings") else list(samples)
 
 
 def predict_window(model: Any, window: Window, domains: list[str]) -> dict[str, Any]:
     """The JSON record of one window: per domain with samples the mean of its samples'
-    scores (flagged unknown when below every class's cut), fused by summing the domains'
-    means on the classes all of them know, as ``clfusion predict`` fuses a group."""
-    classes = model.strategy.classes_
+    scores (flagged unknown by :func:`clfusion.experiment.fusion.unknown`), and the domains'
+    samples fused by :func:`clfusion.experiment.fusion.fuse`, as ``clfusion predict`` fuses
+    a group and ``bench`` its fused accuracy."""
     per_domain, parts = {}, []
     for name in domains:
         got = window.samples.get(name)
         if not got:
             continue
-        raws = window_raws(model.domains[name].modality, got)
+        modality = registry.lookup("modalities", model.domains[name].modality)
+        raws = window_raws(modality, got)
         origins = [f"window {window.index} {name} sample {i}" for i in range(len(raws))]
-        scores = np.mean(model.classify(name, raws, origins)[3], axis=0)
-        cut = model.cuts.get(name, {})
-        cuts = np.array([cut.get(int(c), -np.inf) for c in classes])
-        unknown = bool(np.all((scores < cuts) | ~np.isfinite(scores)))
-        per_domain[name] = {"label": _best(model, scores), "unknown": unknown}
+        scores = model.classify(name, raws, origins)[3]
+        mean = np.mean(scores, axis=0)
+        unknown = bool(fusion.unknown(mean, model.class_cuts(name)))
+        per_domain[name] = {"label": _best(model, mean), "unknown": unknown}
         parts.append(scores)
     if not parts:
         raise ValueError("window has no samples")
-    stacked = np.stack(parts)
-    ok = np.all(np.isfinite(stacked), axis=0)
-    total = np.where(ok, stacked.sum(axis=0), -np.inf)
+    fused = fusion.fuse(parts, [np.zeros(len(p), dtype=np.int64) for p in parts])[0]
+    scored = any(np.isfinite(p).any() for p in parts)
+    classes = model.strategy.classes_
     return {
         "window": window.index,
-        "label": _best(model, total),
-        "scores": {model.classes[int(c)]: finite(v) for c, v in zip(classes, total, strict=True)},
+        "label": _best(model, fused) if scored else None,
+        "scores": {model.classes[int(c)]: finite(v) for c, v in zip(classes, fused, strict=True)},
         "unknown": all(d["unknown"] for d in per_domain.values()),
         "domains": list(per_domain),
         "per_domain": per_domain,
@@ -181,7 +183,8 @@ def write_windows(
     folder: Path, windows: list[tuple[Window, str, str]], modality_of: dict[str, str]
 ) -> int:
     """Write ``(window, label, group)`` triples into ``folder`` (created): per window and
-    domain a tactile CSV (``DOMAIN/GROUP.csv``) or one PNG per frame, and ``manifest.csv``
+    domain the readings of a ``takes_readings`` modality as one CSV (``DOMAIN/GROUP.csv``),
+    else one PNG per frame, and ``manifest.csv``
     (split empty, so ``fit`` carves pre-training rows and ``learn`` learns
     them; ``unlabeled`` without a label). Returns the rows written."""
     import cv2
@@ -194,7 +197,7 @@ def write_windows(
             (folder / domain).mkdir(parents=True, exist_ok=True)
             modality = modality_of[domain]
             split = "" if label else "unlabeled"
-            if modality == "tactile":
+            if capabilities.has(registry.lookup("modalities", modality), "takes_readings"):
                 rel = f"{domain}/{group}.csv"
                 (folder / rel).write_text(_series_csv(np.stack(samples)))
                 rows.append((rel, label, modality, group, split, domain))
