@@ -89,7 +89,7 @@ def bench_split(
 ) -> tuple[dict, list[dict]]:
     """Preparation phases ``{phase: (wall, cpu)}`` and per strategy (``None``: every
     registered one) ``strategy, learning_s, evaluation_s, *_cpu_s, A_D``."""
-    from clfusion.core import registry
+    from clfusion.core import capabilities, registry
     from clfusion.experiment import comparison
     from clfusion.experiment.runner import run_seed
 
@@ -100,7 +100,7 @@ def bench_split(
     prepared = _prepare(
         benchmark,
         {int(m.layers) for m in made.values()},
-        any(m.uses_inputs for m in made.values()),
+        any(capabilities.has(m, "uses_inputs") for m in made.values()),
         clock,
     )
     phases = {k: (clock.wall[k], clock.cpu[k]) for k in clock.wall}

@@ -48,13 +48,13 @@ def _without(source, unknown: list[str]):
 
 def _declare_splits(source) -> None:
     """Fix every row's split as ``bench`` carves it, so fit leaves the test rows out."""
-    from clfusion.core import registry
+    from clfusion.core import capabilities, registry
     from clfusion.experiment.runner import source_pretrain_plan
     from clfusion.experiment.stream import assign_splits
 
     plan = source_pretrain_plan(source, "disjoint", True)
     for d in source.domains:
-        trainable = bool(getattr(registry.lookup("modalities", d.modality), "trainable", True))
+        trainable = capabilities.has(registry.lookup("modalities", d.modality), "trainable")
         d.splits, _ = assign_splits(
             d.labels, d.groups, d.splits, needs_pretrain=trainable, pretrain_classes=plan.classes
         )
