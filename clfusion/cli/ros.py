@@ -50,8 +50,8 @@ def _listen_options(cmd: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="DOMAIN=FORMAT",
-        help="tactile: array (Float32MultiArray, default) or csv (String); vision: "
-        "image (Image, default) or compressed (CompressedImage)",
+        help="readings (tactile): array (Float32MultiArray, default) or csv (String); "
+        "frames (vision): image (Image, default) or compressed (CompressedImage)",
     )
     cmd.add_argument(
         "--window",
@@ -63,13 +63,13 @@ def _listen_options(cmd: argparse.ArgumentParser) -> None:
         "--sensor-rate",
         type=_positive,
         default=None,
-        help=f"tactile rate (Hz; silence is 5 periods; default {SENSOR_RATE:g})",
+        help=f"rate of readings domains (Hz; silence is 5 periods; default {SENSOR_RATE:g})",
     )
     cmd.add_argument(
         "--camera-rate",
         type=_positive,
         default=None,
-        help=f"camera rate (Hz; default {CAMERA_RATE:g})",
+        help=f"rate of frames domains, the camera's (Hz; default {CAMERA_RATE:g})",
     )
     cmd.add_argument(
         "--threshold",
@@ -81,7 +81,7 @@ def _listen_options(cmd: argparse.ArgumentParser) -> None:
         "--max-frames",
         type=int,
         default=None,
-        help="frames kept per window and vision domain, evenly spread (default 300)",
+        help="frames kept per window and frames domain, evenly spread (default 300)",
     )
     cmd.add_argument("--name", default="clfusion_classifier", help="ROS node name")
     cmd.add_argument("--threads", type=int, default=1, help="torch/BLAS threads (default 1)")

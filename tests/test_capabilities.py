@@ -1,0 +1,62 @@
+"""Capabilities are declared tags read through one accessor (issue 20), and ROS reads a
+domain's kind of sample from its modality's tags, never from the modality's name."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clfusion.core import capabilities, registry
+from clfusion.experiment import fusion
+from clfusion.ros import decode
+from clfusion.ros.windows import window_raws
+
+
+class BareModality:
+    """A third-party modality implementing the protocol without ``ModalityBase``."""
+
+    name = "bare"
+
+
+class Camera(BareModality):
+    name = "camera"
+    takes_frames = True
+
+
+def test_a_tag_left_out_has_its_documented_default():
+    assert capabilities.has(BareModality, "trainable")
+    assert not capabilities.has(BareModality(), "takes_readings")
+    assert capabilities.declared(BareModality, "modality") == ["trainable"]
+    with pytest.raises(KeyError):
+        capabilities.has(BareModality, "trainabel")
+
+
+def test_builtin_plugins_declare_their_tags():
+    mods = registry.modalities()
+    assert capabilities.declared(mods["tactile"], "modality") == ["trainable", "takes_readings"]
+    assert capabilities.declared(mods["vision"], "modality") == ["trainable", "takes_frames"]
+    assert capabilities.declared(mods["features"], "modality") == []
+    strategies = registry.strategies()
+    assert capabilities.declared(strategies["naive-concat"], "strategy") == ["fuses_domains"]
+    assert capabilities.declared(strategies["joint"], "strategy") == ["uses_inputs"]
+    assert capabilities.declared(strategies["exfecam"], "strategy") == []
+
+
+def test_ros_kind_comes_from_the_tags_not_the_name():
+    assert decode.kind(Camera()) == "frames" and decode.kind(BareModality()) is None
+    assert decode.kind(registry.modalities()["tactile"]) == "readings"
+    frames = [np.zeros((2, 2), np.uint8), np.ones((2, 2), np.uint8)]
+    assert len(window_raws(Camera(), frames)) == 2
+    readings = [np.zeros(3), np.ones(3)]
+    (series,) = window_raws(registry.modalities()["tactile"], readings)
+    assert series.shape == (2, 3)
+
+
+def test_fuse_rescales_each_row_then_averages_rows_then_domains():
+    a = np.array([[0.0, -2.0, -4.0], [-4.0, 0.0, -2.0]])  # rescaled: [1, .5, 0], [0, 1, .5]
+    b = np.array([[-1.0, -np.inf, 3.0]])  # a class b cannot score counts 0: [0, 0, 1]
+    fused = fusion.fuse([a, b], [np.array([0, 0]), np.array([0])])
+    np.testing.assert_allclose(fused, [[0.25, 0.375, 0.625]])
+    np.testing.assert_allclose(fusion.fuse([a[:1], b]), [[0.5, 0.25, 0.5]])
+    with pytest.raises(ValueError):
+        fusion.fuse([a, b], [np.array([0, 1]), np.array([0])])
