@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from clfusion.cli.parsing import add_stream_options, noise, param, ssl_config
+from clfusion.core import capabilities
 from clfusion.core.device import DEFAULT_DEVICE, use_device
 from clfusion.core.errors import UsageError
 from clfusion.core.files import atomic_write
@@ -192,7 +193,7 @@ def _prepare_once(args: argparse.Namespace, experiments: list[Experiment]) -> An
     from clfusion.experiment.prepare import check_ablation
 
     first = experiments[0]
-    keep = any(e.strategy_cls.uses_inputs for e in experiments)
+    keep = any(capabilities.has(e.strategy_cls, "uses_inputs") for e in experiments)
     prepared = first.prepare(layers={e.layers for e in experiments}, keep_inputs=keep)
     for note in prepared.notes:
         print(note, file=sys.stderr)

@@ -22,6 +22,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from clfusion.core import capabilities
 from clfusion.core.errors import UsageError
 from clfusion.experiment import provenance
 from clfusion.experiment.evaluation import Evaluator
@@ -153,7 +154,8 @@ class Experiment:
         """Decode, pre-train and extract (:func:`~clfusion.experiment.prepare.prepare`), for
         this strategy's ``layers`` or every value of ``layers``; with ``split="validation"``
         the test rows are replaced by a validation split of the training rows."""
-        keep = self.strategy_cls.uses_inputs if keep_inputs is None else keep_inputs
+        uses = capabilities.has(self.strategy_cls, "uses_inputs")
+        keep = uses if keep_inputs is None else keep_inputs
         prepared = prepare(
             self.source,
             layers or {self.layers},

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from clfusion.core import capabilities
 from clfusion.core.errors import UsageError
 from clfusion.experiment import metrics, pairing
 from clfusion.experiment.evaluation import Evaluator
@@ -33,7 +34,7 @@ def strategy_view(strategy: Any, prepared: Prepared, seed: int) -> list[DomainFe
     features for a ``uses_inputs`` one (``Strategy``'s docstring says what each receives).
     Hands such a strategy what it declared it needs, once, before the stream."""
     domains = prepared.domains(int(strategy.layers))
-    if strategy.uses_inputs:
+    if capabilities.has(strategy, "uses_inputs"):
         if any(not d.inputs for d in domains):
             raise UsageError(
                 f"strategy {strategy.name!r} learns from the prepared inputs, which this run "
@@ -41,7 +42,7 @@ def strategy_view(strategy: Any, prepared: Prepared, seed: int) -> list[DomainFe
             )
         strategy.set_extractors({d.name: prepared.extractors[d.name] for d in domains})
         domains = [DomainFeatures(d.name, d.inputs, d.y, d.groups, d.classes) for d in domains]
-    if strategy.fuses_domains:
+    if capabilities.has(strategy, "fuses_domains"):
         strategy.set_fused_layout({d.name: int(d.X["train"].shape[1]) for d in domains})
         domains = pairing.fused_view(domains, seed)
     return domains

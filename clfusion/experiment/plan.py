@@ -11,7 +11,7 @@ import inspect
 from pathlib import Path
 from typing import Any
 
-from clfusion.core import registry
+from clfusion.core import capabilities, registry
 from clfusion.core.errors import UsageError
 from clfusion.core.source import Source
 from clfusion.core.strategy import Strategy
@@ -70,7 +70,7 @@ def resolve_source(benchmark: Any, data: str | Path | None) -> tuple[str, Source
         raise UsageError(f"data not found: {data}")
     name = benchmark or ("folder" if data is not None else default_benchmark())
     bench = registry.lookup("benchmarks", name)
-    if bench.needs_data and data is None:
+    if capabilities.has(bench, "needs_data") and data is None:
         raise UsageError(f"benchmark {name!r} needs --data DIR")
     return name, bench.build(Path(data) if data is not None else None)
 

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from clfusion.core import registry
+from clfusion.core import capabilities, registry
 from clfusion.core.errors import DataError, UsageError
 from clfusion.core.source import Source
 from clfusion.experiment.decode import load_domain, wrap_sample_errors
@@ -93,7 +93,7 @@ def prepare(
     start = time.perf_counter()
     noise_info = check_noise(source, noise)
     modalities = [registry.lookup("modalities", dom.modality) for dom in source.domains]
-    trainable = [bool(getattr(m, "trainable", True)) for m in modalities]
+    trainable = [capabilities.has(m, "trainable") for m in modalities]
     raws = [load_domain(d, m, progress) for d, m in zip(source.domains, modalities, strict=True)]
     plan = source_pretrain_plan(source, pretrain_protocol, any(trainable))
     held = plan.classes if plan.protocol == "disjoint" else None
@@ -175,7 +175,7 @@ def _pretrain_domain(
     X_all = wrap_sample_errors(dom, modality.prepare, raws, state)
     pre_labels = dom.labels[pre]
     remap = {c: i for i, c in enumerate(np.unique(pre_labels))}
-    if bool(getattr(modality, "trainable", True)) and len(remap) < 2:
+    if capabilities.has(modality, "trainable") and len(remap) < 2:
         raise DataError(
             f"domain {dom.name!r}: pre-training needs rows of at least two classes "
             "(mark rows split=pretrain, or leave splits empty to let clfusion carve them)"

@@ -10,7 +10,9 @@ reads one with every check first.
 
 Unknown objects: per domain and class, ``cut`` is the ``1 - unknown_quantile`` quantile of
 the class's own score over its training rows; a row whose score is below the cut of every
-class it could be is flagged unknown.
+class it could be is flagged unknown (:func:`clfusion.experiment.fusion.unknown`). A group's
+rows are fused by :func:`clfusion.experiment.fusion.fuse`, the rule of ``bench``'s fused
+accuracy and of ROS: each domain's scores rescaled per row to [0, 1] and averaged.
 """
 
 from __future__ import annotations
@@ -23,10 +25,11 @@ from typing import Any
 
 import numpy as np
 
-from clfusion.core import registry
+from clfusion.core import capabilities, registry
 from clfusion.core.bundle import BundleReader, BundleWriter
 from clfusion.core.errors import ClfusionError, DataError, UsageError
 from clfusion.core.strategy import Strategy, flatten_state, parse_state
+from clfusion.experiment import fusion
 from clfusion.experiment.extractor import Extractor, pretrain
 
 #: default share of a class's training rows inside its unknown cut (module docstring)
@@ -149,7 +152,7 @@ class Model:
             raise UsageError(f"unknown quantile must be in (0, 1], got {unknown_quantile!r}")
         learner = _strategy(strategy, params or {})
         modalities = [registry.lookup("modalities", d.modality) for d in source.domains]
-        trainable = [bool(getattr(m, "trainable", True)) for m in modalities]
+        trainable = [capabilities.has(m, "trainable") for m in modalities]
         plan = source_pretrain_plan(source, pretrain_protocol, any(trainable))
         held = plan.classes if plan.protocol == "disjoint" else None
         model = cls(learner, list(source.classes), {}, unknown_quantile=unknown_quantile)
@@ -213,7 +216,7 @@ class Model:
         if dom.name in self.domains:
             return None
         modality = registry.lookup("modalities", dom.modality)
-        trainable = bool(getattr(modality, "trainable", True))
+        trainable = capabilities.has(modality, "trainable")
         labelled = dom.labels >= 0
         pre = labelled & (np.asarray(dom.splits) == "pretrain")
         names = set(self.pretrain_classes)
@@ -263,7 +266,7 @@ class Model:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Pre-train a domain the model lacks (as :meth:`fit` does, held classes from
         :meth:`_held_classes`) and add it; return its prepared rows to learn, their labels."""
-        trainable = bool(getattr(modality, "trainable", True))
+        trainable = capabilities.has(modality, "trainable")
         part, X, y = _fit_domain(dom, modality, trainable, held, progress, cache)
         self.domains[dom.name] = part
         for c in held or ():
@@ -425,18 +428,22 @@ class Model:
         F = self.domains[domain].features(raws, self.layers, origins)
         scores = self.strategy.decision_function(F, domain)
         classes = self.strategy.classes_
-        cut = self.cuts.get(domain, {})
-        cuts = np.array([cut.get(int(c), -np.inf) for c in classes])
         best = np.argmax(scores, axis=1)
-        unknown = np.all((scores < cuts) | ~np.isfinite(scores), axis=1)
         names = [self.classes[int(classes[b])] for b in best]
+        unknown = fusion.unknown(scores, self.class_cuts(domain))
         return names, scores[np.arange(len(best)), best], unknown, scores
 
+    def class_cuts(self, domain: str) -> np.ndarray:
+        """The unknown cut of each learned class (``strategy.classes_`` order) in ``domain``,
+        ``-inf`` for a class without one (:func:`clfusion.experiment.fusion.unknown`)."""
+        cut = self.cuts.get(domain, {})
+        return np.array([cut.get(int(c), -np.inf) for c in self.strategy.classes_])
+
     def _fuse(self, out: list[dict[str, Any]], scores_of: dict[int, np.ndarray]) -> None:
-        """``fused``: per group with rows in several domains, each domain's mean scores,
-        summed over the domains, on the classes every one of them knows (as the runner's
-        fused accuracy); a row without such a group keeps its own prediction."""
-        classes = self.strategy.classes_
+        """``fused``: per group with rows in several domains, the domains' scores of its rows
+        fused by :func:`clfusion.experiment.fusion.fuse` (the rule of ``bench``'s fused
+        accuracy, over the domains the group has rows in); a row without such a group keeps
+        its own prediction."""
         groups: dict[str, list[int]] = {}
         for i, r in enumerate(out):
             r["fused"] = r["prediction"]
@@ -448,12 +455,9 @@ class Model:
                 per_domain.setdefault(out[i]["domain"], []).append(scores_of[i])
             if len(per_domain) < 2:  # one sensor's rows of a group: not a fused observation
                 continue
-            parts = np.stack([np.mean(v, axis=0) for v in per_domain.values()])
-            ok = np.all(np.isfinite(parts), axis=0)
-            if not ok.any():
-                continue
-            total = np.where(ok, parts.sum(axis=0), -np.inf)
-            name = self.classes[int(classes[int(np.argmax(total))])]
+            parts = [np.stack(v) for v in per_domain.values()]
+            fused = fusion.fuse(parts, [np.zeros(len(p), dtype=np.int64) for p in parts])[0]
+            name = self.classes[int(self.strategy.classes_[int(np.argmax(fused))])]
             for i in members:
                 out[i]["fused"] = name
 
@@ -597,7 +601,7 @@ def _strategy(spec: Any, params: dict[str, Any]) -> Strategy:
     from clfusion.experiment.plan import resolve_strategy, strategy_name
 
     cls, params = resolve_strategy(spec, params)
-    if cls.fuses_domains or cls.uses_inputs:
+    if capabilities.has(cls, "fuses_domains") or capabilities.has(cls, "uses_inputs"):
         raise UsageError(
             f"strategy {strategy_name(cls)!r} learns from paired or raw inputs; a saved model "
             "supports strategies over per-domain frozen features (exfecam, fecam, fetril)"
