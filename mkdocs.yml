@@ -19,6 +19,7 @@ nav:
   - Concepts: concepts.md
   - Architecture: architecture.md
   - Tutorials:
+      - Experiments in Python: python.md
       - Bring your own data: data.md
       - A model a robot can use: model.md
       - Writing a strategy plugin: strategy-plugin.md

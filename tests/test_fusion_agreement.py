@@ -7,7 +7,7 @@ ids, else each class's rows paired by the seed, the shorter side cycled (a row c
 several observations). ``predict`` fuses the rows of each manifest group. So the comparison
 is built to leave nothing else different:
 
-* the same strategy state: one bench seed is run (:func:`clfusion.experiment.runner.run_seed`,
+* the same strategy state: one bench seed is run (:func:`clfusion.experiment.loop.run_seed`,
   the evaluator registered as in ``bench``), and the strategy it leaves, the one whose
   ``fused`` the evaluator measured at the end of the stream, becomes the saved model's strategy;
 * the same features: the domains are ``features`` vectors (identity extractors), so a row's
@@ -27,7 +27,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from clfusion.experiment.runner import prepare, run_seed
 
 from clfusion import Model
 from clfusion.core import registry
@@ -35,7 +34,9 @@ from clfusion.core.source import Source
 from clfusion.experiment import evaluation, metrics, pairing
 from clfusion.experiment.data import load_npz
 from clfusion.experiment.extractor import Extractor
-from clfusion.model.model import DomainPart
+from clfusion.experiment.loop import run_seed
+from clfusion.experiment.prepare import prepare
+from clfusion.model.domain import DomainPart
 
 SEED = 3
 #: exfecam's default ``layers`` (an identity extractor has the same features for any)

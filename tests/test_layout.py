@@ -56,10 +56,7 @@ WORDS = {"vision", "audio", "features", "tactile", "folder", "csv", "noise", "ra
 
 #: over the limits now, in files other developers are rewriting (issue 20): "file" -> module
 #: lines, "file:function" -> function lines. Remove an entry once its file or function fits.
-PENDING = {
-    # the saved model
-    "clfusion/model/model.py": 862,
-}
+PENDING: dict[str, int] = {}
 
 
 def _files(*folders: str) -> list[Path]:

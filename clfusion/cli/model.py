@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from clfusion.core.files import atomic_write
-from clfusion.model.model import UNKNOWN_QUANTILE
+from clfusion.model.reading import UNKNOWN_QUANTILE
 
 COMMANDS = ("fit", "predict", "learn", "merge")
 
@@ -115,7 +115,8 @@ def _report_learned(model: Any, path: Path) -> None:
 
 
 def _predict(model: Any, data: Path, out: Path | None, domain: str | None = None) -> int:
-    from clfusion.model.model import PREDICT_COLUMNS, summarise_predictions
+    from clfusion.model.model import PREDICT_COLUMNS
+    from clfusion.model.rows import summarise_predictions
 
     records = model.predict(data, domain)
     buf = io.StringIO()

@@ -40,19 +40,13 @@ def atomic_write(path: str | Path, data: str | bytes | Callable[[Path], object])
 def file_lock(path: Path) -> Iterator[None]:
     """Hold an exclusive lock on ``path`` (created if missing) for the duration, so that
     processes sharing a cache do one job once and the others wait for it, then reuse it.
-    Advisory (``flock``); where it is not available (Windows) the block runs unlocked."""
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - not on Linux
-        yield
-        return
+    ``filelock`` (a dependency of torch already) rather than ``fcntl`` by hand: the same
+    advisory lock on Linux, and a real one on Windows too."""
+    from filelock import FileLock
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a+b") as fh:
-        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+    with FileLock(path):
+        yield
 
 
 def fsync_path(path: Path) -> None:

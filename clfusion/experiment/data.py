@@ -263,7 +263,7 @@ def read_manifest(manifest: Path) -> list[tuple[int, dict[str, str]]]:
 
     Line numbers are those of the file (header = line 1), so users can jump to them in an
     editor; a quoted cell spanning several lines is numbered by the line it starts on.
-    Shared: :func:`clfusion.model.model.read_rows` reads the manifest of the data to predict.
+    Shared: :func:`clfusion.model.rows.read_rows` reads the manifest of the data to predict.
     """
     where = str(manifest)
     try:
@@ -321,7 +321,7 @@ def check_relative(cell: str, at: str) -> str:
     Manifests must stay valid when the folder is moved or copied to another machine, so only
     paths inside the folder are accepted; the check is lexical (``..`` may not climb above the
     folder) so that symbolic links inside the folder keep working. Shared:
-    :func:`clfusion.model.model.read_rows` checks the paths of the data to predict.
+    :func:`clfusion.model.rows.read_rows` checks the paths of the data to predict.
     """
     raw = cell.strip()
     if not raw:

@@ -17,7 +17,6 @@ accuracy and of ROS: each domain's scores rescaled per row to [0, 1] and average
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,67 +27,21 @@ import numpy as np
 from clfusion.core import capabilities, registry
 from clfusion.core.bundle import BundleReader, BundleWriter
 from clfusion.core.errors import ClfusionError, DataError, UsageError
-from clfusion.core.strategy import Strategy, flatten_state, parse_state
+from clfusion.core.strategy import Strategy, flatten_state
 from clfusion.experiment import fusion
-from clfusion.experiment.extractor import Extractor, pretrain
+from clfusion.model.domain import DomainPart, fit_domain, weights_digest
+from clfusion.model.reading import (
+    STRATEGY_FILE,
+    UNKNOWN_QUANTILE,
+    check_description,
+    json_object,
+    load_part,
+    read_cuts,
+)
+from clfusion.model.rows import load_row, read_files, read_rows
 
-#: default share of a class's training rows inside its unknown cut (module docstring)
-UNKNOWN_QUANTILE = 0.95
 BATCH = 32
 PREDICT_COLUMNS = ("path", "domain", "group", "label", "prediction", "score", "unknown", "fused")
-
-
-@dataclass
-class DomainPart:
-    """What one domain needs from raw file to features."""
-
-    name: str
-    modality: str
-    config: dict[str, Any]
-    input_shape: tuple[int, ...]
-    n_pretrain_classes: int
-    prep_state: dict[str, np.ndarray] | None
-    extractor: Extractor
-
-    def weights(self) -> dict[str, np.ndarray]:
-        if self.extractor.blocks is None:
-            return {}
-        return {
-            k: v.detach().cpu().numpy().copy()
-            for k, v in self.extractor.blocks.state_dict().items()
-        }
-
-    def digest(self) -> str:
-        return weights_digest(self.weights())
-
-    def features(self, raws: list[np.ndarray], layers: int, origins: list[str]) -> np.ndarray:
-        from clfusion.experiment.decode import wrap_sample_errors
-
-        modality = registry.lookup("modalities", self.modality)
-        dom = _Origins(self.name, origins)
-        X = wrap_sample_errors(dom, modality.prepare, raws, self.prep_state)
-        if tuple(X.shape[1:]) != self.input_shape:
-            raise DataError(
-                f"domain {self.name!r}: prepared inputs have shape {tuple(X.shape[1:])}, the "
-                f"model's extractor takes {self.input_shape}"
-            )
-        width = layers if self.extractor.blocks is not None else 1
-        return self.extractor.features(X, width)
-
-
-@dataclass
-class _Origins:
-    name: str
-    origins: list[str]
-
-
-def weights_digest(weights: dict[str, np.ndarray]) -> str:
-    h = hashlib.sha256()
-    for name in sorted(weights):
-        arr = np.ascontiguousarray(weights[name])
-        h.update(f"{name}|{arr.dtype}|{arr.shape}|".encode())
-        h.update(arr.tobytes())
-    return h.hexdigest()
 
 
 @dataclass
@@ -159,7 +112,7 @@ class Model:
         model.pretrain_protocol = plan.protocol
         learned = []
         for dom, modality, can in zip(source.domains, modalities, trainable, strict=True):
-            part, X, y = _fit_domain(dom, modality, can, held, progress, cache)
+            part, X, y = fit_domain(dom, modality, can, held, progress, cache)
             model.domains[dom.name] = part
             learned.append((dom.name, model._features(dom.name, X), y))
         model.learned = model._learn(learned, checkpoint)
@@ -267,7 +220,7 @@ class Model:
         """Pre-train a domain the model lacks (as :meth:`fit` does, held classes from
         :meth:`_held_classes`) and add it; return its prepared rows to learn, their labels."""
         trainable = capabilities.has(modality, "trainable")
-        part, X, y = _fit_domain(dom, modality, trainable, held, progress, cache)
+        part, X, y = fit_domain(dom, modality, trainable, held, progress, cache)
         self.domains[dom.name] = part
         for c in held or ():
             if source.classes[c] not in self.pretrain_classes:
@@ -406,7 +359,7 @@ class Model:
         for name in dict.fromkeys(r["domain"] for r in rows):
             mine = [i for i, r in enumerate(rows) if r["domain"] == name]
             modality = registry.lookup("modalities", self.domains[name].modality)
-            raws = [_load(modality, rows[i]) for i in mine]
+            raws = [load_row(modality, rows[i]) for i in mine]
             found = self.classify(name, raws, [rows[i]["origin"] for i in mine])
             for i, (label, score, unknown, scores) in zip(
                 mine, zip(*found, strict=True), strict=True
@@ -524,7 +477,7 @@ class Model:
         (:mod:`clfusion.core.bundle`)."""
         bundle = BundleReader(path)
         where = bundle.path / "model.json"
-        info = _description(bundle.json("model.json"), where)
+        info = check_description(bundle.json("model.json"), where)
         classes, strategy_info, entries, history = (
             info["classes"], info["strategy"], info["domains"], info["history"]
         )  # fmt: skip
@@ -544,10 +497,10 @@ class Model:
             raise DataError(
                 f"{bundle.path / 'strategy.safetensors'}: cannot restore ({exc})"
             ) from None
-        learned_with = _json_object(meta.get("extractors", "{}"), bundle.path / STRATEGY_FILE)
+        learned_with = json_object(meta.get("extractors", "{}"), bundle.path / STRATEGY_FILE)
         domains = {}
         for entry in entries:
-            part = _load_part(bundle, entry)
+            part = load_part(bundle, entry)
             if learned_with.get(part.name) != part.digest():
                 raise DataError(
                     f"{bundle.path / (entry.get('extractor') or 'model.json')}: the extractor of "
@@ -555,7 +508,7 @@ class Model:
                     "learned with"
                 )
             domains[part.name] = part
-        cuts = _read_cuts(bundle)
+        cuts = read_cuts(bundle)
         model = cls(strategy, classes, domains, cuts, history)
         model.pretrain_classes = info["pretrain_classes"]
         model.unknown_quantile = info["unknown_quantile"]
@@ -609,256 +562,3 @@ def _strategy(spec: Any, params: dict[str, Any]) -> Strategy:
     return cls.for_stream_seed(params, 0)
 
 
-def _fit_domain(
-    dom: Any,
-    modality: Any,
-    trainable: bool,
-    held: tuple[int, ...] | None,
-    progress: bool,
-    cache: Path | None,
-) -> tuple[DomainPart, np.ndarray, np.ndarray]:
-    """Pre-train one domain and return its part with the prepared rows it learns and their
-    labels: ``train`` rows and undeclared ones (none held out), never ``test`` rows."""
-    from clfusion.experiment.decode import load_domain, wrap_sample_errors
-    from clfusion.experiment.stream import assign_splits
-
-    declared = np.asarray(dom.splits).copy()
-    splits, _ = assign_splits(
-        dom.labels, dom.groups, dom.splits, needs_pretrain=trainable, pretrain_classes=held
-    )
-    learn = (splits == "train") | ((declared == "") & (splits == "test"))
-    learn &= dom.labels >= 0
-    pre = np.flatnonzero(splits == "pretrain")
-    raws = load_domain(dom, modality, progress)
-    state = (
-        wrap_sample_errors(dom, modality.fit_prepare, [raws[i] for i in pre], index=pre)
-        if len(pre)
-        else None
-    )
-    used = np.flatnonzero(learn)
-    if not len(used):
-        raise DataError(f"domain {dom.name!r}: no train or undeclared rows to learn")
-    X_pre = wrap_sample_errors(dom, modality.prepare, [raws[i] for i in pre], state, index=pre)
-    X = wrap_sample_errors(dom, modality.prepare, [raws[i] for i in used], state, index=used)
-    pre_labels = dom.labels[pre]
-    remap = {c: i for i, c in enumerate(np.unique(pre_labels))}
-    if trainable and len(remap) < 2:
-        raise DataError(f"domain {dom.name!r}: pre-training needs rows of at least two classes")
-    targets = np.array([remap[c] for c in pre_labels], dtype=np.int64)
-    X_train = X_pre if len(pre) else X
-    extractor = pretrain(modality, X_train, targets, 0, progress=progress, cache=cache)
-    part = DomainPart(
-        dom.name,
-        modality.name,
-        modality.config(),
-        tuple(int(s) for s in X.shape[1:]),
-        len(remap),
-        state,
-        extractor,
-    )
-    return part, X, dom.labels[used]
-
-
-STRATEGY_FILE = "strategy.safetensors"
-#: bounds of what a bundle's domain entry may declare (far above any real sensor's input)
-MAX_INPUT_VALUES = 1 << 26
-MAX_PRETRAIN_CLASSES = 100_000
-
-
-def _description(info: Any, where: Path) -> dict[str, Any]:
-    """``model.json`` checked for the types :meth:`Model.load` relies on (a damaged or
-    hand-edited file is one ``DataError``, never a ``TypeError`` deep inside loading)."""
-
-    def bad(what: str) -> DataError:
-        return DataError(f"{where}: not a clfusion model description ({what})")
-
-    if not isinstance(info, dict):
-        raise bad("not a JSON object")
-    for key, kind in (("classes", list), ("strategy", dict), ("domains", list)):
-        if not isinstance(info.get(key), kind):
-            raise bad(f"{key!r} must be a {kind.__name__}")
-    strategy = info["strategy"]
-    if not isinstance(strategy.get("name"), str) or not isinstance(
-        strategy.get("params", {}), dict
-    ):
-        raise bad("'strategy' must hold a name and a params object")
-    if not all(isinstance(e, dict) for e in info["domains"]):
-        raise bad("every entry of 'domains' must be an object")
-    history, pretrain = info.get("history", []), info.get("pretrain_classes", [])
-    if not isinstance(history, list) or not isinstance(pretrain, list):
-        raise bad("'history' and 'pretrain_classes' must be lists")
-    quantile = info.get("unknown_quantile", UNKNOWN_QUANTILE)
-    if isinstance(quantile, bool) or not isinstance(quantile, (int, float)):
-        raise bad("'unknown_quantile' must be a number")
-    if not 0.0 < quantile <= 1.0:
-        raise bad(f"'unknown_quantile' must be in (0, 1], got {quantile!r}")
-    return {
-        **info,
-        "classes": [str(c) for c in info["classes"]],
-        "strategy": {"name": strategy["name"], "params": strategy.get("params", {})},
-        "history": history,
-        "pretrain_classes": [str(c) for c in pretrain],
-        "unknown_quantile": float(quantile),
-    }
-
-
-def _json_object(text: Any, where: Path) -> dict[str, Any]:
-    """A JSON object stored as a string (safetensors metadata), or a ``DataError``."""
-    try:
-        value = json.loads(text)
-    except (TypeError, ValueError) as exc:
-        raise DataError(f"{where}: damaged metadata ({exc})") from None
-    if not isinstance(value, dict):
-        raise DataError(f"{where}: damaged metadata (not a JSON object)")
-    return value
-
-
-def _read_cuts(bundle: BundleReader) -> dict[str, dict[int, float]]:
-    """The unknown cuts per domain and class, from ``unknown.safetensors``."""
-    where = bundle.path / "unknown.safetensors"
-    try:
-        cut_domains, _ = parse_state(bundle.arrays("unknown.safetensors")[0])
-        return {
-            name: {
-                int(c): float(v)
-                for c, v in zip(a["classes"].ravel(), a["cuts"].ravel(), strict=True)
-            }
-            for name, a in cut_domains.items()
-        }
-    except (KeyError, ValueError, TypeError) as exc:
-        raise DataError(f"{where}: not the model's unknown cuts ({exc})") from None
-
-
-def _load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
-    import torch
-
-    where = bundle.path / "model.json"
-    try:
-        name, modality_name = str(entry["name"]), str(entry["modality"])
-        shape = tuple(int(s) for s in entry["input_shape"])
-        n_pre = int(entry["n_pretrain_classes"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise DataError(f"{where}: a domain entry is incomplete ({exc})") from None
-    # sizes a damaged file could make absurd: checked before any array or network is built
-    if not shape or min(shape) < 1 or int(np.prod(shape, dtype=object)) > MAX_INPUT_VALUES:
-        raise DataError(f"{where}: domain {name!r}: input_shape {list(shape)} is not usable")
-    if not 0 <= n_pre <= MAX_PRETRAIN_CLASSES:
-        raise DataError(f"{where}: domain {name!r}: n_pretrain_classes {n_pre} is not usable")
-    modality = registry.modalities().get(modality_name)
-    if modality is None:
-        raise DataError(f"{where}: domain {name!r} needs modality {modality_name!r}, not installed")
-    if json.loads(json.dumps(modality.config(), default=str)) != entry.get("config"):
-        raise DataError(
-            f"{where}: domain {name!r}: the installed {modality_name} modality is configured "
-            f"differently from the one the model was made with ({entry.get('config')})"
-        )
-    state = bundle.arrays(entry["prepare"])[0] if entry.get("prepare") else None
-    blocks = None
-    if entry.get("extractor"):
-        weights, _ = bundle.arrays(entry["extractor"])
-        torch.manual_seed(0)
-        built = modality.build_network(shape, max(n_pre, 1))
-        if built is None:
-            raise DataError(f"{where}: domain {name!r} has weights but {modality_name} no network")
-        blocks = built[0]
-        try:
-            blocks.load_state_dict({k: torch.from_numpy(v) for k, v in weights.items()})
-        except RuntimeError as exc:
-            first = str(exc).strip().splitlines()[0]
-            raise DataError(
-                f"{bundle.path / entry['extractor']}: weights do not fit the {modality_name} "
-                f"network ({first})"
-            ) from None
-        blocks.eval()
-    extractor = Extractor(modality_name, blocks)
-    return DomainPart(
-        name, modality_name, entry.get("config") or {}, shape, n_pre, state, extractor
-    )
-
-
-def _load(modality: Any, row: dict[str, Any]) -> np.ndarray:
-    from clfusion.experiment.decode import load_raw
-
-    return load_raw(modality, row["file"], row["origin"])
-
-
-def read_rows(folder: Path, model: Model) -> list[dict[str, Any]]:
-    """The rows of ``folder/manifest.csv`` to predict; every one checked before any is read."""
-    from clfusion.experiment.data import MANIFEST, check_relative, read_manifest
-
-    manifest = folder / MANIFEST
-    if not manifest.is_file():
-        raise DataError(f"{folder}: no {MANIFEST} in this folder")
-    rows = []
-    for line, cells in read_manifest(manifest):
-        at = f"{manifest} row {line}"
-        rel = check_relative(cells["path"], at)
-        modality = cells["modality"].strip().lower()
-        domain = cells["domain"].strip() or modality
-        if domain not in model.domains:
-            raise DataError(
-                f"{at}: domain {domain!r} is not in the model (it has {', '.join(model.domains)})"
-            )
-        if modality != model.domains[domain].modality:
-            raise DataError(
-                f"{at}: domain {domain!r} is {model.domains[domain].modality} in the model, "
-                f"this row says {modality!r}"
-            )
-        file = folder / rel
-        if not file.is_file():
-            raise DataError(f"{at}: {rel} does not exist (looked for {file})")
-        rows.append(
-            {
-                "path": rel,
-                "file": file,
-                "domain": domain,
-                "group": cells["group"].strip(),
-                "label": cells["label"].strip(),
-                "origin": f"{MANIFEST} row {line} ({rel})",
-            }
-        )
-    return rows
-
-
-def read_files(folder: Path, model: Model, domain: str) -> list[dict[str, Any]]:
-    """Every file in ``folder`` (recursively, sorted) that ``domain``'s modality reads, as
-    unlabelled rows without groups: for a sensor's recordings without a manifest."""
-    model._check_domain(domain)
-    if not folder.is_dir():
-        raise DataError(f"{folder}: not a folder")
-    modality = registry.lookup("modalities", model.domains[domain].modality)
-    wanted = {e.lower() for e in modality.extensions}
-    files = sorted(p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in wanted)
-    if not files:
-        raise DataError(
-            f"{folder}: no {model.domains[domain].modality} files ({', '.join(sorted(wanted))})"
-        )
-    return [
-        {
-            "path": str(f.relative_to(folder)),
-            "file": f,
-            "domain": domain,
-            "group": "",
-            "label": "",
-            "origin": str(f),
-        }
-        for f in files
-    ]
-
-
-def summarise_predictions(records: list[dict[str, Any]], classes: list[str]) -> dict[str, Any]:
-    """Accuracy per domain and fused over labelled rows of known classes, and the unknown
-    rates of labelled rows of known and of unknown classes."""
-    out: dict[str, Any] = {"accuracy": {}, "rows": len(records)}
-    labelled = [r for r in records if r["label"]]
-    known = [r for r in labelled if r["label"] in classes]
-    novel = [r for r in labelled if r["label"] not in classes]
-    for name in dict.fromkeys(r["domain"] for r in known):
-        mine = [r for r in known if r["domain"] == name]
-        out["accuracy"][name] = 100.0 * np.mean([r["prediction"] == r["label"] for r in mine])
-    if known:
-        out["fused"] = 100.0 * np.mean([r["fused"] == r["label"] for r in known])
-        out["unknown_rate_known"] = float(np.mean([r["unknown"] for r in known]))
-    if novel:
-        out["unknown_rate_unknown"] = float(np.mean([r["unknown"] for r in novel]))
-    return out

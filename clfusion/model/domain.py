@@ -1,0 +1,118 @@
+"""One domain of a saved model: its modality, preprocessing state and frozen extractor (raw
+file to features), and how it is fitted when a model learns that domain."""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clfusion.core import registry
+from clfusion.core.errors import DataError
+from clfusion.experiment.extractor import Extractor, pretrain
+
+
+@dataclass
+class DomainPart:
+    """What one domain needs from raw file to features."""
+
+    name: str
+    modality: str
+    config: dict[str, Any]
+    input_shape: tuple[int, ...]
+    n_pretrain_classes: int
+    prep_state: dict[str, np.ndarray] | None
+    extractor: Extractor
+
+    def weights(self) -> dict[str, np.ndarray]:
+        if self.extractor.blocks is None:
+            return {}
+        return {
+            k: v.detach().cpu().numpy().copy()
+            for k, v in self.extractor.blocks.state_dict().items()
+        }
+
+    def digest(self) -> str:
+        return weights_digest(self.weights())
+
+    def features(self, raws: list[np.ndarray], layers: int, origins: list[str]) -> np.ndarray:
+        from clfusion.experiment.decode import wrap_sample_errors
+
+        modality = registry.lookup("modalities", self.modality)
+        dom = _Origins(self.name, origins)
+        X = wrap_sample_errors(dom, modality.prepare, raws, self.prep_state)
+        if tuple(X.shape[1:]) != self.input_shape:
+            raise DataError(
+                f"domain {self.name!r}: prepared inputs have shape {tuple(X.shape[1:])}, the "
+                f"model's extractor takes {self.input_shape}"
+            )
+        width = layers if self.extractor.blocks is not None else 1
+        return self.extractor.features(X, width)
+
+
+@dataclass
+class _Origins:
+    name: str
+    origins: list[str]
+
+
+def weights_digest(weights: dict[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for name in sorted(weights):
+        arr = np.ascontiguousarray(weights[name])
+        h.update(f"{name}|{arr.dtype}|{arr.shape}|".encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
+
+
+def fit_domain(
+    dom: Any,
+    modality: Any,
+    trainable: bool,
+    held: tuple[int, ...] | None,
+    progress: bool,
+    cache: Path | None,
+) -> tuple[DomainPart, np.ndarray, np.ndarray]:
+    """Pre-train one domain and return its part with the prepared rows it learns and their
+    labels: ``train`` rows and undeclared ones (none held out), never ``test`` rows."""
+    from clfusion.experiment.decode import load_domain, wrap_sample_errors
+    from clfusion.experiment.stream import assign_splits
+
+    declared = np.asarray(dom.splits).copy()
+    splits, _ = assign_splits(
+        dom.labels, dom.groups, dom.splits, needs_pretrain=trainable, pretrain_classes=held
+    )
+    learn = (splits == "train") | ((declared == "") & (splits == "test"))
+    learn &= dom.labels >= 0
+    pre = np.flatnonzero(splits == "pretrain")
+    raws = load_domain(dom, modality, progress)
+    state = (
+        wrap_sample_errors(dom, modality.fit_prepare, [raws[i] for i in pre], index=pre)
+        if len(pre)
+        else None
+    )
+    used = np.flatnonzero(learn)
+    if not len(used):
+        raise DataError(f"domain {dom.name!r}: no train or undeclared rows to learn")
+    X_pre = wrap_sample_errors(dom, modality.prepare, [raws[i] for i in pre], state, index=pre)
+    X = wrap_sample_errors(dom, modality.prepare, [raws[i] for i in used], state, index=used)
+    pre_labels = dom.labels[pre]
+    remap = {c: i for i, c in enumerate(np.unique(pre_labels))}
+    if trainable and len(remap) < 2:
+        raise DataError(f"domain {dom.name!r}: pre-training needs rows of at least two classes")
+    targets = np.array([remap[c] for c in pre_labels], dtype=np.int64)
+    X_train = X_pre if len(pre) else X
+    extractor = pretrain(modality, X_train, targets, 0, progress=progress, cache=cache)
+    part = DomainPart(
+        dom.name,
+        modality.name,
+        modality.config(),
+        tuple(int(s) for s in X.shape[1:]),
+        len(remap),
+        state,
+        extractor,
+    )
+    return part, X, dom.labels[used]

@@ -1,0 +1,136 @@
+"""Reading a model bundle back: ``model.json`` and every domain entry checked for the types
+:meth:`clfusion.model.model.Model.load` relies on, so a damaged or hand-edited bundle is one
+``DataError``, never a ``TypeError`` deep inside loading."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clfusion.core import registry
+from clfusion.core.bundle import BundleReader
+from clfusion.core.errors import DataError
+from clfusion.core.strategy import parse_state
+from clfusion.experiment.extractor import Extractor
+from clfusion.model.domain import DomainPart
+
+#: default share of a class's training rows inside its unknown cut (the model's docstring)
+UNKNOWN_QUANTILE = 0.95
+STRATEGY_FILE = "strategy.safetensors"
+#: bounds of what a bundle's domain entry may declare (far above any real sensor's input)
+MAX_INPUT_VALUES = 1 << 26
+MAX_PRETRAIN_CLASSES = 100_000
+
+
+def check_description(info: Any, where: Path) -> dict[str, Any]:
+    """``model.json`` checked for the types :meth:`Model.load` relies on (a damaged or
+    hand-edited file is one ``DataError``, never a ``TypeError`` deep inside loading)."""
+
+    def bad(what: str) -> DataError:
+        return DataError(f"{where}: not a clfusion model description ({what})")
+
+    if not isinstance(info, dict):
+        raise bad("not a JSON object")
+    for key, kind in (("classes", list), ("strategy", dict), ("domains", list)):
+        if not isinstance(info.get(key), kind):
+            raise bad(f"{key!r} must be a {kind.__name__}")
+    strategy = info["strategy"]
+    if not isinstance(strategy.get("name"), str) or not isinstance(
+        strategy.get("params", {}), dict
+    ):
+        raise bad("'strategy' must hold a name and a params object")
+    if not all(isinstance(e, dict) for e in info["domains"]):
+        raise bad("every entry of 'domains' must be an object")
+    history, pretrain = info.get("history", []), info.get("pretrain_classes", [])
+    if not isinstance(history, list) or not isinstance(pretrain, list):
+        raise bad("'history' and 'pretrain_classes' must be lists")
+    quantile = info.get("unknown_quantile", UNKNOWN_QUANTILE)
+    if isinstance(quantile, bool) or not isinstance(quantile, (int, float)):
+        raise bad("'unknown_quantile' must be a number")
+    if not 0.0 < quantile <= 1.0:
+        raise bad(f"'unknown_quantile' must be in (0, 1], got {quantile!r}")
+    return {
+        **info,
+        "classes": [str(c) for c in info["classes"]],
+        "strategy": {"name": strategy["name"], "params": strategy.get("params", {})},
+        "history": history,
+        "pretrain_classes": [str(c) for c in pretrain],
+        "unknown_quantile": float(quantile),
+    }
+
+
+def json_object(text: Any, where: Path) -> dict[str, Any]:
+    """A JSON object stored as a string (safetensors metadata), or a ``DataError``."""
+    try:
+        value = json.loads(text)
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"{where}: damaged metadata ({exc})") from None
+    if not isinstance(value, dict):
+        raise DataError(f"{where}: damaged metadata (not a JSON object)")
+    return value
+
+
+def read_cuts(bundle: BundleReader) -> dict[str, dict[int, float]]:
+    """The unknown cuts per domain and class, from ``unknown.safetensors``."""
+    where = bundle.path / "unknown.safetensors"
+    try:
+        cut_domains, _ = parse_state(bundle.arrays("unknown.safetensors")[0])
+        return {
+            name: {
+                int(c): float(v)
+                for c, v in zip(a["classes"].ravel(), a["cuts"].ravel(), strict=True)
+            }
+            for name, a in cut_domains.items()
+        }
+    except (KeyError, ValueError, TypeError) as exc:
+        raise DataError(f"{where}: not the model's unknown cuts ({exc})") from None
+
+
+def load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
+    import torch
+
+    where = bundle.path / "model.json"
+    try:
+        name, modality_name = str(entry["name"]), str(entry["modality"])
+        shape = tuple(int(s) for s in entry["input_shape"])
+        n_pre = int(entry["n_pretrain_classes"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"{where}: a domain entry is incomplete ({exc})") from None
+    # sizes a damaged file could make absurd: checked before any array or network is built
+    if not shape or min(shape) < 1 or int(np.prod(shape, dtype=object)) > MAX_INPUT_VALUES:
+        raise DataError(f"{where}: domain {name!r}: input_shape {list(shape)} is not usable")
+    if not 0 <= n_pre <= MAX_PRETRAIN_CLASSES:
+        raise DataError(f"{where}: domain {name!r}: n_pretrain_classes {n_pre} is not usable")
+    modality = registry.modalities().get(modality_name)
+    if modality is None:
+        raise DataError(f"{where}: domain {name!r} needs modality {modality_name!r}, not installed")
+    if json.loads(json.dumps(modality.config(), default=str)) != entry.get("config"):
+        raise DataError(
+            f"{where}: domain {name!r}: the installed {modality_name} modality is configured "
+            f"differently from the one the model was made with ({entry.get('config')})"
+        )
+    state = bundle.arrays(entry["prepare"])[0] if entry.get("prepare") else None
+    blocks = None
+    if entry.get("extractor"):
+        weights, _ = bundle.arrays(entry["extractor"])
+        torch.manual_seed(0)
+        built = modality.build_network(shape, max(n_pre, 1))
+        if built is None:
+            raise DataError(f"{where}: domain {name!r} has weights but {modality_name} no network")
+        blocks = built[0]
+        try:
+            blocks.load_state_dict({k: torch.from_numpy(v) for k, v in weights.items()})
+        except RuntimeError as exc:
+            first = str(exc).strip().splitlines()[0]
+            raise DataError(
+                f"{bundle.path / entry['extractor']}: weights do not fit the {modality_name} "
+                f"network ({first})"
+            ) from None
+        blocks.eval()
+    extractor = Extractor(modality_name, blocks)
+    return DomainPart(
+        name, modality_name, entry.get("config") or {}, shape, n_pre, state, extractor
+    )

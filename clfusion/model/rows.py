@@ -1,0 +1,103 @@
+"""The rows a saved model predicts: a manifest folder's rows or a folder of one modality's files,
+every one checked before any is read, and the summary ``clfusion predict`` prints."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from clfusion.core import registry
+from clfusion.core.errors import DataError
+
+if TYPE_CHECKING:
+    from clfusion.model.model import Model
+
+
+def load_row(modality: Any, row: dict[str, Any]) -> np.ndarray:
+    from clfusion.experiment.decode import load_raw
+
+    return load_raw(modality, row["file"], row["origin"])
+
+
+def read_rows(folder: Path, model: Model) -> list[dict[str, Any]]:
+    """The rows of ``folder/manifest.csv`` to predict; every one checked before any is read."""
+    from clfusion.experiment.data import MANIFEST, check_relative, read_manifest
+
+    manifest = folder / MANIFEST
+    if not manifest.is_file():
+        raise DataError(f"{folder}: no {MANIFEST} in this folder")
+    rows = []
+    for line, cells in read_manifest(manifest):
+        at = f"{manifest} row {line}"
+        rel = check_relative(cells["path"], at)
+        modality = cells["modality"].strip().lower()
+        domain = cells["domain"].strip() or modality
+        if domain not in model.domains:
+            raise DataError(
+                f"{at}: domain {domain!r} is not in the model (it has {', '.join(model.domains)})"
+            )
+        if modality != model.domains[domain].modality:
+            raise DataError(
+                f"{at}: domain {domain!r} is {model.domains[domain].modality} in the model, "
+                f"this row says {modality!r}"
+            )
+        file = folder / rel
+        if not file.is_file():
+            raise DataError(f"{at}: {rel} does not exist (looked for {file})")
+        rows.append(
+            {
+                "path": rel,
+                "file": file,
+                "domain": domain,
+                "group": cells["group"].strip(),
+                "label": cells["label"].strip(),
+                "origin": f"{MANIFEST} row {line} ({rel})",
+            }
+        )
+    return rows
+
+
+def read_files(folder: Path, model: Model, domain: str) -> list[dict[str, Any]]:
+    """Every file in ``folder`` (recursively, sorted) that ``domain``'s modality reads, as
+    unlabelled rows without groups: for a sensor's recordings without a manifest."""
+    model._check_domain(domain)
+    if not folder.is_dir():
+        raise DataError(f"{folder}: not a folder")
+    modality = registry.lookup("modalities", model.domains[domain].modality)
+    wanted = {e.lower() for e in modality.extensions}
+    files = sorted(p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in wanted)
+    if not files:
+        raise DataError(
+            f"{folder}: no {model.domains[domain].modality} files ({', '.join(sorted(wanted))})"
+        )
+    return [
+        {
+            "path": str(f.relative_to(folder)),
+            "file": f,
+            "domain": domain,
+            "group": "",
+            "label": "",
+            "origin": str(f),
+        }
+        for f in files
+    ]
+
+
+def summarise_predictions(records: list[dict[str, Any]], classes: list[str]) -> dict[str, Any]:
+    """Accuracy per domain and fused over labelled rows of known classes, and the unknown
+    rates of labelled rows of known and of unknown classes."""
+    out: dict[str, Any] = {"accuracy": {}, "rows": len(records)}
+    labelled = [r for r in records if r["label"]]
+    known = [r for r in labelled if r["label"] in classes]
+    novel = [r for r in labelled if r["label"] not in classes]
+    for name in dict.fromkeys(r["domain"] for r in known):
+        mine = [r for r in known if r["domain"] == name]
+        out["accuracy"][name] = 100.0 * np.mean([r["prediction"] == r["label"] for r in mine])
+    if known:
+        out["fused"] = 100.0 * np.mean([r["fused"] == r["label"] for r in known])
+        out["unknown_rate_known"] = float(np.mean([r["unknown"] for r in known]))
+    if novel:
+        out["unknown_rate_unknown"] = float(np.mean([r["unknown"] for r in novel]))
+    return out
