@@ -187,3 +187,41 @@ def test_a_tuning_trial_scores_what_its_experiment_scores(digits_npz, tmp_path, 
     exp = Experiment("exfecam", data=digits_npz, params=trial.params, split="validation",
                      **SMALL).run()  # fmt: skip
     assert trial.value == pytest.approx(np.mean([r["A_D"] for r in exp.per_seed]), abs=1e-12)
+
+
+def test_a_logger_hears_every_hook_the_evaluator_calls_and_no_hidden_label(digits_npz):
+    """Prediction batches reach the experiment's own loggers; under SSL an observer's
+    experience has its unlabeled rows but not their hidden labels."""
+
+    class Listen:
+        def __init__(self) -> None:
+            self.batches = 0
+            self.unlabeled: list[Any] = []
+            self.hidden: list[Any] = []
+
+        @hookimpl
+        def clfusion_after_predict_batch(self, domain: str, y_true: Any, y_pred: Any) -> None:
+            self.batches += 1
+
+        @hookimpl
+        def clfusion_before_experience(self, exp: Any) -> None:
+            self.unlabeled.append(exp.unlabeled)
+            self.hidden.append(exp.unlabeled_hidden)
+
+    ear = Listen()
+    Experiment("exfecam", data=digits_npz, ssl="random", loggers=[ear], seeds=1, experiences=2,
+               progress=False).run()  # fmt: skip
+    assert ear.batches == 1 + 1 + 2 + 2  # after each experience, once per domain seen so far
+    assert any(u is not None and len(u) for u in ear.unlabeled)
+    assert ear.hidden == [None] * 4
+
+
+def test_a_model_fits_an_unpackaged_strategy(digits_npz):
+    from clfusion import Model
+
+    model = Model.fit(NearestMean(), data=digits_npz)
+    with np.load(digits_npz) as f:
+        rows = (f["domain"] == "pixels") & (f["split"] == "test")
+        X, y = f["X"][rows], f["y"][rows]
+    labels, _, _, _ = model.classify("pixels", list(X))
+    assert np.mean(np.array(labels) == y.astype(str)) > 0.6

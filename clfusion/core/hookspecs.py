@@ -5,8 +5,8 @@ Registration hooks are answered by the modules listed in the entry-point groups
 those same groups. Figures of ``clfusion report`` come from the modules of the group
 ``clfusion.reports``. Lifecycle hooks are called by the run loop so a plugin can observe or log
 a run without the loop knowing it exists; evaluation itself is such a plugin
-(:class:`clfusion.experiment.evaluation.Evaluator`), and observers (loggers) are listed in the group
-``clfusion.loggers``. A module implementing a hook that is not specified here is refused when
+(:class:`clfusion.experiment.evaluation.Evaluator`), and observers (loggers) are listed in the
+group ``clfusion.loggers``. A module implementing a hook that is not specified here is refused when
 the plugins load (``check_pending``), so a misspelled hook name cannot go unnoticed.
 """
 
@@ -57,12 +57,13 @@ def clfusion_loggers() -> list[type]:
 
 
 # -- lifecycle hooks ------------------------------------------------------------------------
-# Called by the run loop (clfusion.experiment.loop.run_seed) for every strategy and seed, in this
-# order
-# per experience: before_experience, (learning), after_training_experience (the built-in
-# evaluator, clfusion.experiment.evaluation.Evaluator, measures here and calls after_predict_batch),
-# after_experience; then once per seed after_stream and after_run. Every lifecycle hook also
-# receives what an observer needs:
+# Called by the run loop (clfusion.experiment.loop.run_seed) for every strategy and seed, on the
+# experiment's own plugin manager (clfusion.experiment.hooks.Hooks: the installed modules that
+# implement one of these hooks, the experiment's loggers and, seed by seed, its evaluator), in
+# this order per experience: before_experience, (learning), after_training_experience (the
+# built-in evaluator, clfusion.experiment.evaluation.Evaluator, measures here and calls
+# after_predict_batch), after_experience; then once per seed after_stream and after_run. Every
+# lifecycle hook also receives what an observer needs:
 #
 # * ``strategy``: the strategy object itself (read ``memory_bytes()``, ``save()`` a checkpoint;
 #   an observer must not change it);

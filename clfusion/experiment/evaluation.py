@@ -34,8 +34,11 @@ class Evaluator:
         plan: list[ExperienceInfo],
         n_classes: int,
         seed: int,
+        hook: Any = None,
     ) -> None:
         self.run, self.plan, self.n_classes, self.seed = run, plan, n_classes, seed
+        #: the hook relay of the experiment's plugin manager it reports prediction batches on
+        self.hook = hook
         self.domains = {d.name: d for d in domains}
         self.matrix = np.full((len(plan), len(plan)), np.nan)
         self.a_t: dict[str, list[float]] = {d.name: [] for d in domains}
@@ -65,28 +68,23 @@ class Evaluator:
         }
         self.start = time.perf_counter() - float(state["seconds"])
 
-    def _mine(self, run: dict) -> bool:
-        """Whether a hook call belongs to this evaluator's run (another run may be observed
-        by the same plugin manager)."""
-        return run is self.run
+    def _report_batch(self, **kwargs: Any) -> None:
+        """``clfusion_after_predict_batch`` on the experiment's hooks (none: nobody listens)."""
+        if self.hook is not None:
+            self.hook.clfusion_after_predict_batch(**kwargs)
 
     @hookimpl
     def clfusion_before_experience(self, run: dict) -> None:
-        if self._mine(run) and self.start is None:
+        if self.start is None:
             self.start = time.perf_counter()
 
     @hookimpl
     def clfusion_after_training_experience(
         self, run: dict, experience: dict, exp: Experience, strategy: Any, out: Any, params: dict
     ) -> None:
-        if not self._mine(run):
-            return
-        from clfusion.core import registry
-
-        hook = registry.get_plugin_manager().hook
         for name, rows in exp.test.items():
             y_pred = strategy.predict(rows.X, name)
-            hook.clfusion_after_predict_batch(
+            self._report_batch(
                 run=run, experience=experience, domain=name, y_true=rows.y, y_pred=y_pred,
                 strategy=strategy, out=out, params=params,
             )  # fmt: skip
@@ -108,8 +106,6 @@ class Evaluator:
 
     @hookimpl
     def clfusion_after_stream(self, run: dict, strategy: Any) -> None:
-        if not self._mine(run):
-            return
         self.seconds = time.perf_counter() - (self.start or time.perf_counter())
         self.final = {
             name: metrics.accuracy(d.y["test"], strategy.predict(d.X["test"], name))

@@ -107,7 +107,7 @@ def run_seed(
     ctx = SeedRun(hooks or Hooks(), dict(run_info or {}, seed=seed), out, strategy)
     routing = ssl.unlabeled if hidden else "pool"
     stream = experiences(domains, plan, seed, hidden=hidden, routing=routing)
-    measure = evaluator(ctx.run, domains, plan, prepared.n_classes, seed)
+    measure = evaluator(ctx.run, domains, plan, prepared.n_classes, seed, hook=ctx.hooks.hook)
     resume = _restore(strategy, measure, resumed, checkpoint)
     with ctx.hooks.registered(measure):
         ssl_rows = _replay(stream, len(plan), measure, ctx, batch_size, progress, resume)
