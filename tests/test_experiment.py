@@ -225,3 +225,13 @@ def test_a_model_fits_an_unpackaged_strategy(digits_npz):
         X, y = f["X"][rows], f["y"][rows]
     labels, _, _, _ = model.classify("pixels", list(X))
     assert np.mean(np.array(labels) == y.astype(str)) > 0.6
+
+
+def test_an_ablation_run_records_what_it_ablates(digits_npz, tmp_path, capsys):
+    out = tmp_path / "ilfr"
+    argv = ["bench", "--strategy", "exfecam", "--data", str(digits_npz), "--seeds", "1"]
+    argv += ["--experiences", "2", "--ablate-layers", "1", "--quiet", "--out", str(out)]
+    assert main(argv) == 0, capsys.readouterr().err
+    result = json.loads((out / "exfecam-k1" / "results.json").read_text())
+    assert result["ablation"] == {"param": "layers", "value": 1}
+    assert result["params"]["layers"] == 1

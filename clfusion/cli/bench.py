@@ -145,6 +145,9 @@ def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str]
         _experiment(args, cls, params, out if single else out / label, argv, options)
         for label, cls, params, _ in jobs
     ]
+    for exp, (*_, ablation) in zip(experiments, jobs, strict=True):
+        if ablation is not None:
+            exp.extra["ablation"] = ablation
     prepared = _prepare_once(args, experiments)
     _write_config(out / "config.json", options)
     tasks = [functools.partial(_run_one, exp, prepared, args.save_model) for exp in experiments]

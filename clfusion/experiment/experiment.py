@@ -105,6 +105,8 @@ class Experiment:
         #: the command line and options results.json's provenance records (set by the CLI)
         self.command: list[str] | None = None
         self.options: dict[str, Any] | None = None
+        #: more top-level fields of results.json (an ablation's ``{"param", "value"}``)
+        self.extra: dict[str, Any] = {}
         self._checkpoint = self._open_checkpoint()
 
     @property
@@ -214,6 +216,7 @@ class Experiment:
         result = summarise(self.name, self.benchmark, self.recorded_params(), per_seed, prepared)
         result["threads"] = self.threads if self.threads is not None else torch.get_num_threads()
         result["device"] = current_device()
+        result.update(self.extra)
         result["provenance"] = provenance.collect(
             self.command, self.options if self.options is not None else self.settings(), prepared
         )
