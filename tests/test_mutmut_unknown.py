@@ -1,0 +1,150 @@
+"""The unknown flag: ``Model._calibrate`` (the per-class cuts), ``Model.classify`` and the ROS
+window predictor's flag, on a one-feature strategy whose scores are worked out by hand.
+
+The strategy scores a row by ``-scale * |x - mean of the class's rows|``, so every cut below is
+a quantile of a few hand-computed numbers (mutation testing, tools/mutation.py)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from clfusion.model import Model
+from clfusion.ros.windows import Window, predict_window
+from clfusion.strategy import Strategy
+
+
+class MeanStrategy(Strategy):
+    name = "mean-1d"
+    description = "score: minus scale times the distance to the class mean (tests only)"
+    layers = 1
+
+    def __init__(self, scale: float = 1.0) -> None:
+        self.scale = scale
+        self.rows: dict[str, dict[int, list[float]]] = {}
+
+    def partial_fit(self, X, y, domain):
+        for x, c in zip(np.asarray(X)[:, 0], y, strict=True):
+            self.rows.setdefault(domain, {}).setdefault(int(c), []).append(float(x))
+        return self
+
+    @property
+    def classes_(self):
+        return np.array(sorted({c for t in self.rows.values() for c in t}), dtype=np.int64)
+
+    def decision_function(self, X, domain):
+        X = np.asarray(X, dtype=float)
+        out = np.full((len(X), len(self.classes_)), -np.inf)
+        for j, c in enumerate(self.classes_):
+            if c in self.rows.get(domain, {}):
+                out[:, j] = -self.scale * np.abs(X[:, 0] - np.mean(self.rows[domain][c]))
+        return out
+
+    def state_arrays(self):
+        return {}
+
+    def load_state_arrays(self, arrays):
+        return None
+
+
+class Part:
+    """A domain part whose features are the raw values themselves."""
+
+    modality = "features"
+
+    def features(self, raws, layers, origins):
+        assert layers == 1 and len(origins) == len(raws)
+        return np.asarray(raws, dtype=float).reshape(-1, 1)
+
+
+def _model(scale: float = 1.0, quantile: float = 0.75, cuts=None) -> Model:
+    strategy = MeanStrategy(scale)
+    names = ["c0", "c1", "c2", "c3", "c4"]
+    return Model(strategy, names, {"a": Part(), "b": Part()}, cuts or {}, unknown_quantile=quantile)
+
+
+# class 0: four rows, alternate rows are the two folds; classes 1 and 4: one row each (no
+# out-of-sample score: cut -inf; 1 sorts inside the fitted classes [0, 3], 4 past them);
+# class 3: two rows. The rows of the classes interleave: folds alternate within a class.
+Y = np.array([0, 1, 0, 3, 0, 3, 4, 0])
+X = np.array([0.0, 10.0, 1.0, 20.0, 2.0, 24.0, 30.0, 5.0])[:, None]
+
+
+@pytest.mark.parametrize("scale", [1.0, 2.0])
+def test_cuts_are_the_quantile_of_out_of_sample_scores(scale):
+    # class 0, rows 0, 1, 2, 5: fold {1, 5} is scored by the mean of {0, 2} (1): 0, -4; fold
+    # {0, 2} by the mean of {1, 5} (3): -3, -1. Quantile 0.25 of [-4, -3, -1, 0]: -3.25.
+    # class 3, rows 20, 24: each scored by the other: -4, -4.
+    cuts = _model(scale, 0.75)._calibrate("a", X, Y)
+    assert cuts == {0: -3.25 * scale, 1: -math.inf, 3: -4.0 * scale, 4: -math.inf}
+    assert all(type(k) is int and type(v) is float for k, v in cuts.items())
+    # quantile 1: every training row inside its cut, the cut is the lowest score
+    assert _model(scale, 1.0)._calibrate("a", X, Y)[0] == -4.0 * scale
+    assert _model(scale, 0.5)._calibrate("a", X, Y)[0] == -2.0 * scale
+
+
+def test_no_class_with_two_rows_gives_no_cut():
+    cuts = _model()._calibrate("a", np.array([[1.0], [2.0]]), np.array([0, 3]))
+    assert cuts == {0: -math.inf, 3: -math.inf}
+
+
+def test_calibration_fits_fresh_learners_and_leaves_the_model_alone():
+    model = _model()
+    model.strategy.partial_fit(np.array([[100.0]]), np.array([2]), "a")
+    model._calibrate("a", X, Y)
+    assert model.strategy.rows == {"a": {2: [100.0]}}
+
+
+def test_classify_flags_a_row_below_every_cut_and_keeps_one_at_a_cut():
+    model = _model(cuts={"a": {0: -1.0, 3: -2.0}})
+    model.strategy.partial_fit(np.array([[0.0], [10.0]]), np.array([0, 3]), "a")
+    names, best, unknown, scores = model.classify("a", [0.5, 5.0, 8.0, 9.0, 4.0])
+    # scores to class 0 (mean 0) and 3 (mean 10): 0.5 -> -0.5, -9.5; 5 -> -5, -5;
+    # 8 -> -8, -2 (exactly at class 3's cut: inside); 9 -> -9, -1; 4 -> -4, -6 (below both)
+    np.testing.assert_array_equal(
+        scores, [[-0.5, -9.5], [-5.0, -5.0], [-8.0, -2.0], [-9.0, -1.0], [-4.0, -6.0]]
+    )
+    assert names == ["c0", "c0", "c3", "c3", "c0"]
+    np.testing.assert_array_equal(best, [-0.5, -5.0, -2.0, -1.0, -4.0])
+    np.testing.assert_array_equal(unknown, [False, True, False, False, True])
+
+
+def test_a_class_without_a_cut_accepts_every_finite_score_and_infinite_scores_never_do():
+    model = _model(cuts={"a": {0: -1.0}})
+    model.strategy.partial_fit(np.array([[0.0], [10.0]]), np.array([0, 3]), "a")
+    model.strategy.partial_fit(np.array([[0.0]]), np.array([0]), "b")
+    assert model.classify("a", [50.0])[2].tolist() == [False]  # class 3 has no cut: -inf
+    # domain b knows class 0 only: class 3 scores -inf, which no cut (-inf either) accepts;
+    # b has no cuts at all, so any finite score to class 0 is known
+    _, _, unknown, scores = model.classify("b", [7.0])
+    assert scores[0, 1] == -math.inf and unknown.tolist() == [False]
+    model.cuts["b"] = {0: -1.0, 3: -math.inf}
+    assert model.classify("b", [7.0])[2].tolist() == [True]
+
+
+def test_a_window_is_unknown_only_when_every_domain_with_samples_is():
+    model = _model(cuts={"a": {0: -1.0, 3: -1.0}, "b": {0: -1.0}})
+    model.strategy.partial_fit(np.array([[0.0], [10.0]]), np.array([0, 3]), "a")
+    model.strategy.partial_fit(np.array([[0.0]]), np.array([0]), "b")
+    # domain a: samples 4 and 6, mean scores (-5, -5): below both cuts; domain b: sample
+    # 0.5, score -0.5 to class 0 (inside), -inf to class 3
+    window = Window(3, 0.0, 1.0, {"a": [np.array(4.0), np.array(6.0)], "b": [np.array(0.5)]})
+    window.closed_by = "duration"
+    got = predict_window(model, window, ["a", "b", "c"])
+    assert got["per_domain"] == {
+        "a": {"label": "c0", "unknown": True},
+        "b": {"label": "c0", "unknown": False},
+    }
+    assert got["unknown"] is False
+    # fused: a + b on the classes both know: class 0 -5.5, class 3 not known to b
+    assert got["scores"] == {"c0": -5.5, "c3": None}
+    assert got["label"] == "c0" and got["window"] == 3 and got["closed_by"] == "duration"
+    assert got["domains"] == ["a", "b"] and got["silent"] == ["c"]
+    assert got["samples"] == {"a": 2, "b": 1, "c": 0}
+    only_a = predict_window(model, Window(4, 0.0, 1.0, {"a": [np.array(4.0)]}), ["a", "b"])
+    assert only_a["unknown"] is True and only_a["silent"] == ["b"]
+    assert only_a["scores"] == {"c0": -4.0, "c3": -6.0}
+    with pytest.raises(ValueError, match="no samples"):
+        predict_window(model, Window(5, 0.0, 1.0, {"a": []}), ["a"])
