@@ -38,7 +38,7 @@ def test_versions_names_what_wrote_the_bundle():
 def _write(path, **extra):
     w = BundleWriter(path)
     w.json("model.json", {"b": 1, "a": [1, 2]})
-    w.json("sub/order.json", {"b": 1, "a": 2}, sort_keys=False)
+    w.json("sub/deeper/order.json", {"b": 1, "a": 2}, sort_keys=False)
     w.arrays("w.safetensors", {"x": np.arange(6.0).reshape(2, 3).T}, meta={"k": "v"})
     for name, text in extra.items():
         w._write(name, lambda p, text=text: p.write_text(text))
@@ -46,21 +46,22 @@ def _write(path, **extra):
 
 
 def test_a_written_bundle_reads_back_with_its_manifest(tmp_path):
-    w = _write(tmp_path / "deep" / "m")
-    assert w.tmp.parent == tmp_path / "deep" and w.tmp.name.startswith(f".m.{os.getpid()}.")
+    w = _write(tmp_path / "deep" / "er" / "m")
+    assert w.tmp.parent == tmp_path / "deep" / "er" and w.tmp.name.startswith(f".m.{os.getpid()}.")
     assert len(w.tmp.name.rsplit(".", 1)[1]) == 8  # four random bytes, in hex
-    assert w.files == ["model.json", "sub/order.json", "w.safetensors"]
-    assert w.commit() == tmp_path / "deep" / "m"
+    assert w.files == ["model.json", "sub/deeper/order.json", "w.safetensors"]
+    assert w.commit() == tmp_path / "deep" / "er" / "m"
     assert not w.tmp.exists()
-    path = tmp_path / "deep" / "m"
+    w.abort()  # after a commit (a caller's cleanup on a later error): nothing to remove
+    path = tmp_path / "deep" / "er" / "m"
     assert (path / "model.json").read_text() == json.dumps({"a": [1, 2], "b": 1}, indent=1)
-    assert (path / "sub/order.json").read_text() == '{\n "b": 1,\n "a": 2\n}'
+    assert (path / "sub/deeper/order.json").read_text() == '{\n "b": 1,\n "a": 2\n}'
     manifest = json.loads((path / MANIFEST).read_text())
     assert (path / MANIFEST).read_text() == json.dumps(manifest, indent=1, sort_keys=True)
     assert manifest["format"] == 1 and manifest["versions"] == bundle.versions()
     assert manifest["files"] == {
         n: hashlib.sha256((path / n).read_bytes()).hexdigest()
-        for n in ("model.json", "sub/order.json", "w.safetensors")
+        for n in ("model.json", "sub/deeper/order.json", "w.safetensors")
     }
     r = BundleReader(path)
     assert r.json("model.json") == {"a": [1, 2], "b": 1}
@@ -68,7 +69,7 @@ def test_a_written_bundle_reads_back_with_its_manifest(tmp_path):
     np.testing.assert_array_equal(arrays["x"], np.arange(6.0).reshape(2, 3).T)
     assert meta == {"k": "v"}
     assert r.has("model.json") and not r.has(MANIFEST) and not r.has(3)
-    assert sorted(p.name for p in tmp_path.joinpath("deep").iterdir()) == ["m"]
+    assert sorted(p.name for p in tmp_path.joinpath("deep", "er").iterdir()) == ["m"]
 
 
 def test_an_array_bundle_without_metadata(tmp_path):
@@ -82,6 +83,7 @@ def test_abort_leaves_nothing(tmp_path):
     w = _write(tmp_path / "m")
     w.abort()
     assert list(tmp_path.iterdir()) == []
+    w.abort()  # twice: no error
 
 
 @pytest.mark.parametrize("exchange", [True, False])
@@ -106,6 +108,14 @@ def test_exchange_swaps_two_folders_by_relative_path(tmp_path, monkeypatch):
     assert [p.name for p in (tmp_path / "b").iterdir()] == ["one"]
     assert list((tmp_path / "a").iterdir()) == []
     assert bundle._exchange(bundle.Path("a"), bundle.Path("missing")) is False
+
+
+def test_exchange_without_a_c_library_says_unsupported(monkeypatch):
+    def no_libc(*args, **kwargs):
+        raise OSError("no C library here")
+
+    monkeypatch.setattr(bundle.ctypes, "CDLL", no_libc)
+    assert bundle._exchange(bundle.Path("a"), bundle.Path("b")) is False
 
 
 @pytest.mark.parametrize("kind", ["file", "folder"])
@@ -220,6 +230,6 @@ def test_reading_a_listed_file_checks_its_kind(tmp_path):
     with pytest.raises(DataError) as info:
         r.arrays("model.json")
     assert str(info.value).startswith(f"{path / 'model.json'}: not a safetensors file (")
-    (path / "sub/order.json").write_bytes(b"\xff")  # a reader checks once, when it opens
+    (path / "sub/deeper/order.json").write_bytes(b"\xff")  # a reader checks once, when it opens
     with pytest.raises(DataError, match="order.json: not valid JSON"):
-        r.json("sub/order.json")
+        r.json("sub/deeper/order.json")

@@ -92,9 +92,45 @@ def test_random_keeps_one_labeled_row_and_unseen_takes_groups_while_closer():
     # ungrouped rows are their own groups: 4 singletons, target 0.5 * 4 = 2
     mask = ssl.unlabeled_mask(np.zeros(4, int), np.array([""] * 4), "unseen", 0.5, 3)
     assert mask.sum() == 2
+    # two groups of 4 at target 0.25 * 8 = 2 (exact): taking one overshoots as far as taking
+    # none falls short, which is no closer, so none is taken
+    two = np.repeat(["x", "y"], 4)
+    for seed in range(3):
+        assert not ssl.unlabeled_mask(np.zeros(8, int), two, "unseen", 0.75, seed).any()
     # three groups of 4 at labeled 0.1 (target 10.8): two are taken, never the third
     mask = ssl.unlabeled_mask(np.zeros(12, int), np.repeat(["x", "y", "z"], 4), "unseen", 0.1, 0)
     assert mask.sum() == 8
+
+
+def _reference_unseen(labels, groups, labeled, seed):
+    """The documented rule, written out: per class, group names sorted (a row without a
+    group is the group NUL + "row" + its index, before every real name), taken in the order
+    of the seeded permutation while each brings the count closer to the target."""
+    rng = np.random.default_rng(seed)
+    names_of = [g if g else "\x00row" + str(i) for i, g in enumerate(groups)]
+    mask = np.zeros(len(labels), dtype=bool)
+    for c in sorted(set(labels.tolist())):
+        rows = [i for i in range(len(labels)) if labels[i] == c]
+        names = sorted({names_of[i] for i in rows})
+        sizes = [sum(names_of[i] == n for i in rows) for n in names]
+        target, taken, count = (1 - labeled) * len(rows), [], 0
+        for i in rng.permutation(len(names)):
+            if len(taken) == len(names) - 1:
+                break
+            if abs(count + sizes[i] - target) < abs(count - target):
+                taken.append(names[i])
+                count += sizes[i]
+        for i in rows:
+            mask[i] = names_of[i] in taken
+    return mask
+
+
+def test_unseen_with_ungrouped_rows_sorts_them_before_every_group_name():
+    labels = np.zeros(9, dtype=int)
+    groups = np.array(["", "A", "A", "", "Zed", "Zed", "Zed", "", "b"])
+    for seed in range(8):
+        got = ssl.unlabeled_mask(labels, groups, "unseen", 0.6, seed)
+        np.testing.assert_array_equal(got, _reference_unseen(labels, groups, 0.6, seed))
 
 
 def _domain(name: str, n_declared: int) -> DomainFeatures:
@@ -116,12 +152,12 @@ def _domain(name: str, n_declared: int) -> DomainFeatures:
 @pytest.mark.parametrize("declared", [0, 2])
 def test_apply_moves_the_masked_train_rows_behind_the_declared_ones(declared):
     a, b = _domain("a", 1), _domain("b", declared)
-    out, hidden = ssl.apply([a, b], SSLConfig("random", 0.5, ("b",)), seed=4)
+    out, hidden = ssl.apply([a, b], SSLConfig("random", 0.75, ("b",)), seed=4)
     assert out[0] is a and hidden[0].tolist() == [-1]
     assert hidden[0].dtype == np.int64
-    # the second domain's rows lose their labels by the mask of seed [4, 1]
-    move = ssl.unlabeled_mask(b.y["train"], b.groups["train"], "random", 0.5, [4, 1])
-    assert move.sum() == 4
+    # the second domain's rows lose their labels by the mask of seed [4, 1]: one per class
+    move = ssl.unlabeled_mask(b.y["train"], b.groups["train"], "random", 0.75, [4, 1])
+    assert move.sum() == 2
     got = out[1]
     assert got.name == "b" and got.classes.tolist() == [0, 1]
     np.testing.assert_array_equal(got.X["train"], b.X["train"][~move])
@@ -139,6 +175,16 @@ def test_apply_moves_the_masked_train_rows_behind_the_declared_ones(declared):
     # nothing active: every domain unchanged
     out, hidden = ssl.apply([a, b], SSLConfig("none"), seed=4)
     assert out == [a, b] and [h.tolist() for h in hidden] == [[-1], [-1] * declared]
+
+
+def test_apply_unseen_takes_the_domains_groups():
+    a = _domain("a", 0)
+    a.groups["train"][:] = np.array(["p", "p", "q", "q", "r", "r", "s", "s"])
+    out, hidden = ssl.apply([a], SSLConfig("unseen", 0.5), seed=2)
+    move = ssl.unlabeled_mask(a.y["train"], a.groups["train"], "unseen", 0.5, [2, 0])
+    halves = ([True, True, False, False], [False, False, True, True])
+    assert move[:4].tolist() in halves and move[4:].tolist() in halves  # a group per class
+    assert out[0].groups["unlabeled"].tolist() == a.groups["train"][move].tolist()
 
 
 def test_apply_checks_groups_first():
@@ -278,5 +324,6 @@ def test_summary_over_seeds():
     del old["unlabeled"]  # results written before --unlabeled existed
     none_accepted = ssl.summary([{"ssl": old}])
     assert none_accepted["unlabeled"] == "pool"
+    assert list(none_accepted["pseudo_label_accuracy"]) == ["mean", "std"]
     assert all(math.isnan(v) for v in none_accepted["pseudo_label_accuracy"].values())
     assert math.isnan(none_accepted["pooled_pseudo_label_accuracy"])

@@ -113,8 +113,18 @@ def test_carve_is_scikit_learns_first_fold():
     np.testing.assert_array_equal(
         stream._carve(labels, three, 0.2, 1), _sgkf_held(labels, three, 3, 1)
     )
-    assert not stream._carve(labels, np.array(["g"] * 24), 0.2, 1).any()
-    assert stream._carve(np.zeros(0, int), np.zeros(0, str), 0.2, 1).shape == (0,)
+    one = stream._carve(labels, np.array(["g"] * 24), 0.2, 1)
+    assert one.dtype == bool and not one.any()
+    empty = stream._carve(np.zeros(0, int), np.zeros(0, str), 0.2, 1)
+    assert empty.shape == (0,) and empty.dtype == bool
+    # some rows grouped, some not: an ungrouped row is the group "row<index>", which sorts
+    # among the real names where scikit-learn orders the groups
+    mixed = np.array(["", "obj", "", "obj", "", "Obj", "", "Obj"] * 3)
+    named = np.where(mixed == "", np.char.add("row", np.arange(24).astype(str)), mixed)
+    for seed in range(4):
+        np.testing.assert_array_equal(
+            stream._carve(labels, mixed, 0.25, seed), _sgkf_held(labels, named, 4, seed)
+        )
     # a fraction above one half still makes two folds
     assert stream._carve(labels, none, 0.9, 0).sum() == 12
 
@@ -246,6 +256,13 @@ def test_experiences_order_test_rows_and_routed_pool():
     assert exps[2].as_dict() == {"index": 2, "domain": "b", "domain_index": 0, "classes": [1]}
     exps[2].as_dict()["classes"] = "changed"
     assert exps[2].info.classes == [1]
+    # the default routing is the whole pool, in the order of generator [seed, 1]
+    pooled = list(stream.experiences(doms, plan, 9, hidden=hidden))
+    ssl_rng = np.random.default_rng([9, 1])
+    for e in pooled:
+        assert e.unlabeled[:, 0].tolist() == (ssl_rng.permutation(4) + 1000).tolist()
+    mixed = list(stream.experiences(doms, plan, 9, hidden=hidden, routing="mixed"))
+    assert len(mixed[1].unlabeled) == 1  # one own row (class 1), round(1 / 3) = 0 others
     # without hidden labels: no pool, the same labelled order
     plain = list(stream.experiences(doms, plan, 9))
     assert all(e.unlabeled is None and e.unlabeled_hidden is None for e in plain)

@@ -11,6 +11,7 @@ import math
 import numpy as np
 import pytest
 
+from clfusion.errors import UsageError
 from clfusion.model import Model
 from clfusion.ros.windows import Window, predict_window
 from clfusion.strategy import Strategy
@@ -24,17 +25,25 @@ class MeanStrategy(Strategy):
     def __init__(self, scale: float = 1.0) -> None:
         self.scale = scale
         self.rows: dict[str, dict[int, list[float]]] = {}
+        self.pending: dict[str, dict[int, list[float]]] = {}
 
     def partial_fit(self, X, y, domain):
+        # as the prototype strategies: rows count once their experience ends
         for x, c in zip(np.asarray(X)[:, 0], y, strict=True):
-            self.rows.setdefault(domain, {}).setdefault(int(c), []).append(float(x))
+            self.pending.setdefault(domain, {}).setdefault(int(c), []).append(float(x))
         return self
+
+    def end_experience(self, domain):
+        for c, xs in self.pending.pop(domain, {}).items():
+            self.rows.setdefault(domain, {}).setdefault(c, []).extend(xs)
 
     @property
     def classes_(self):
         return np.array(sorted({c for t in self.rows.values() for c in t}), dtype=np.int64)
 
     def decision_function(self, X, domain):
+        if domain not in self.rows:  # as PrototypeScorer.scores
+            raise UsageError(f"domain {domain!r} has not been learned")
         X = np.asarray(X, dtype=float)
         out = np.full((len(X), len(self.classes_)), -np.inf)
         for j, c in enumerate(self.classes_):
@@ -50,19 +59,29 @@ class MeanStrategy(Strategy):
 
 
 class Part:
-    """A domain part whose features are the raw values themselves."""
+    """A domain part whose features are the raw values themselves (a tactile one: the mean of
+    each raw series); it keeps the origins it was handed, which name samples in errors."""
 
-    modality = "features"
+    def __init__(self, modality: str = "features") -> None:
+        self.modality = modality
+        self.origins: list[str] = []
 
     def features(self, raws, layers, origins):
         assert layers == 1 and len(origins) == len(raws)
-        return np.asarray(raws, dtype=float).reshape(-1, 1)
+        self.origins += origins
+        return np.array([np.mean(r) for r in raws], dtype=float).reshape(-1, 1)
 
 
 def _model(scale: float = 1.0, quantile: float = 0.75, cuts=None) -> Model:
     strategy = MeanStrategy(scale)
     names = ["c0", "c1", "c2", "c3", "c4"]
-    return Model(strategy, names, {"a": Part(), "b": Part()}, cuts or {}, unknown_quantile=quantile)
+    parts = {"a": Part(), "b": Part(), "t": Part("tactile")}
+    return Model(strategy, names, parts, cuts or {}, unknown_quantile=quantile)
+
+
+def _learn(model, domain, xs, ys):
+    model.strategy.partial_fit(np.array(xs, dtype=float)[:, None], np.array(ys), domain)
+    model.strategy.end_experience(domain)
 
 
 # class 0: four rows, alternate rows are the two folds; classes 1 and 4: one row each (no
@@ -92,14 +111,14 @@ def test_no_class_with_two_rows_gives_no_cut():
 
 def test_calibration_fits_fresh_learners_and_leaves_the_model_alone():
     model = _model()
-    model.strategy.partial_fit(np.array([[100.0]]), np.array([2]), "a")
+    _learn(model, "a", [100.0], [2])
     model._calibrate("a", X, Y)
-    assert model.strategy.rows == {"a": {2: [100.0]}}
+    assert model.strategy.rows == {"a": {2: [100.0]}} and model.strategy.pending == {}
 
 
 def test_classify_flags_a_row_below_every_cut_and_keeps_one_at_a_cut():
     model = _model(cuts={"a": {0: -1.0, 3: -2.0}})
-    model.strategy.partial_fit(np.array([[0.0], [10.0]]), np.array([0, 3]), "a")
+    _learn(model, "a", [0.0, 10.0], [0, 3])
     names, best, unknown, scores = model.classify("a", [0.5, 5.0, 8.0, 9.0, 4.0])
     # scores to class 0 (mean 0) and 3 (mean 10): 0.5 -> -0.5, -9.5; 5 -> -5, -5;
     # 8 -> -8, -2 (exactly at class 3's cut: inside); 9 -> -9, -1; 4 -> -4, -6 (below both)
@@ -113,8 +132,8 @@ def test_classify_flags_a_row_below_every_cut_and_keeps_one_at_a_cut():
 
 def test_a_class_without_a_cut_accepts_every_finite_score_and_infinite_scores_never_do():
     model = _model(cuts={"a": {0: -1.0}})
-    model.strategy.partial_fit(np.array([[0.0], [10.0]]), np.array([0, 3]), "a")
-    model.strategy.partial_fit(np.array([[0.0]]), np.array([0]), "b")
+    _learn(model, "a", [0.0, 10.0], [0, 3])
+    _learn(model, "b", [0.0], [0])
     assert model.classify("a", [50.0])[2].tolist() == [False]  # class 3 has no cut: -inf
     # domain b knows class 0 only: class 3 scores -inf, which no cut (-inf either) accepts;
     # b has no cuts at all, so any finite score to class 0 is known
@@ -126,8 +145,8 @@ def test_a_class_without_a_cut_accepts_every_finite_score_and_infinite_scores_ne
 
 def test_a_window_is_unknown_only_when_every_domain_with_samples_is():
     model = _model(cuts={"a": {0: -1.0, 3: -1.0}, "b": {0: -1.0}})
-    model.strategy.partial_fit(np.array([[0.0], [10.0]]), np.array([0, 3]), "a")
-    model.strategy.partial_fit(np.array([[0.0]]), np.array([0]), "b")
+    _learn(model, "a", [0.0, 10.0], [0, 3])
+    _learn(model, "b", [0.0], [0])
     # domain a: samples 4 and 6, mean scores (-5, -5): below both cuts; domain b: sample
     # 0.5, score -0.5 to class 0 (inside), -inf to class 3
     window = Window(3, 0.0, 1.0, {"a": [np.array(4.0), np.array(6.0)], "b": [np.array(0.5)]})
@@ -146,5 +165,28 @@ def test_a_window_is_unknown_only_when_every_domain_with_samples_is():
     only_a = predict_window(model, Window(4, 0.0, 1.0, {"a": [np.array(4.0)]}), ["a", "b"])
     assert only_a["unknown"] is True and only_a["silent"] == ["b"]
     assert only_a["scores"] == {"c0": -4.0, "c3": -6.0}
-    with pytest.raises(ValueError, match="no samples"):
+    with pytest.raises(ValueError) as info:
         predict_window(model, Window(5, 0.0, 1.0, {"a": []}), ["a"])
+    assert str(info.value) == "window has no samples"
+
+
+def test_window_flag_cuts_origins_and_a_tactile_series():
+    model = _model(cuts={"a": {0: -1.0}, "t": {0: -2.0, 3: -2.0, 4: -2.0}})
+    _learn(model, "a", [0.0, 10.0, 20.0], [0, 3, 4])
+    _learn(model, "t", [0.0, 10.0, 20.0], [0, 3, 4])
+    _learn(model, "b", [0.0, 10.0, 20.0], [0, 3, 4])
+    # domain a: sample 9 scores -9, -1, -11: below class 0's cut, class 3 and 4 have none
+    # (-inf: inside); domain b has no cuts at all; the silent domain comes first
+    window = Window(7, 0.0, 1.0, {"a": [np.array(9.0)], "b": [np.array(9.0)]})
+    got = predict_window(model, window, ["t", "a", "b"])
+    assert got["per_domain"]["a"] == {"label": "c3", "unknown": False}
+    assert got["per_domain"]["b"] == {"label": "c3", "unknown": False}
+    assert got["domains"] == ["a", "b"] and got["silent"] == ["t"]
+    assert got["scores"] == {"c0": -18.0, "c3": -2.0, "c4": -22.0}
+    assert model.domains["a"].origins == ["window 7 a sample 0"]
+    # at a cut is inside; the tactile series is one sample: the mean of its two readings (12)
+    tactile = Window(8, 0.0, 1.0, {"t": [np.array([11.0]), np.array([13.0])]})
+    got = predict_window(model, tactile, ["t"])
+    assert got["per_domain"]["t"] == {"label": "c3", "unknown": False}  # -2 at cut -2
+    assert model.domains["t"].origins == ["window 8 t sample 0"]
+    assert got["scores"] == {"c0": -12.0, "c3": -2.0, "c4": -8.0}
