@@ -17,6 +17,22 @@ import numpy as np
 import pytest
 from realdata import fsdd, mnist_stack
 
+
+def _alias_mutated_strategy_modules() -> None:
+    """Under mutmut (tools/mutation.py) the mutated copy of ``strategies/common/prototypes.py``
+    is the module ``strategies.common.prototypes`` (mutmut names mutants by path), while the
+    code imports it as ``clfusion_strategies.common.prototypes`` (the installed name): one
+    module under both names, so the mutant mutmut switches on is the one the tests call."""
+    import importlib
+    import sys
+
+    module = importlib.import_module("strategies.common.prototypes")
+    sys.modules["clfusion_strategies.common.prototypes"] = module
+
+
+if os.environ.get("MUTANT_UNDER_TEST"):
+    _alias_mutated_strategy_modules()
+
 SPEAKERS = ("george", "jackson", "lucas", "theo")
 TRAIN_TAKES = range(0, 8)
 #: av-digits vendors takes 0-14 of george, jackson and lucas but only 0-9 of theo
