@@ -194,3 +194,14 @@ def test_window_flag_cuts_origins_and_a_tactile_series():
     assert got["per_domain"]["t"] == {"label": "c3", "unknown": False}  # -2 at cut -2
     assert model.domains["t"].origins == ["window 8 t sample 0"]
     assert got["scores"] == pytest.approx({"c0": 0.0, "c3": 1.0, "c4": 0.4})  # (-12, -2, -8)
+
+
+def test_a_window_no_domain_could_score_has_no_label():
+    """Every score of every sample -inf (domain b has learned no class): the fused scores are
+    all 0 after scaling, so without the ``scored`` guard the first class would be the label."""
+    model = _model(cuts={"a": {0: -1.0}})
+    _learn(model, "a", [0.0, 10.0], [0, 3])
+    model.strategy.rows["b"] = {}  # b learned no class: its scores are all -inf
+    got = predict_window(model, Window(9, 0.0, 1.0, {"b": [np.array(1.0)]}), ["a", "b"])
+    assert got["label"] is None and got["unknown"] is True
+    assert got["scores"] == {"c0": 0.0, "c3": 0.0}

@@ -101,6 +101,8 @@ def test_an_interrupted_bench_resumes_to_the_same_results(
     assert resumed["domains"] == ["zpixels", "voice"]
     assert comparable(resumed) == comparable(expected)
     assert not (cut / ".checkpoint").exists()  # a finished run leaves no checkpoint behind
+    # experiences.csv is whole: the rows before the interruption kept, none twice
+    assert (cut / "experiences.csv").read_text() == (whole / "experiences.csv").read_text()
 
 
 def _count_checkpoints(monkeypatch, argv: list[str]) -> int:
@@ -147,6 +149,8 @@ def test_a_semi_supervised_bench_resumes_from_every_checkpoint(
         resumed = json.loads((cut / "results.json").read_text())
         assert resumed["ssl"] == expected["ssl"], f"interrupted after checkpoint {k}"
         assert comparable(resumed) == comparable(expected), f"interrupted after checkpoint {k}"
+        whole_csv = (tmp_path / "whole" / "experiences.csv").read_text()
+        assert (cut / "experiences.csv").read_text() == whole_csv, f"after checkpoint {k}"
 
 
 def test_resume_with_other_arguments_is_refused(digits_npz, tmp_path, capsys, monkeypatch):

@@ -178,8 +178,11 @@ class Experiment:
         per_seed, current, strategy = self._resume_point()
         info = {"strategy": self.name, "benchmark": self.benchmark}
         info.update({"tuning": True} if self.tuning else {})
-        table = ExperienceTable(self.out) if self.out is not None else None
-        if table is not None:
+        if self.out is not None:
+            table = ExperienceTable(self.out)
+            done = int(current["done"]) if current and current["seed"] == len(per_seed) else 0
+            if self.resume:
+                table.resume(len(per_seed), done)
             self.hooks.add(table)
         for seed in range(len(per_seed), self.seeds):
             strategy = self.strategy_for(seed)

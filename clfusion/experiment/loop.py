@@ -153,9 +153,9 @@ def _replay(
         ctx.call("clfusion_before_experience", **at)
         ssl_rows += _learn(ctx.strategy, exp, batch_size)
         ctx.call("clfusion_after_training_experience", **at)
-        if save is not None:
-            save(seed_progress(ctx.run["seed"], exp.index + 1, evaluator, ssl_rows, ctx.strategy))
         ctx.call("clfusion_after_experience", metrics=evaluator.metrics(exp.index), **at)
+        if save is not None:  # after the observers: what they wrote is part of what is saved
+            save(seed_progress(ctx.run["seed"], exp.index + 1, evaluator, ssl_rows, ctx.strategy))
     return ssl_rows
 
 

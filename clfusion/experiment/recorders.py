@@ -26,6 +26,21 @@ class ExperienceTable:
         self.path = Path(out) / "experiences.csv"
         self.rows: list[dict[str, Any]] = []
 
+    def resume(self, seeds_done: int, current_seed_done: int) -> None:
+        """Continue an interrupted run's table: keep the rows it wrote for the experiences
+        learned before the interruption (every experience of the first ``seeds_done`` seeds,
+        the first ``current_seed_done`` of the next), so the finished file is whole."""
+        if not self.path.is_file():
+            return
+        with open(self.path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+        self.rows = [
+            r
+            for r in rows
+            if int(r["seed"]) < seeds_done
+            or (int(r["seed"]) == seeds_done and int(r["experience"]) < current_seed_done)
+        ]
+
     @hookimpl
     def clfusion_after_experience(
         self, run: dict, experience: dict, metrics: dict, strategy: Any
