@@ -110,19 +110,34 @@ MOMENT_FIELDS = ("n", "factor", "packed", "m2")
 
 
 def process_covariance(
-    cov: np.ndarray, n: int, *, gamma1: float, gamma2: float, floor: float, shrinkage: str
+    cov: np.ndarray,
+    n: int,
+    *,
+    gamma1: float,
+    gamma2: float,
+    floor: float,
+    shrinkage: str,
+    mean: np.ndarray | None = None,
 ) -> np.ndarray:
     """exFeCAM's covariance estimate from a class's unbiased sample covariance of ``n`` rows
     (see the module docstring): definite shrinkage, correlation normalisation, and for
-    ``oas`` the data-driven blend towards the identity."""
+    ``oas`` the data-driven blend towards the identity. The class's ``mean``, where given,
+    lets the intensity tell a constant feature of any magnitude from a live one
+    (:func:`~clfusion_strategies.common.prototypes.dead_features`)."""
     processed = normalize_cov(shrink_definite(cov, gamma1, gamma2, floor))
     if shrinkage == "fixed":
         return processed
-    return shrink_to_identity(processed, oas_intensity(correlation(cov), n))
+    return shrink_to_identity(processed, oas_intensity(correlation(cov, mean), n))
 
 
 def processed_diagonal(
-    cov: np.ndarray, n: int, *, gamma1: float, gamma2: float, shrinkage: str
+    cov: np.ndarray,
+    n: int,
+    *,
+    gamma1: float,
+    gamma2: float,
+    shrinkage: str,
+    mean: np.ndarray | None = None,
 ) -> np.ndarray:
     """The diagonal part of :func:`process_covariance`'s result: the processed matrix is this
     diagonal plus the normalised, blended scatter and constant off-diagonal, whose rank is at
@@ -137,7 +152,7 @@ def processed_diagonal(
     base = ridge / sd2
     if shrinkage == "fixed":
         return base
-    rho = oas_intensity(correlation(cov), n)
+    rho = oas_intensity(correlation(cov, mean), n)
     return (1.0 - rho) * base + rho
 
 
@@ -245,8 +260,9 @@ class ExFeCAM(Strategy):
         return DEFAULT_GATE if self.mode == "exact" else 0.0
 
     # -- learning -------------------------------------------------------------------------
-    def _process(self, cov: np.ndarray, n: int) -> np.ndarray:
-        """The processed covariance of ``n`` rows whose sample covariance is ``cov``."""
+    def _process(self, cov: np.ndarray, n: int, mean: np.ndarray | None = None) -> np.ndarray:
+        """The processed covariance of ``n`` rows whose sample covariance is ``cov`` and mean
+        ``mean``."""
         if self.mode == "authors":
             return process_authors(cov, self.gamma1)
         return process_covariance(
@@ -256,6 +272,7 @@ class ExFeCAM(Strategy):
             gamma2=self.gamma2,
             floor=self.floor,
             shrinkage=self.shrinkage,
+            mean=mean,
         )
 
     def _features(self, X: np.ndarray) -> np.ndarray:
@@ -282,6 +299,7 @@ class ExFeCAM(Strategy):
                 gamma1=self.gamma1,
                 gamma2=self.gamma2,
                 shrinkage=self.shrinkage,
+                mean=moments.mean,
             )
             thin = diagonal_low_rank_factor(cov, diagonal)
             if thin is not None:
@@ -363,7 +381,7 @@ class ExFeCAM(Strategy):
             for half in (rows[0::2], rows[1::2]):
                 rest = self.moments_[key].without(half)
                 if len(half) and rest.n >= 2:
-                    inverse = self._inverse(self._process(rest.covariance(), rest.n))
+                    inverse = self._inverse(self._process(rest.covariance(), rest.n, rest.mean))
                     held_out.append(mahalanobis(half, rest.mean[None], inverse[None])[:, 0])
             found = np.concatenate(held_out) if held_out else np.zeros(0)
             limits[key[1]] = float(np.quantile(found, self.gate_quantile)) if found.size else 0.0
@@ -380,7 +398,7 @@ class ExFeCAM(Strategy):
                 self.moments_.setdefault(key, RunningMoments(rows.shape[1])).update(rows)
             else:
                 mean_b = rows.mean(axis=0)
-                cov_b = self._process(sample_covariance(rows), rows.shape[0])
+                cov_b = self._process(sample_covariance(rows), rows.shape[0], mean_b)
                 if key in self.paper_:
                     mean_old, cov_old = self.paper_[key]
                     self.paper_[key] = ((mean_old + mean_b) / 2, (cov_old + cov_b) / 2)
@@ -402,7 +420,7 @@ class ExFeCAM(Strategy):
         key = (domain, cls)
         if self.mode == "exact":
             moments = self.moments_[key]
-            return moments.mean.copy(), self._process(moments.covariance(), moments.n)
+            return moments.mean.copy(), self._process(moments.covariance(), moments.n, moments.mean)
         return self.paper_[key]
 
     def end_experience(self, domain: str) -> None:

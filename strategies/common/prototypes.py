@@ -257,11 +257,40 @@ def normalize_cov(cov: np.ndarray) -> np.ndarray:
     return cov / np.outer(sd, sd)
 
 
-def correlation(cov: np.ndarray) -> np.ndarray:
-    """Sample correlation matrix; a constant (dead) feature is uncorrelated with unit variance,
-    so it adds no evidence of correlation and no 0/0."""
+#: a feature's variance at or below this share of the class's largest one is dead (see
+#: :func:`dead_features`)
+DEAD_RTOL = 1e-12
+#: a feature whose standard deviation is within this many float64 ulps of its mean is dead
+DEAD_ULPS = 1e3
+
+
+def dead_features(variances: np.ndarray, mean: np.ndarray | None = None) -> np.ndarray:
+    """Which features are constant (dead), judged relative to scale, not against zero.
+
+    A constant feature's computed variance is rarely 0: the rounding of its mean leaves each
+    deviation near ``eps * |value|``, so its variance is about ``(eps * value)**2`` (1.3e-32
+    for a constant 0.55, 1e-28 for 31.6) and can be slightly negative where statistics are
+    subtracted (:meth:`RunningMoments.without`). Two scale-free rules catch it: the variance
+    is at most ``DEAD_RTOL`` (1e-12) times the largest variance of the class's features, a
+    standard deviation a millionth of the largest, below the float32 resolution (6e-8) of
+    values of that spread, so from a float32 extractor it is rounding, not signal; or, where
+    the ``mean`` is given, the standard deviation is at most ``DEAD_ULPS`` (1e3) float64 ulps
+    of the mean, which catches a constant of any magnitude whatever the other features do.
+    Both rules are invariant to rescaling the features; a variance ``<= 0`` is always dead."""
+    variances = np.asarray(variances, dtype=np.float64)
+    dead = variances <= DEAD_RTOL * max(float(variances.max(initial=0.0)), 0.0)
+    if mean is not None:
+        dead |= variances <= (DEAD_ULPS * np.finfo(np.float64).eps * np.asarray(mean)) ** 2
+    return dead
+
+
+def correlation(cov: np.ndarray, mean: np.ndarray | None = None) -> np.ndarray:
+    """Sample correlation matrix; a dead feature (:func:`dead_features`) is uncorrelated with
+    unit variance, so its rounding noise adds no evidence of correlation and no 0/0."""
     corr = normalize_cov(cov)
-    dead = np.diag(cov) <= 0
+    dead = dead_features(np.diag(cov), mean)
+    corr[dead, :] = 0.0
+    corr[:, dead] = 0.0
     corr[dead, dead] = 1.0
     return corr
 
