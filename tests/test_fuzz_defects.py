@@ -143,3 +143,23 @@ def test_a_wav_header_with_a_tiny_sample_rate_is_refused_before_resampling(tmp_p
     data[24:28] = struct.pack("<I", 1000)
     path.write_bytes(bytes(data))
     assert audio.load(path).ndim == 1  # a low rate within the limit still loads
+
+
+def test_rows_of_tiny_values_are_unit_vectors_and_fetril_trains_on_them():
+    """A batch of rows near 1e-209 (found by the long fuzz run): ``l2_normalize`` used to
+    leave them near 1e-221 (the squares underflow), and liblinear then looped for minutes in
+    fetril's SVC. They are unit vectors now, and fetril learns them at once."""
+    import time
+
+    from clfusion_strategies.common.prototypes import l2_normalize
+
+    tiny = np.full((8, 4), 1.84e-209)
+    np.testing.assert_allclose(np.linalg.norm(l2_normalize(tiny), axis=1), 1.0)
+    np.testing.assert_array_equal(l2_normalize(np.zeros((2, 4))), 0.0)
+    np.testing.assert_allclose(l2_normalize(np.array([[3.0, 4.0]])), [[0.6, 0.8]])
+    strategy = registry.lookup("strategies", "fetril")()
+    start = time.perf_counter()
+    strategy.partial_fit(tiny, np.array([0, 0, 0, 1, 1, 1, 1, 2]), "a")
+    strategy.end_experience("a")
+    assert time.perf_counter() - start < 5
+    assert strategy.predict(tiny, "a").shape == (8,)

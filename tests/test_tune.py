@@ -85,11 +85,13 @@ def test_validation_view_holds_no_test_row(digits_npz):
 def test_tuning_never_reads_a_test_sample(digits_npz, monkeypatch, tmp_path):
     """Test features replaced by NaN: any prediction on them would raise; tuning must not care,
     and the objective must be the validation A_D, not the test A_D."""
-    import clfusion.experiment.prepare as runner
+    import clfusion.experiment.experiment as runner  # where Experiment.prepare finds it
 
     original = runner.prepare
+    calls = []
 
     def poisoned(*args, **kwargs):
+        calls.append(1)
         prepared = original(*args, **kwargs)
         for domains in prepared.features.values():
             for dom in domains:
@@ -112,6 +114,7 @@ def test_tuning_never_reads_a_test_sample(digits_npz, monkeypatch, tmp_path):
         out=str(tmp_path),
     )
     best = tune.run(job, progress=False)
+    assert calls, "tuning did not prepare through the poisoned preparation"
     assert best["complete_trials"] == 2 and 0 < best["value"] <= 100
     # and the poison is real: evaluating the real test rows fails
     prepared = poisoned(registry.lookup("benchmarks", "folder").build(digits_npz), {2})

@@ -34,9 +34,16 @@ def tukey(x: np.ndarray, beta: float) -> np.ndarray:
 
 
 def l2_normalize(x: np.ndarray) -> np.ndarray:
-    """Rows scaled to unit length (zero rows stay zero), as FeCAM compares directions."""
-    norm = np.linalg.norm(x, axis=-1, keepdims=True)
-    return x / np.maximum(norm, 1e-12)
+    """Rows scaled to unit length (zero rows stay zero), as FeCAM compares directions.
+
+    Each row is first divided by its largest magnitude, so that a row of tiny values (whose
+    squares underflow to 0) still becomes a unit vector rather than a row of values near
+    1e-220: such rows made liblinear (fetril's SVC) loop for minutes."""
+    scale = np.max(np.abs(x), axis=-1, keepdims=True) if x.shape[-1] else np.zeros(x.shape[:-1])
+    scale = np.asarray(scale).reshape(*x.shape[:-1], 1)
+    y = x / np.where(scale > 0, scale, 1.0)
+    norm = np.linalg.norm(y, axis=-1, keepdims=True)
+    return np.where(scale > 0, y / np.where(norm > 0, norm, 1.0), 0.0)
 
 
 class RunningMoments:
