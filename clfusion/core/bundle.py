@@ -18,8 +18,10 @@ import ctypes
 import hashlib
 import json
 import os
+import re
 import secrets
 import shutil
+import stat
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -33,6 +35,10 @@ FORMAT = 1
 MANIFEST = "manifest.json"
 #: first bytes of a pickle stream (protocol 2+) and of a zip (torch.save): never loaded
 _PICKLE_MAGIC = (b"\x80", b"PK\x03\x04")
+#: bounds of a bundle's JSON files (a real model.json is kilobytes, nested a few levels)
+MAX_JSON_BYTES = 16 << 20
+MAX_JSON_DEPTH = 64
+_JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')
 
 
 def sha256(path: Path) -> str:
@@ -133,6 +139,48 @@ def _swap_in(tmp: Path, path: Path) -> None:
 # -- reading ------------------------------------------------------------------------------
 
 
+def json_depth(raw: bytes) -> int:
+    """The deepest nesting of ``[`` and ``{`` in JSON text, brackets inside strings left out;
+    counted without recursion, so a crafted file nested 200,000 deep is measured, not run."""
+    brackets = np.frombuffer(_JSON_STRING.sub(b'""', raw), dtype=np.uint8)
+    steps = np.zeros(brackets.shape, dtype=np.int64)
+    steps[(brackets == ord("[")) | (brackets == ord("{"))] = 1
+    steps[(brackets == ord("]")) | (brackets == ord("}"))] = -1
+    return int(np.cumsum(steps).max(initial=0))
+
+
+def read_json(file: Path, fault: str = "not valid JSON") -> Any:
+    """A bundle's JSON file, bounded in size and depth; any fault is one ``DataError``
+    (``fault`` and the parser's reason)."""
+    size = file.stat().st_size
+    if size > MAX_JSON_BYTES:
+        raise DataError(f"{file}: {size} bytes, over the {MAX_JSON_BYTES} a model's JSON may have")
+    raw = file.read_bytes()
+    if json_depth(raw) > MAX_JSON_DEPTH:
+        raise DataError(f"{file}: JSON nested deeper than {MAX_JSON_DEPTH} levels; not read")
+    try:
+        return json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise DataError(f"{file}: {fault} ({first})") from None
+
+
+def check_entries(root: Path) -> None:
+    """Every entry under ``root`` is a plain folder or a regular file: a symlink (which
+    could lead outside the bundle), a FIFO, a socket or a device is refused, naming it.
+    Links are never followed (``lstat`` through :func:`os.scandir`)."""
+    folders = [root]
+    while folders:
+        with os.scandir(folders.pop()) as entries:
+            for entry in entries:
+                mode = entry.stat(follow_symlinks=False).st_mode
+                if stat.S_ISDIR(mode):
+                    folders.append(Path(entry.path))
+                elif not stat.S_ISREG(mode):
+                    kind = "a symlink" if stat.S_ISLNK(mode) else "not a regular file"
+                    raise DataError(f"{entry.path}: {kind} inside the model; bundles hold files")
+
+
 class BundleReader:
     """A bundle whose manifest, format and every file's SHA-256 have been checked."""
 
@@ -140,6 +188,7 @@ class BundleReader:
         self.path = Path(path)
         if not self.path.is_dir():
             raise DataError(f"{self.path}: no model folder here")
+        check_entries(self.path)
         self.manifest = self._manifest()
         for name, digest in self.manifest["files"].items():
             file = self._file(name)
@@ -161,10 +210,7 @@ class BundleReader:
         where = self.path / MANIFEST
         if not where.is_file():
             raise DataError(f"{where}: missing (not a clfusion model folder?)")
-        try:
-            manifest = json.loads(where.read_text(encoding="utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise DataError(f"{where}: not valid JSON, truncated or damaged ({exc})") from None
+        manifest = read_json(where, "not valid JSON, truncated or damaged")
         if not isinstance(manifest, dict) or not isinstance(manifest.get("files"), dict):
             raise DataError(f"{where}: not a clfusion model manifest")
         fmt = manifest.get("format")
@@ -185,11 +231,7 @@ class BundleReader:
         return isinstance(name, str) and name in self.manifest["files"]
 
     def json(self, name: str) -> Any:
-        file = self._need(name)
-        try:
-            return json.loads(file.read_text(encoding="utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise DataError(f"{file}: not valid JSON ({exc})") from None
+        return read_json(self._need(name))
 
     def arrays(self, name: str) -> tuple[dict[str, np.ndarray], dict[str, str]]:
         from safetensors import SafetensorError, safe_open
