@@ -37,6 +37,7 @@ from clfusion.model.reading import (
     json_object,
     load_part,
     read_cuts,
+    restore_strategy,
 )
 from clfusion.model.rows import load_row, read_files, read_rows
 
@@ -490,13 +491,7 @@ class Model:
             raise DataError(f"{where}: {exc}") from None
         except TypeError as exc:  # a parameter value of a type the strategy cannot take
             raise DataError(f"{where}: strategy parameters do not fit ({exc})") from None
-        arrays, meta = bundle.arrays("strategy.safetensors")
-        try:
-            strategy.load_state_arrays(arrays)
-        except Exception as exc:  # a state the strategy cannot read is damaged, not a bug
-            raise DataError(
-                f"{bundle.path / 'strategy.safetensors'}: cannot restore ({exc})"
-            ) from None
+        meta = restore_strategy(bundle, strategy, classes)
         learned_with = json_object(meta.get("extractors", "{}"), bundle.path / STRATEGY_FILE)
         domains = {}
         for entry in entries:

@@ -13,8 +13,9 @@ import numpy as np
 from clfusion.core import registry
 from clfusion.core.bundle import BundleReader
 from clfusion.core.errors import DataError
-from clfusion.core.strategy import parse_state
+from clfusion.core.strategy import Strategy, parse_state
 from clfusion.experiment.extractor import Extractor
+from clfusion.experiment.stream import PRETRAIN_PROTOCOLS
 from clfusion.model.domain import DomainPart
 
 #: default share of a class's training rows inside its unknown cut (the model's docstring)
@@ -44,6 +45,7 @@ def check_description(info: Any, where: Path) -> dict[str, Any]:
         raise bad("'strategy' must hold a name and a params object")
     if not all(isinstance(e, dict) for e in info["domains"]):
         raise bad("every entry of 'domains' must be an object")
+    _check_names(info, bad)
     history, pretrain = info.get("history", []), info.get("pretrain_classes", [])
     if not isinstance(history, list) or not isinstance(pretrain, list):
         raise bad("'history' and 'pretrain_classes' must be lists")
@@ -54,12 +56,48 @@ def check_description(info: Any, where: Path) -> dict[str, Any]:
         raise bad(f"'unknown_quantile' must be in (0, 1], got {quantile!r}")
     return {
         **info,
-        "classes": [str(c) for c in info["classes"]],
+        "classes": list(info["classes"]),
         "strategy": {"name": strategy["name"], "params": strategy.get("params", {})},
         "history": history,
         "pretrain_classes": [str(c) for c in pretrain],
         "unknown_quantile": float(quantile),
     }
+
+
+def _check_names(info: dict[str, Any], bad: Any) -> None:
+    """Class names unique strings; the pre-training protocol one this clfusion knows."""
+    classes = info["classes"]
+    if not all(isinstance(c, str) for c in classes):
+        raise bad("every class name must be a string")
+    if len(set(classes)) != len(classes):
+        twice = sorted({c for c in classes if classes.count(c) > 1})
+        raise bad(f"class names must be unique, {twice[:3]} appear twice")
+    protocol = info.get("pretrain_protocol")
+    if protocol is not None and protocol not in PRETRAIN_PROTOCOLS:
+        shown = protocol if isinstance(protocol, str) else type(protocol).__name__
+        raise bad(
+            f"'pretrain_protocol' must be one of {', '.join(PRETRAIN_PROTOCOLS)}, got {shown!r}"
+        )
+
+
+def restore_strategy(bundle: BundleReader, strategy: Strategy, classes: list[str]) -> dict:
+    """Load ``strategy.safetensors`` into ``strategy``; every class index it learned must name
+    one of ``classes``. Returns the file's metadata."""
+    where = bundle.path / STRATEGY_FILE
+    arrays, meta = bundle.arrays(STRATEGY_FILE)
+    try:
+        strategy.load_state_arrays(arrays)
+        learned = np.asarray(strategy.classes_, dtype=np.int64)
+    except Exception as exc:  # a state the strategy cannot read is damaged, not a bug
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise DataError(f"{where}: cannot restore ({first})") from None
+    outside = learned[(learned < 0) | (learned >= len(classes))]
+    if outside.size:
+        raise DataError(
+            f"{where}: learned class index {int(outside[0])}, but model.json names "
+            f"{len(classes)} classes"
+        )
+    return meta
 
 
 def json_object(text: Any, where: Path) -> dict[str, Any]:
