@@ -87,6 +87,7 @@ from clfusion_strategies.common.prototypes import (
     tukey,
     unique_nbytes,
 )
+from clfusion_strategies.common.state_checks import check_scorer
 
 from clfusion.core.errors import UsageError
 from clfusion.core.hookspecs import hookimpl
@@ -482,6 +483,7 @@ class ExFeCAM(Strategy):
         if self.mode == "exact":  # the factors are not saved (nor trusted where they were)
             self._dirty.update(self.moments_)
             self.finalise()
+        check_scorer(self.scorer_)
 
     def memory_bytes(self) -> int:
         """Bytes held: the saved state (:meth:`state_arrays`) and the prediction workspace

@@ -55,6 +55,7 @@ from clfusion_strategies.common.prototypes import (
     tukey,
     unique_nbytes,
 )
+from clfusion_strategies.common.state_checks import check_scorer
 
 from clfusion.core.hookspecs import hookimpl
 from clfusion.core.params import LAYERS, NON_NEGATIVE
@@ -206,6 +207,8 @@ class FeCAM(Strategy):
         domains, shared = parse_state(arrays)
         self.scorer_.load(domains)
         self.ncm_.load(domains)
+        check_scorer(self.scorer_)
+        check_scorer(self.ncm_)
         self.tasks_ = int(shared[TASKS_KEY][0])
 
 
