@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from clfusion.core.errors import DataError
-from clfusion.core.files import fsync_path
+from clfusion.core.files import fsync_path, sweep_litter, temporary_sibling
 
 FORMAT = 1
 MANIFEST = "manifest.json"
@@ -66,7 +66,8 @@ class BundleWriter:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.{secrets.token_hex(4)}")
+        sweep_litter(self.path)
+        self.tmp = temporary_sibling(self.path)
         self.tmp.mkdir()
         self.files: list[str] = []
 

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+import re
 import secrets
+import shutil
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -19,8 +21,9 @@ def atomic_write(path: str | Path, data: str | bytes | Callable[[Path], object])
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    sweep_litter(path)
     # unique per writer, so two processes writing the same file never share a temporary one
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    tmp = temporary_sibling(path, ".tmp")
     try:
         if callable(data):
             data(tmp)
@@ -34,6 +37,48 @@ def atomic_write(path: str | Path, data: str | bytes | Callable[[Path], object])
         raise
     fsync_path(path.parent)
     return path
+
+
+def temporary_sibling(path: Path, suffix: str = "") -> Path:
+    """``.NAME.<pid>.<hex><suffix>`` beside ``path``: unique per writer, and naming the
+    process, so a later writer can tell a dead one's leftover (:func:`sweep_litter`)."""
+    return path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}{suffix}")
+
+
+def sweep_litter(path: Path) -> list[Path]:
+    """Remove the temporary files and folders (:func:`temporary_sibling`) that a killed
+    writer left beside ``path``: only those whose process is gone. Returns what went."""
+    pattern = re.compile(rf"\.{re.escape(path.name)}\.(\d+)\.[0-9a-f]{{8}}(\.tmp)?")
+    removed = []
+    try:
+        siblings = list(os.scandir(path.parent))
+    except OSError:
+        return removed
+    for entry in siblings:
+        found = pattern.fullmatch(entry.name)
+        if found is None or _alive(int(found.group(1))):
+            continue
+        if entry.is_dir(follow_symlinks=False):
+            shutil.rmtree(entry.path, ignore_errors=True)
+        else:
+            Path(entry.path).unlink(missing_ok=True)
+        removed.append(Path(entry.path))
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs here (unknown counts as alive: nothing is removed)."""
+    if pid == os.getpid():
+        return True
+    if os.name != "posix":  # os.kill(pid, 0) would terminate it on Windows
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, OSError):
+        return True
+    return True
 
 
 @contextmanager

@@ -23,6 +23,7 @@ import numpy as np
 
 from clfusion.core.bundle import BundleReader, BundleWriter
 from clfusion.core.errors import UsageError
+from clfusion.core.files import sweep_litter
 from clfusion.experiment.results import strict
 
 STATE = "state.json"
@@ -68,6 +69,7 @@ class Checkpoint:
 
     def remove(self) -> None:
         shutil.rmtree(self.path, ignore_errors=True)
+        sweep_litter(self.path)
 
 
 def _difference(saved: Any, now: dict[str, Any]) -> str:
