@@ -193,3 +193,14 @@ def test_the_fuzz_example_itself_is_one_line(saved, tmp_path):
         return
     for name, part in model.domains.items():
         model.classify(name, [np.zeros(part.input_shape[0], np.float32)])
+
+
+def test_an_infinite_input_size_is_one_line(saved, tmp_path, capsys):
+    """The long fuzz run's ``target=1, swap=(483, inf), reseal=True``: ``int(inf)`` raised
+    ``OverflowError`` past the domain entry's checks."""
+    folder = _copy(saved, tmp_path)
+    info = json.loads((folder / "model.json").read_text())
+    info["domains"][0]["input_shape"] = [float("inf")]
+    (folder / "model.json").write_text(json.dumps(info))  # Infinity: JSON Python reads back
+    _reseal(folder)
+    _refused(folder, saved[1], capsys, "a domain entry is incomplete")

@@ -135,7 +135,7 @@ def load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
         name, modality_name = str(entry["name"]), str(entry["modality"])
         shape = tuple(int(s) for s in entry["input_shape"])
         n_pre = int(entry["n_pretrain_classes"])
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:  # a size of inf
         raise DataError(f"{where}: a domain entry is incomplete ({exc})") from None
     # sizes a damaged file could make absurd: checked before any array or network is built
     if not shape or min(shape) < 1 or int(np.prod(shape, dtype=object)) > MAX_INPUT_VALUES:
