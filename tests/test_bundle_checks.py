@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from clfusion.cli.main import main
 from clfusion.core.bundle import MANIFEST, MAX_JSON_DEPTH, json_depth, sha256
@@ -204,3 +206,54 @@ def test_an_infinite_input_size_is_one_line(saved, tmp_path, capsys):
     (folder / "model.json").write_text(json.dumps(info))  # Infinity: JSON Python reads back
     _reseal(folder)
     _refused(folder, saved[1], capsys, "a domain entry is incomplete")
+
+
+def _deep(folder: Path, name: str, depth: int) -> None:
+    (folder / name).write_text("[" * depth + "]" * depth)
+
+
+def _link(folder: Path, name: str, depth: int) -> None:
+    target = folder / name
+    moved = Path(shutil.move(target, folder.parent / f"away-{depth}"))
+    target.symlink_to(moved)
+
+
+def _described(key: str):
+    def craft(folder: Path, value, depth: int) -> None:
+        info = json.loads((folder / "model.json").read_text())
+        info[key] = value(info.get(key), depth)
+        (folder / "model.json").write_text(json.dumps(info))
+
+    return craft
+
+
+CRAFTS = {
+    "deep": lambda f, d: _deep(f, "model.json", MAX_JSON_DEPTH + 1 + d),
+    "deep manifest": lambda f, d: _deep(f, MANIFEST, MAX_JSON_DEPTH + 1 + d),
+    "linked file": lambda f, d: _link(f, "strategy.safetensors", d),
+    "linked json": lambda f, d: _link(f, "unknown.safetensors", d),
+    "fifo": lambda f, d: os.mkfifo(f / f"p{d}"),
+    "twice": lambda f, d: _described("classes")(f, lambda c, k: c + c[: 1 + k % 3], d),
+    "shorter": lambda f, d: _described("classes")(f, lambda c, k: c[: k % len(c)], d),
+    "protocol": lambda f, d: _described("pretrain_protocol")(f, lambda _, k: [{}, k][k % 2], d),
+}
+
+
+@settings(
+    max_examples=24, deadline=None, derandomize=True, database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)  # fmt: skip
+@given(craft=st.sampled_from(sorted(CRAFTS)), depth=st.integers(0, 5_000))
+def test_crafted_bundles_are_one_line_and_exit_1(saved, tmp_path, capsys, craft, depth):
+    """Whatever the crafted fault, ``clfusion predict`` prints one line and exits 1."""
+    folder = tmp_path / f"c{depth}-{craft.replace(' ', '_')}"
+    shutil.rmtree(folder, ignore_errors=True)
+    shutil.copytree(saved[0], folder)
+    CRAFTS[craft](folder, depth)
+    if craft != "deep manifest":
+        _reseal(folder)
+    capsys.readouterr()
+    assert main(["predict", "--model", str(folder), "--data", str(saved[1])]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err and "\n" not in err and "Traceback" not in err, err
+    shutil.rmtree(folder, ignore_errors=True)

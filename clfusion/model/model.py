@@ -524,6 +524,13 @@ class Model:
                 raise DataError(
                     f"{where}: domain {name!r}: extractor does not match the prototypes ({exc})"
                 ) from None
+            except (TypeError, ValueError, IndexError, KeyError) as exc:
+                # a strategy's own state checks (load_state_arrays) are the first line; a
+                # state they let through that still cannot score is damaged, not a bug here
+                raise DataError(
+                    f"{where / STRATEGY_FILE}: domain {name!r}: the state cannot score "
+                    f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+                ) from None
 
     @property
     def learned_classes(self) -> list[str]:
