@@ -248,6 +248,8 @@ def test_a_sigkilled_bench_resumes_to_the_same_results(unsorted_npz, tmp_path):
         done = subprocess.run([sys.executable, "-m", "clfusion.cli", *resume], env=env)
         assert done.returncode == 0
         assert comparable(results.validate(out / "results.json")) == comparable(expected)
+        # the killed run's temporary checkpoint folders went with the resume (issue 24)
+        assert not [p.name for p in out.iterdir() if p.name.startswith("..checkpoint.")]
 
 
 @pytest.mark.slow
