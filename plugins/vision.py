@@ -44,6 +44,96 @@ HEAD_HIDDEN: tuple[int, ...] = (2000, 1000)
 VIDEO_EXTENSIONS: tuple[str, ...] = (".mp4", ".avi")
 #: environment variable that sets the frame rate videos are sampled at (frames per second)
 ENV_VIDEO_FPS = "CLFUSION_VIDEO_FPS"
+#: the most pixels (width x height) an image or a video frame may have: read from the file's
+#: header before anything is decoded, so a huge image is one error, not gigabytes of memory
+MAX_PIXELS = 50_000_000
+#: environment variable that raises (or lowers) :data:`MAX_PIXELS`
+ENV_MAX_PIXELS = "CLFUSION_MAX_PIXELS"
+_PNG = b"\x89PNG\r\n\x1a\n"
+#: JPEG start-of-frame markers (baseline, progressive, lossless, arithmetic): they hold the size
+_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+
+
+def max_pixels() -> int:
+    """The pixel limit: ``CLFUSION_MAX_PIXELS`` if set, else :data:`MAX_PIXELS`."""
+    text = os.environ.get(ENV_MAX_PIXELS, "").strip().replace("_", "")
+    if not text:
+        return MAX_PIXELS
+    try:
+        limit = int(float(text))  # "200000000" or "2e8"
+    except (ValueError, OverflowError):
+        limit = 0
+    if limit < 1:
+        raise UsageError(f"{ENV_MAX_PIXELS} must be a positive number of pixels, got {text!r}")
+    return limit
+
+
+def check_pixels(width: int, height: int, what: str) -> None:
+    """Refuse a ``width`` x ``height`` image or frame over :func:`max_pixels`, in one line."""
+    limit = max_pixels()
+    if width * height > limit:
+        raise DataError(
+            f"{what} is {width}x{height} ({width * height / 1e6:.1f} megapixels), over the "
+            f"limit of {limit / 1e6:g} megapixels; set {ENV_MAX_PIXELS} to a higher pixel "
+            "count to decode it"
+        )
+
+
+def header_size(data: bytes | np.ndarray) -> tuple[int, int] | None:
+    """``(width, height)`` from a PNG, JPEG or BMP header, ``None`` for other content.
+
+    PNG: the IHDR chunk (bytes 16-24). BMP: the info header (a negative height is a top-down
+    image). JPEG: the first start-of-frame segment, found by walking the segments from the
+    start (their lengths are in the file), so the scan stops before the compressed data.
+    """
+    head = bytes(data[:64]) if len(data) > 64 else bytes(data)
+    if head.startswith(_PNG) and len(head) >= 24:
+        return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    if head.startswith(b"BM") and len(head) >= 26:
+        if int.from_bytes(head[14:18], "little") == 12:  # the old OS/2 header: 16-bit sides
+            return int.from_bytes(head[18:20], "little"), int.from_bytes(head[20:22], "little")
+        width = int.from_bytes(head[18:22], "little", signed=True)
+        return abs(width), abs(int.from_bytes(head[22:26], "little", signed=True))
+    if head.startswith(b"\xff\xd8"):
+        return _jpeg_size(bytes(data[: 1 << 20]))  # the frame header sits in the first segments
+    return None
+
+
+def _jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """``(width, height)`` of a JPEG's first start-of-frame segment, ``None`` if none is found
+    before the image data."""
+    pos = 2
+    while pos + 4 <= len(data):
+        if data[pos] != 0xFF:
+            return None
+        marker = data[pos + 1]
+        if marker == 0xFF:  # fill byte
+            pos += 1
+            continue
+        if marker == 0x01 or 0xD0 <= marker <= 0xD7:  # segments without a length
+            pos += 2
+            continue
+        if marker in (0xD9, 0xDA):  # end of image, start of scan: no frame header before
+            return None
+        if marker in _JPEG_SOF and pos + 9 <= len(data):
+            height = int.from_bytes(data[pos + 5 : pos + 7], "big")
+            return int.from_bytes(data[pos + 7 : pos + 9], "big"), height
+        pos += 2 + int.from_bytes(data[pos + 2 : pos + 4], "big")
+    return None
+
+
+def reduced_flag(width: int, height: int, size: int) -> tuple[int, int]:
+    """``(cv2 flag, factor)``: decode at 1/2, 1/4 or 1/8 scale, the largest factor that keeps
+    both sides at least ``size`` (the network input every image is resized to anyway);
+    ``IMREAD_UNCHANGED`` and 1 when no reduction leaves that much."""
+    import cv2
+
+    for factor in (8, 4, 2):
+        if width // factor >= size and height // factor >= size:
+            # EXIF orientation ignored: a full-size decode (IMREAD_UNCHANGED) ignores it too
+            flag = getattr(cv2, f"IMREAD_REDUCED_COLOR_{factor}") | cv2.IMREAD_IGNORE_ORIENTATION
+            return flag, factor
+    return cv2.IMREAD_UNCHANGED, 1
 
 
 def read_video(path: Path, fps: float) -> list[np.ndarray]:
@@ -67,6 +157,9 @@ def read_video(path: Path, fps: float) -> list[np.ndarray]:
         native = float(capture.get(cv2.CAP_PROP_FPS))
         if not (math.isfinite(native) and native > 0):
             raise DataError(f"cannot read video {path}: the file gives no frame rate")
+        width = int(capture.get(cv2.CAP_PROP_FRAME_WIDTH))
+        height = int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        check_pixels(width, height, f"video {path}: a frame")
         frames: list[np.ndarray] = []
         last_slot = -1
         i = 0
@@ -140,7 +233,12 @@ class VisionModality(ModalityBase):
 
     ``load`` returns the decoded pixels in RGB order with their original dtype and size (BGR
     from OpenCV is reordered there), so arrays handed to :meth:`prepare` directly follow the same
-    convention. ``prepare`` resizes with ``INTER_AREA`` (averaging, no aliasing when shrinking)
+    convention; except that a JPEG at least 2 ``size`` wide and high is decoded by libjpeg at
+    1/2, 1/4 or 1/8 scale (:func:`reduced_flag`), never below ``size``, since it is resized to
+    ``size`` anyway. PNG and BMP decode at full size: OpenCV has no scaled decoder for them (it
+    decodes in full, then subsamples bilinearly, which drops thin strokes). Every image's header
+    is read first and one over :func:`max_pixels` is refused before it is decoded.
+    ``prepare`` resizes with ``INTER_AREA`` (averaging, no aliasing when shrinking)
     to ``size`` x ``size``: the Table 1 strides reduce 32x32 to 128x1x1.
     """
 
@@ -191,7 +289,9 @@ class VisionModality(ModalityBase):
 
         The bytes are read with numpy and decoded with ``cv2.imdecode`` rather than
         ``cv2.imread`` so that paths OpenCV cannot open (non-ASCII names on some platforms)
-        still work and a failure can be told apart from a missing file.
+        still work and a failure can be told apart from a missing file. The size comes from
+        the header first (:func:`header_size`, :func:`check_pixels`); a large JPEG decodes at
+        reduced scale (class docstring).
         """
         import cv2
 
@@ -208,8 +308,15 @@ class VisionModality(ModalityBase):
             raise DataError(f"cannot read image {path}: {reason}") from exc
         if data.size == 0:
             raise DataError(f"cannot read image {path}: file is empty")
+        flag = cv2.IMREAD_UNCHANGED
+        size = header_size(data)
+        if size is None:
+            raise DataError(f"cannot read image {path}: not a PNG, JPEG or BMP file")
+        check_pixels(*size, f"image {path}")
+        if data[:2].tobytes() == b"\xff\xd8":  # JPEG decodes at reduced scale natively
+            flag, _ = reduced_flag(*size, self.size)
         try:
-            image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+            image = cv2.imdecode(data, flag)
         except cv2.error as exc:  # a header OpenCV refuses (e.g. an absurd width) raises
             reason = " ".join(str(exc).rpartition("error:")[2].split()) or "cv2.error"
             raise DataError(f"cannot read image {path}: OpenCV refused it ({reason})") from None

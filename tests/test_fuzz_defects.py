@@ -16,11 +16,14 @@ from clfusion.core.errors import DataError
 from clfusion.model.model import Model
 
 
-def test_an_image_header_opencv_refuses_is_a_data_error(tmp_path):
+def test_an_image_header_opencv_refuses_is_a_data_error(tmp_path, monkeypatch):
     data = bytearray(cv2.imencode(".bmp", np.zeros((8, 8, 3), np.uint8))[1].tobytes())
     data[20] = 0x7F  # the width field: now far beyond OpenCV's limit
     path = tmp_path / "x.bmp"
     path.write_bytes(bytes(data))
+    with pytest.raises(DataError, match="over the limit of 50 megapixels"):  # clfusion's own
+        registry.lookup("modalities", "vision").load(path)
+    monkeypatch.setenv("CLFUSION_MAX_PIXELS", "1e12")  # raised: OpenCV's width limit is next
     with pytest.raises(DataError, match="OpenCV refused it") as info:
         registry.lookup("modalities", "vision").load(path)
     assert "\n" not in str(info.value)
