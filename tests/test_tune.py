@@ -404,3 +404,53 @@ def test_a_database_trial_without_heartbeat_is_failed_and_retried(tmp_path, monk
     assert trials[trial.number].state.name == "FAIL"
     waiting = [t for t in trials if t.state.name == "WAITING"]
     assert len(waiting) == 1 and waiting[0].params == trials[trial.number].params
+
+
+@pytest.mark.slow
+def test_tuning_succeeds_when_a_local_worker_is_killed(digits_npz, tmp_path):
+    """``--workers 2`` with worker 1 killed (SIGKILL) mid-trial: its trial is failed and
+    retried, the command exits 0 with a warning naming the worker and writes best_params.json."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "tune"
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "CLFUSION_CACHE": str(tmp_path / "cache")}
+    argv = _tune_argv(digits_npz, out, 4, "--workers", "2")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "clfusion.cli", *argv],
+        env=env,
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        text=True,
+    )
+    child, end = None, time.monotonic() + 120
+    while child is None and time.monotonic() < end and proc.poll() is None:
+        time.sleep(0.02)
+        try:
+            trials = _journal_study(out).trials
+        except Exception:  # the study is not created yet
+            continue
+        pids = {
+            int(t.user_attrs["worker"].rpartition(":")[2])
+            for t in trials
+            if t.state.name == "RUNNING" and "worker" in t.user_attrs
+        }
+        child = next(iter(pids - {proc.pid}), None)
+    assert child is not None, "worker 1 never ran a trial"
+    os.kill(child, signal.SIGKILL)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert (
+        "clfusion: warning: tuning worker 1 was killed (signal 9); its running trial was "
+        "failed and retried" in err
+    )
+    trials = _journal_study(out).trials
+    killed = [t for t in trials if t.user_attrs.get("worker", "").endswith(f":{child}")]
+    assert any(t.state.name == "FAIL" for t in killed)
+    assert not [t for t in trials if t.state.name == "RUNNING"]
+    assert len([t for t in trials if t.state.name == "COMPLETE"]) >= 4
+    best = json.loads((out / "best_params.json").read_text())
+    assert best["complete_trials"] >= 4

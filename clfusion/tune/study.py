@@ -35,7 +35,10 @@ retried again). In a database storage (``sqlite://``, ``postgresql://``) every w
 records a heartbeat while it runs a trial (:func:`heartbeat`), so a trial of a worker killed on
 another machine is failed once its heartbeat is ``GRACE_S`` seconds old, and retried once
 (Optuna's ``RetryHeartbeatStaleTrialCallback``). In the journal file a RUNNING trial of another
-machine is left alone (it may be alive); it never counts as complete. See
+machine is left alone (it may be alive); it never counts as complete. A local worker of
+``--workers K`` killed by a signal is a warning, not a failure: its trial is retried, the first
+process runs whatever the study still lacks, and the command writes ``best_params.json`` and
+exits 0; a worker that exits with an error (status 1 or 2) still fails the command. See
 ``docs/reliability.md``.
 """
 
@@ -250,12 +253,7 @@ class Worker:
         )
         try:
             while done < job.trials:
-                for number in reap_dead_trials(study):
-                    print(
-                        f"clfusion: trial {number} was left RUNNING by a killed worker: marked "
-                        "FAIL, its parameters queued again",
-                        file=sys.stderr,
-                    )
+                _reap(study)
                 with warnings.catch_warnings():  # clfusion beats itself: see heartbeat()
                     warnings.filterwarnings("ignore", message="Heartbeat of storage")
                     trial = study.ask(dists)
@@ -281,6 +279,16 @@ class Worker:
         finally:
             bar.close()
         return mine
+
+
+def _reap(study: Any) -> None:
+    """Fail and requeue the trials of dead workers (:func:`reap_dead_trials`), saying so."""
+    for number in reap_dead_trials(study):
+        print(
+            f"clfusion: trial {number} was left RUNNING by a killed worker: marked FAIL, its "
+            "parameters queued again",
+            file=sys.stderr,
+        )
 
 
 def _child(job: TuneJob, worker: int, threads: int, ready: Any, go: Any) -> None:
@@ -345,10 +353,36 @@ def run(job: TuneJob, workers: int = 1, progress: bool = True) -> dict[str, Any]
         raise
     for child in children:
         child.join()
-    failed = [(w, c.exitcode) for w, c in enumerate(children, 1) if c.exitcode != 0]
-    if failed:
-        raise ClfusionError(f"tuning worker {failed[0][0]} failed (exit code {failed[0][1]})")
+    _after_workers(first, [(w, c.pid, c.exitcode) for w, c in enumerate(children, 1)])
     return write_best(job)
+
+
+def _after_workers(first: Worker, ended: list[tuple[int, Any, Any]]) -> None:
+    """Judge the children's ``(worker, pid, exit code)`` once they have ended.
+
+    A worker that exited with an error (a positive code: 1 a data error, 2 a usage error)
+    fails the command. A worker killed by a signal (a negative code: SIGKILL, the OOM killer)
+    is a warning: its RUNNING trial is failed and queued again, this process runs the trials
+    still missing (the retry among them), and the study ends complete all the same.
+    """
+    errors = [(w, code) for w, _, code in ended if code is not None and code > 0]
+    if errors:
+        raise ClfusionError(f"tuning worker {errors[0][0]} failed (exit code {errors[0][1]})")
+    killed = [(w, pid, -code) for w, pid, code in ended if code is not None and code < 0]
+    if not killed:
+        return
+    study = first.study
+    _reap(study)  # a trial left RUNNING after this process's last trial
+    first.loop()  # the trials the killed worker did not finish, if the study is short of them
+    host = socket.gethostname()
+    for w, pid, sig in killed:
+        fails = [t for t in study.get_trials(deepcopy=False) if t.state.name == "FAIL"]
+        failed = [t for t in fails if t.user_attrs.get("worker") == f"{host}:{pid}"]
+        what = "its running trial was failed and retried" if failed else "it ran no trial then"
+        print(
+            f"clfusion: warning: tuning worker {w} was killed (signal {sig}); {what}",
+            file=sys.stderr,
+        )
 
 
 def write_best(job: TuneJob) -> dict[str, Any]:
