@@ -141,10 +141,11 @@ def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str]
     if args.jobs > 1 and len(jobs) == 1:
         print(f"--jobs {args.jobs}: one run planned, so it runs in this process", file=sys.stderr)
     out = _bench_out(args, jobs, single)
-    experiments = [
-        _experiment(args, cls, params, out if single else out / label, argv, options)
-        for label, cls, params, _ in jobs
-    ]
+    experiments: list[Experiment] = []
+    for label, cls, params, _ in jobs:  # the first builds the source, the others share it
+        shared = experiments[0].source if experiments else None
+        folder = out if single else out / label
+        experiments.append(_experiment(args, cls, params, folder, argv, options, shared))
     for exp, (*_, ablation) in zip(experiments, jobs, strict=True):
         if ablation is not None:
             exp.extra["ablation"] = ablation
@@ -164,8 +165,10 @@ def _experiment(
     folder: Path,
     argv: list[str] | None,
     options: dict[str, Any],
+    source: Any = None,
 ) -> Experiment:
-    """The experiment of one planned run, its provenance the command line and options."""
+    """The experiment of one planned run, its provenance the command line and options;
+    ``source`` the benchmark as an earlier run of the bench built it."""
     from clfusion.experiment.experiment import Experiment
 
     exp = Experiment(
@@ -185,6 +188,7 @@ def _experiment(
         force=args.force,
         progress=not args.quiet,
         threads=args.threads,
+        source=source,
     )
     exp.command, exp.options = list(argv) if argv is not None else None, options
     return exp

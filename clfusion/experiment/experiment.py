@@ -17,7 +17,6 @@ its own (:class:`~clfusion.experiment.hooks.Hooks`): a bad value is one line bef
 
 from __future__ import annotations
 
-import shutil
 import sys
 from pathlib import Path
 from typing import Any
@@ -62,6 +61,8 @@ class Experiment:
     ``out``: the folder results go to (``None``: nothing is written); ``resume`` continues
     the run there from its last finished experience, ``force`` replaces an earlier run.
     ``split="validation"`` evaluates on a validation split of the training rows (tuning).
+    ``source``: the :class:`~clfusion.core.source.Source` ``benchmark`` and ``data`` already
+    built (the runs of one bench share one build; the names are still checked and recorded).
     """
 
     def __init__(
@@ -87,14 +88,15 @@ class Experiment:
         cache: Path | None = None,
         threads: int | None = None,
         tuning: bool = False,
+        source: Any = None,
     ) -> None:
         check_counts(seeds=seeds, experiences=experiences, batch_size=batch_size)
         self.strategy_cls, self.params = resolve_strategy(strategy, params)
-        self.benchmark, self.source = resolve_source(benchmark, data)
+        self.benchmark, self.source = resolve_source(benchmark, data, source)
         self.data = Path(data).resolve() if data is not None else None
         self.seeds, self.experiences, self.batch_size = seeds, experiences, batch_size
         self.ssl = resolve_ssl(ssl)
-        self._check_choices(pretrain, split)
+        self._check_plan(pretrain, split)
         self.pretrain, self.split, self.noise = pretrain, split, noise
         self.noise_record = check_noise(self.source, noise)
         self.evaluator, self.tuning = evaluator, tuning
@@ -107,6 +109,8 @@ class Experiment:
         self.options: dict[str, Any] | None = None
         #: more top-level fields of results.json (an ablation's ``{"param", "value"}``)
         self.extra: dict[str, Any] = {}
+        #: what ``resume`` continues from, loaded (and checked) once, when the plan is built
+        self._loaded: tuple[dict[str, Any], Any] | None = None
         self._checkpoint = self._open_checkpoint()
 
     @property
@@ -114,7 +118,8 @@ class Experiment:
         """The strategy's name, as results.json records it."""
         return strategy_name(self.strategy_cls)
 
-    def _check_choices(self, pretrain: str, split: str) -> None:
+    def _check_plan(self, pretrain: str, split: str) -> None:
+        """The choices, and the SSL options against the source's domains and groups."""
         if pretrain not in PRETRAIN_PROTOCOLS:
             raise UsageError(
                 f"pretrain must be one of {', '.join(PRETRAIN_PROTOCOLS)}, got {pretrain!r}"
@@ -244,7 +249,7 @@ class Experiment:
             return None
         checkpoint = Checkpoint(self.out / CHECKPOINT, self.settings())
         if self.resume and checkpoint.exists():
-            checkpoint.load()  # other settings: one line now, before any work
+            self._loaded = checkpoint.load()  # other settings: one line now, before any work
         elif self.resume and (self.out / "results.json").exists():
             raise UsageError(f"--resume: the run in {self.out} is complete (results.json)")
         elif (self.out / "results.json").exists() and not self.force:
@@ -257,8 +262,7 @@ class Experiment:
     def _resume_point(self) -> tuple[list[dict], dict | None, Any]:
         """The seeds done, the current seed's progress and (all seeds done) the last seed's
         strategy; a fresh start removes an old checkpoint."""
-        checkpoint = self._checkpoint
-        loaded = checkpoint.load() if checkpoint is not None and self.resume else None
+        checkpoint, loaded = self._checkpoint, self._loaded
         if loaded is None:
             if checkpoint is not None:
                 if self.resume:
@@ -284,10 +288,6 @@ class Experiment:
             current = dict(current)
             arrays = current.pop("arrays")
         self._checkpoint.save({"per_seed": per_seed, "current": current}, arrays)
-
-    def remove_checkpoint(self) -> None:
-        if self.out is not None:
-            shutil.rmtree(self.out / CHECKPOINT, ignore_errors=True)
 
     def _say(self, line: str) -> None:
         print(line, file=sys.stderr)

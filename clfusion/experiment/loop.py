@@ -57,12 +57,14 @@ class SeedRun:
     out: Path | None
     strategy: Any
 
+    def __post_init__(self) -> None:
+        self.params = self.strategy.get_params()  # fixed for the run: learning changes none
+
     def call(self, hook: str, **kwargs: Any) -> None:
         """Call lifecycle ``hook`` with the common arguments (:mod:`clfusion.core.hookspecs`)."""
         getattr(self.hooks.hook, hook)(
-            run=self.run, strategy=self.strategy, out=self.out,
-            params=self.strategy.get_params(), **kwargs,
-        )  # fmt: skip
+            run=self.run, strategy=self.strategy, out=self.out, params=self.params, **kwargs
+        )
 
 
 def run_seed(

@@ -57,9 +57,12 @@ def default_benchmark() -> str:
     return chosen[0]
 
 
-def resolve_source(benchmark: Any, data: str | Path | None) -> tuple[str, Source]:
+def resolve_source(
+    benchmark: Any, data: str | Path | None, built: Source | None = None
+) -> tuple[str, Source]:
     """``benchmark`` (a registered name, a :class:`Source`, or ``None``) and ``data`` (a
-    folder or ``.npz``) as ``(benchmark name, source)``, checked before anything is read."""
+    folder or ``.npz``) as ``(benchmark name, source)``, checked before anything is read.
+    ``built``: the source these already gave (several runs of one bench share one build)."""
     if isinstance(benchmark, Source):
         if data is not None:
             raise UsageError("data cannot be given with a Source: the source already holds it")
@@ -72,6 +75,8 @@ def resolve_source(benchmark: Any, data: str | Path | None) -> tuple[str, Source
     bench = registry.lookup("benchmarks", name)
     if capabilities.has(bench, "needs_data") and data is None:
         raise UsageError(f"benchmark {name!r} needs --data DIR")
+    if built is not None:
+        return name, built
     return name, bench.build(Path(data) if data is not None else None)
 
 
