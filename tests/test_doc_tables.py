@@ -1,0 +1,96 @@
+"""tools/doc_tables.py: every results table in README.md and docs/ is the table of its stored
+results files, and a changed file makes the check fail."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from realdata import mnist_images
+
+from clfusion.cli.main import main
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _tool():
+    spec = importlib.util.spec_from_file_location("doc_tables", ROOT / "tools" / "doc_tables.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["doc_tables"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_every_table_in_the_docs_matches_its_results_files():
+    assert _tool().main(["--check"]) == 0
+
+
+@pytest.fixture(scope="module")
+def stored(tmp_path_factory) -> Path:
+    """Two real bench results (fetril, fecam on MNIST pixels) stored as docs would store them."""
+    tmp = tmp_path_factory.mktemp("runs")
+    X, y = [], []
+    for label, images in mnist_images(20, range(4)).items():
+        for image in images:
+            X.append(image.astype(float).reshape(7, 4, 7, 4).mean(axis=(1, 3)).ravel() / 255.0)
+            y.append(label)
+    data = tmp / "digits.npz"
+    np.savez(data, X=np.array(X), y=np.array(y), domain=np.array(["pixels"] * len(y)))
+    out = tmp / "cmp"
+    argv = [
+        "bench",
+        "--strategy",
+        "fetril,fecam",
+        "--data",
+        str(data),
+        "--experiences",
+        "2",
+        "--seeds",
+        "2",
+        "--quiet",
+        "--out",
+        str(out),
+    ]
+    assert main(argv) == 0
+    folder = tmp / "docs" / "results" / "digits"
+    folder.mkdir(parents=True)
+    for name in ("fetril", "fecam"):
+        shutil.copy(out / name / "results.json", folder / f"{name}.json")
+    return tmp
+
+
+def test_a_block_is_rendered_from_the_files_and_a_changed_file_makes_it_stale(stored):
+    tool = _tool()
+    marker = "<!-- results-table: docs/results/digits rows=fecam,fetril columns=strategy,A_D -->"
+    page = f"# p\n\n{marker}\nold\n<!-- /results-table -->\n"
+    new = tool.regenerate(page, stored)
+    lines = new.splitlines()
+    assert lines[3] == "| strategy | A_D |" and lines[5].startswith("| fecam | ")
+    assert lines[6].startswith("| fetril | ")
+    a_d = json.loads((stored / "docs/results/digits/fetril.json").read_text())["A_D"]
+    assert lines[6] == f"| fetril | {a_d['mean']:.2f} ± {a_d['std']:.2f} |"
+    assert tool.regenerate(new, stored) == new  # stable
+    path = stored / "docs/results/digits/fetril.json"
+    result = json.loads(path.read_text())
+    result["A_D"]["mean"] = result["A_D"]["mean"] - 7.5
+    path.write_text(json.dumps(result))
+    assert tool.regenerate(new, stored) != new
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ("docs/results/none", "no results files"),
+        ("docs/results/digits rows=joint", "no results file for rows"),
+        ("docs/results/digits columns=speed", "no column"),
+        ("docs/results/digits sort=name", "expected rows="),
+    ],
+)
+def test_a_bad_marker_is_one_clear_error(stored, spec, message):
+    with pytest.raises(ValueError, match=message):
+        _tool().render(spec, stored)

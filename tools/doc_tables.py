@@ -1,0 +1,112 @@
+"""Regenerate the results tables of README.md and docs/*.md from stored results.json files.
+
+A table is never typed by hand: a page holds a marked block
+
+    <!-- results-table: docs/results/av-digits-disjoint rows=exfecam,fecam columns=strategy,A_D -->
+    ...generated...
+    <!-- /results-table -->
+
+and this script replaces what lies between the markers with ``clfusion bench``'s own
+comparison table (:func:`clfusion.experiment.comparison.markdown`) of the results files in the
+folder: one row per ``LABEL.json`` (a copy of a run's results.json, validated against the shipped
+schema), labelled by the file's stem. ``rows=`` picks and orders the rows (default: every file,
+sorted by name); ``columns=`` picks and orders the columns by their header (default: all).
+
+    python tools/doc_tables.py            # rewrite the blocks in place
+    python tools/doc_tables.py --check    # exit 1 naming every block that is out of date
+
+tests/test_doc_tables.py runs the check, so a results file and its table cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from pathlib import Path
+
+from clfusion.experiment import comparison, results
+
+ROOT = Path(__file__).resolve().parent.parent
+BLOCK = re.compile(
+    r"(?P<open><!-- results-table: (?P<spec>[^>]*?) -->\n)(?P<body>.*?)"
+    r"(?P<close><!-- /results-table -->)",
+    re.S,
+)
+
+
+def _options(spec: str) -> tuple[str, dict[str, list[str]]]:
+    """The folder and the ``key=a,b`` options of a block's marker."""
+    folder, *rest = spec.split()
+    options = {}
+    for item in rest:
+        key, sep, value = item.partition("=")
+        if not sep or key not in ("rows", "columns"):
+            raise ValueError(f"results-table option {item!r}: expected rows=... or columns=...")
+        options[key] = [v for v in value.split(",") if v]
+    return folder, options
+
+
+def _select(header: list[str], body: list[list[str]], columns: list[str] | None) -> str:
+    """The markdown of the chosen columns, in the chosen order."""
+    if columns:
+        missing = [c for c in columns if c not in header]
+        if missing:
+            raise ValueError(f"no column {missing} in a table with columns {header}")
+        index = [header.index(c) for c in columns]
+        header = [header[i] for i in index]
+        body = [[row[i] for i in index] for row in body]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(cells) + " |" for cells in body]
+    return "\n".join(lines) + "\n"
+
+
+def render(spec: str, root: Path = ROOT) -> str:
+    """The table a block's marker asks for, from the results files it names."""
+    folder, options = _options(spec)
+    files = {p.stem: p for p in sorted((root / folder).glob("*.json"))}
+    if not files:
+        raise ValueError(f"{folder}: no results files (*.json)")
+    labels = options.get("rows") or list(files)
+    unknown = [label for label in labels if label not in files]
+    if unknown:
+        raise ValueError(f"{folder}: no results file for rows {unknown}")
+    runs = [results.validate(files[label]) for label in labels]
+    header, body = comparison.rows(runs, labels)
+    return _select(header, body, options.get("columns"))
+
+
+def regenerate(text: str, root: Path = ROOT) -> str:
+    """``text`` with every marked block's body replaced by its rendered table."""
+    return BLOCK.sub(lambda m: m["open"] + render(m["spec"], root) + m["close"], text)
+
+
+def pages(root: Path = ROOT) -> list[Path]:
+    """The pages that may hold results tables."""
+    return [root / "README.md", *sorted((root / "docs").glob("*.md"))]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="only say which blocks are stale")
+    args = parser.parse_args(argv)
+    stale = []
+    for page in pages():
+        text = page.read_text(encoding="utf-8")
+        try:
+            new = regenerate(text)
+        except (ValueError, OSError) as err:
+            print(f"{page.relative_to(ROOT)}: {err}", file=sys.stderr)
+            return 1
+        if new != text:
+            stale.append(page)
+            if not args.check:
+                page.write_text(new, encoding="utf-8")
+    for page in stale:
+        verb = "is out of date" if args.check else "rewritten"
+        print(f"{page.relative_to(ROOT)}: {verb}", file=sys.stderr if args.check else sys.stdout)
+    return 1 if args.check and stale else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
