@@ -16,6 +16,7 @@ from clfusion.core import capabilities
 from clfusion.core.device import DEFAULT_DEVICE, use_device
 from clfusion.core.errors import UsageError
 from clfusion.core.files import atomic_write
+from clfusion.core.formatting import mean_std
 from clfusion.core.threads import limit_threads
 
 if TYPE_CHECKING:
@@ -286,8 +287,10 @@ def _bench_out(args: argparse.Namespace, jobs: list, single: bool) -> Path:
     return out
 
 
-def _fmt(ms: dict[str, float]) -> str:
-    return f"{ms['mean']:6.2f} ± {ms['std']:5.2f}"
+def _fmt(ms: dict[str, float] | None, count: bool = False) -> str:
+    """A summary figure as every printer writes it (:func:`clfusion.core.formatting.mean_std`),
+    aligned for the summary's column."""
+    return mean_std(ms, count=count, align=True)
 
 
 def print_table(result: dict[str, Any]) -> None:
@@ -305,7 +308,7 @@ def print_table(result: dict[str, Any]) -> None:
         print(f"  fused a_t[{dom}] {per_exp}")
     print(f"  A_D            {_fmt(result['A_D'])}")
     print(f"  pre-training   {comparison.pretrain_line(result)}")
-    print(f"  fused          {_fmt(result['fused'])}")
+    print(f"  fused          {_fmt(result.get('fused'))}")
     print(f"  forgetting     {_fmt(result['forgetting'])}")
     print(
         f"  memory         {result['memory_bytes'] / 1e6:.2f} MB   "
@@ -319,8 +322,8 @@ def print_table(result: dict[str, Any]) -> None:
             f"{ssl.get('unlabeled', 'pool')}"
         )
         print(
-            f"  pseudo-labels  accepted {_fmt(ssl['accepted'])} of {ssl['offered']['mean']:.0f} "
-            f"offered, correct {_fmt(ssl['pseudo_label_accuracy'])} %"
+            f"  pseudo-labels  accepted {_fmt(ssl['accepted'], count=True)} of "
+            f"{ssl['offered']['mean']:.0f} offered, correct {_fmt(ssl['pseudo_label_accuracy'])} %"
         )
         per_exp = [r["ssl"]["per_experience"] for r in result["per_seed"]]
         cells = []
@@ -351,5 +354,3 @@ def _write_comparison(
     print(
         f"wrote {out}/<strategy>/results.json for {len(results)} runs and {out / 'comparison.md'}"
     )
-
-

@@ -3,8 +3,8 @@
 :func:`plan_runs` turns ``--strategy all`` / a comma-separated list / ``--ablate-layers`` into
 the list of runs. The table (rows: runs, columns: the metrics) is printed and written as
 ``comparison.md`` by ``clfusion bench`` and as part of ``report.md`` by ``clfusion report``,
-so both show the same numbers the same way: mean ± std over seeds, in percent, memory in MB,
-stream seconds per seed.
+so both show the same numbers the same way (:func:`clfusion.core.formatting.mean_std`):
+mean ± std over seeds, in percent, memory in MB, stream seconds per seed.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from typing import Any
 
 from clfusion.core import registry
 from clfusion.core.errors import UsageError
+from clfusion.core.formatting import mean_std
 
 
 def strategy_names(spec: str) -> list[str]:
@@ -88,16 +89,6 @@ def plan_runs(
     return jobs
 
 
-def fmt_ms(ms: dict[str, float] | None, digits: int = 2) -> str:
-    """``mean ± std`` of a results field, ``—`` where it is missing or NaN."""
-    if ms is None:
-        return "—"
-    mean, std = ms.get("mean"), ms.get("std")
-    if mean is None or mean != mean:  # NaN: e.g. fused accuracy of a one-domain benchmark
-        return "—"
-    return f"{mean:.{digits}f} ± {std:.{digits}f}"
-
-
 def pretrain_line(result: dict[str, Any]) -> str:
     """How the run's extractors were pre-trained, in one line of the table."""
     classes = ", ".join(result.get("pretrain_classes") or [])
@@ -128,13 +119,13 @@ def rows(results: list[dict[str, Any]], labels: list[str]) -> tuple[list[str], l
     out = []
     for label, r in zip(labels, results, strict=True):
         cells = [label]
-        cells += [fmt_ms(r.get("A_T", {}).get(d)) for d in doms]
-        cells.append(fmt_ms(r.get("A_D")))
-        cells += [fmt_ms(r.get("final", {}).get(d)) for d in doms]
-        cells.append(fmt_ms(r.get("fused")))
-        cells.append(fmt_ms(r.get("forgetting")))
+        cells += [mean_std(r.get("A_T", {}).get(d)) for d in doms]
+        cells.append(mean_std(r.get("A_D")))
+        cells += [mean_std(r.get("final", {}).get(d)) for d in doms]
+        cells.append(mean_std(r.get("fused")))
+        cells.append(mean_std(r.get("forgetting")))
         cells.append(f"{r.get('memory_bytes', 0) / 1e6:.3f}")
-        cells.append(fmt_ms(r.get("seconds")))
+        cells.append(mean_std(r.get("seconds")))
         out.append(cells)
     return header, out
 

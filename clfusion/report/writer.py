@@ -19,6 +19,7 @@ import numpy as np
 from clfusion.core import registry
 from clfusion.core.errors import DataError, UsageError
 from clfusion.core.files import atomic_write
+from clfusion.core.formatting import mean_std
 from clfusion.experiment import comparison
 
 #: fields a results.json must have for the report to read it
@@ -138,14 +139,14 @@ def _ablation_sections(runs: list[dict[str, Any]]) -> list[str]:
                 for r in run["per_seed"]
                 if r["seed"] in base_last
             ]
-            gain = comparison.fmt_ms(
+            gain = mean_std(
                 {"mean": float(np.mean(gains)), "std": float(np.std(gains, ddof=1))}
                 if len(gains) > 1
                 else ({"mean": gains[0], "std": 0.0} if gains else None)
             )
             cells = [str(run["ablation"]["value"])]
-            cells += [comparison.fmt_ms(run["A_T"][d]) for d in run["domains"]]
-            cells += [comparison.fmt_ms(run["A_D"]), gain]
+            cells += [mean_std(run["A_T"][d]) for d in run["domains"]]
+            cells += [mean_std(run["A_D"]), gain]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     return lines
