@@ -84,6 +84,24 @@ def _config_noise(value: Any) -> list[tuple[str, float]]:
     return [noise(str(v)) for v in value]
 
 
+def _close_bars() -> None:
+    """Close every progress bar still open, so a message printed next starts on a line of its
+    own: an error raised inside a loop leaves its bar drawn without a newline (tqdm closes it
+    only when the iterator is collected), and the message would be glued to it. Each bar is
+    left on its line where it stopped (how far the work got), not erased: erasing is a
+    carriage return, which a log file keeps on the error's line."""
+    if "tqdm" not in sys.modules:  # no bar was ever made: nothing to close
+        return
+    from tqdm import tqdm
+
+    for bar in sorted(getattr(tqdm, "_instances", ()), key=lambda b: getattr(b, "pos", 0)):
+        try:
+            bar.leave = True
+            bar.close()
+        except Exception:  # a bar of a half-torn-down stream must not hide the error
+            pass
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         argv = sys.argv[1:] if argv is None else argv
@@ -114,12 +132,15 @@ def main(argv: list[str] | None = None) -> int:
 
         return cmd_bench(args, options, argv)
     except UsageError as exc:
+        _close_bars()
         print(f"clfusion: error: {exc}", file=sys.stderr)
         return 2
     except ClfusionError as exc:
+        _close_bars()
         print(f"clfusion: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
+        _close_bars()
         print("clfusion: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:  # output piped into head: not an error worth a traceback
