@@ -4,6 +4,7 @@ trial is a :class:`clfusion.Experiment` on a validation split of the training ro
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -48,7 +49,8 @@ def _storage_options(tune: argparse.ArgumentParser) -> None:
         "--out",
         type=Path,
         default=None,
-        help="output folder (default runs/tune-BENCHMARK-STRATEGY)",
+        help="output folder (default runs/tune-BENCHMARK-STRATEGY): best_params.json, the "
+        "trials table trials.csv and the figures history.png and importance.png",
     )
 
 
@@ -79,14 +81,29 @@ def cmd_tune(args: argparse.Namespace) -> int:
     for params in tune_space.corner_params(space, fixed):
         exp.strategy_cls.from_params(params)  # a bound the strategy refuses fails now
     best = tune.run(_job(args, exp, space, fixed), workers=args.workers, progress=not args.quiet)
+    _print_best(best, space)
+    return 0
+
+
+def _print_best(best: dict[str, Any], space: dict) -> None:
+    """The best trial (its validation A_D as mean ± std over its seeds), the files written and
+    why a figure is missing."""
+    from clfusion.core.formatting import mean_std
+    from clfusion.experiment.metrics import mean_std as summarise
+
+    per_seed = best.get("A_D_per_seed")
+    a_d = summarise(per_seed) if per_seed else {"mean": best["value"], "std": None}
     shown = ", ".join(f"{k}={v}" for k, v in best["params"].items() if k in space)
     print(
         f"\nbest of {best['complete_trials']} trials (study {best['study']!r} in "
-        f"{best['storage']}): trial {best['trial']}, validation A_D {best['value']:.2f}"
+        f"{best['storage']}): trial {best['trial']}, validation A_D {mean_std(a_d)}"
     )
     print(f"  {shown}")
     print(f"\nwrote {best['path']}  (use: clfusion bench --params {best['path']} ...)")
-    return 0
+    for path in best.get("history", []):
+        print(f"wrote {path}")
+    for note in best.get("history_notes", []):
+        print(f"clfusion: note: {note}", file=sys.stderr)
 
 
 def _job(args: argparse.Namespace, exp: Experiment, space: dict, fixed: dict) -> Any:

@@ -61,6 +61,7 @@ from clfusion.core.files import atomic_write
 from clfusion.core.threads import DEFAULT_THREADS, limit_threads, per_worker
 from clfusion.experiment.ssl import SSLConfig
 from clfusion.experiment.validation import VALIDATION_FRACTION, VALIDATION_SEED
+from clfusion.tune.history import write_history
 from clfusion.tune.space import distributions, layer_values
 from clfusion.tune.storage import (
     heartbeat,
@@ -387,7 +388,8 @@ def _after_workers(first: Worker, ended: list[tuple[int, Any, Any]]) -> None:
 
 def write_best(job: TuneJob) -> dict[str, Any]:
     """``OUT/best_params.json`` from the study's best trial (written to a temporary file, then
-    renamed, so an interrupted write never leaves half a file)."""
+    renamed, so an interrupted write never leaves half a file), and beside it the trials table
+    and figures of :func:`clfusion.tune.history.write_history`."""
     study, shown = open_study(job, 0)
     done = complete_trials(study)
     if not done:
@@ -413,6 +415,9 @@ def write_best(job: TuneJob) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / BEST_FILE, json.dumps(record, indent=2))
     record["path"] = str(out / BEST_FILE)
+    # the best trial's spread over seeds, for the printed summary (best_params.json is unchanged)
+    record["A_D_per_seed"] = best.user_attrs.get("A_D_per_seed")
+    record["history"], record["history_notes"] = write_history(study, out)
     return record
 
 
