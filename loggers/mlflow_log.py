@@ -1,7 +1,9 @@
 """MLflow runs in a local file store, ``OUT/mlruns`` (no server; ``mlflow ui
 --backend-store-uri OUT/mlruns`` shows them): one MLflow run per seed, the strategy's
-parameters as params, a_t per experience and A_D as metrics. Needs ``pip install
-'clfusion[mlflow]'``.
+parameters as params, a_t per experience and A_D as metrics; and one run ``pretrain`` with each
+domain's extractor pre-training: ``pretrain_loss_<domain>`` and ``pretrain_accuracy_<domain>``
+by epoch, ``pretrain_seconds_<domain>`` (none where the extractor came from the cache). Needs
+``pip install 'clfusion[mlflow]'``.
 
 MLflow 3 keeps the file store in maintenance mode and refuses it unless
 ``MLFLOW_ALLOW_FILE_STORE`` is true, which this logger sets for its process when unset: a
@@ -29,23 +31,31 @@ class MLflowLogger:
         self.runs: dict[tuple[Path, int], tuple[Any, str]] = {}
 
     def _run(self, run: dict, out: Path, params: dict) -> tuple[Any, str]:
-        from mlflow.tracking import MlflowClient
-
         key = (Path(out), run["seed"])
         if key not in self.runs:
-            os.environ.setdefault("MLFLOW_ALLOW_FILE_STORE", "true")
-            client = MlflowClient(tracking_uri=(Path(out) / "mlruns").resolve().as_uri())
-            name = str(run.get("benchmark") or "clfusion")
-            found = client.get_experiment_by_name(name)
-            exp_id = found.experiment_id if found else client.create_experiment(name)
             tags = {"strategy": str(run.get("strategy")), "seed": str(run["seed"])}
-            made = client.create_run(
-                exp_id, run_name=f"{run.get('strategy')}-seed{run['seed']}", tags=tags
-            )
-            for pname, value in params.items():
-                client.log_param(made.info.run_id, pname, value)
-            self.runs[key] = (client, made.info.run_id)
+            name = f"{run.get('strategy')}-seed{run['seed']}"
+            self.runs[key] = _start(run, out, name, tags, params)
         return self.runs[key]
+
+    @hookimpl
+    def clfusion_after_pretrain(
+        self, run: dict, pretrain: dict, out: Path | None, params: dict
+    ) -> None:
+        trained = {d: p for d, p in pretrain.items() if p["epochs"]}
+        if out is None or not trained:
+            return
+        tags = {"strategy": str(run.get("strategy")), "stage": "pretrain"}
+        client, run_id = _start(run, out, "pretrain", tags, {})
+        for domain, made in trained.items():
+            client.log_param(run_id, f"modality_{domain}", made["modality"])
+            for epoch in made["epochs"]:
+                step = int(epoch["epoch"])
+                client.log_metric(run_id, f"pretrain_loss_{domain}", epoch["loss"], step=step)
+                acc = epoch["accuracy"]
+                client.log_metric(run_id, f"pretrain_accuracy_{domain}", acc, step=step)
+            client.log_metric(run_id, f"pretrain_seconds_{domain}", made["seconds"])
+        client.set_terminated(run_id)
 
     @hookimpl
     def clfusion_after_experience(
@@ -66,6 +76,22 @@ class MLflowLogger:
         client.log_metric(run_id, "forgetting", results["forgetting"])
         client.set_terminated(run_id)
         del self.runs[(Path(out), run["seed"])]
+
+
+def _start(run: dict, out: Path, name: str, tags: dict, params: dict) -> tuple[Any, str]:
+    """A new MLflow run in the benchmark's experiment of ``OUT/mlruns``, its parameters
+    logged: the client and the run's id."""
+    from mlflow.tracking import MlflowClient
+
+    os.environ.setdefault("MLFLOW_ALLOW_FILE_STORE", "true")
+    client = MlflowClient(tracking_uri=(Path(out) / "mlruns").resolve().as_uri())
+    experiment = str(run.get("benchmark") or "clfusion")
+    found = client.get_experiment_by_name(experiment)
+    exp_id = found.experiment_id if found else client.create_experiment(experiment)
+    made = client.create_run(exp_id, run_name=name, tags=tags)
+    for pname, value in params.items():
+        client.log_param(made.info.run_id, pname, value)
+    return client, made.info.run_id
 
 
 @hookimpl

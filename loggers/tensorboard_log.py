@@ -1,5 +1,8 @@
 """TensorBoard event files (``torch.utils.tensorboard``) under ``OUT/tensorboard/seed<N>``:
-a_t per domain and the accuracy on every experience seen so far, by experience, then A_D.
+a_t per domain and the accuracy on every experience seen so far, by experience, then A_D;
+and under ``OUT/tensorboard/pretrain`` each domain's extractor pre-training, by epoch
+(``pretrain/<domain>/loss`` and ``/accuracy``) and its training time
+(``pretrain/<domain>/seconds``; nothing where the extractor came from the cache).
 Needs the ``tensorboard`` package: ``pip install 'clfusion[tensorboard]'``."""
 
 from __future__ import annotations
@@ -31,6 +34,24 @@ class TensorBoardLogger:
                 log_dir=str(Path(out) / "tensorboard" / f"seed{seed}")
             )
         return self.writers[key]
+
+    @hookimpl
+    def clfusion_after_pretrain(self, pretrain: dict, out: Path | None) -> None:
+        trained = {d: p for d, p in pretrain.items() if p["epochs"]}
+        if out is None or not trained:
+            return
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(log_dir=str(Path(out) / "tensorboard" / "pretrain"))
+        try:
+            for domain, made in trained.items():
+                for epoch in made["epochs"]:
+                    step = int(epoch["epoch"])
+                    writer.add_scalar(f"pretrain/{domain}/loss", epoch["loss"], step)
+                    writer.add_scalar(f"pretrain/{domain}/accuracy", epoch["accuracy"], step)
+                writer.add_scalar(f"pretrain/{domain}/seconds", made["seconds"], 0)
+        finally:
+            writer.close()
 
     @hookimpl
     def clfusion_after_experience(

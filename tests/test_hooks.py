@@ -71,3 +71,47 @@ def test_lifecycle_hooks_observe_a_run(digits_npz):
     a_t = result["a_t"]["pixels"] + result["a_t"]["voice"]
     np.testing.assert_allclose([a["a_t"] for a in afters], a_t)
     assert [len(a["accuracy_row"]) for a in afters] == [1, 2, 3, 4]
+
+
+class PretrainRecorder:
+    """Records the order of the run's hooks and what ``clfusion_after_pretrain`` receives."""
+
+    name = "pretrain-recorder"
+    description = "test"
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, object]] = []
+
+    @hookimpl
+    def clfusion_after_pretrain(self, run, pretrain, out, params):
+        self.calls.append(("pretrain", {"run": dict(run), "pretrain": pretrain, "params": params}))
+
+    @hookimpl
+    def clfusion_before_experience(self, run):
+        self.calls.append(("before", run["seed"]))
+
+
+def test_after_pretrain_is_called_once_per_run_before_the_first_seed(digits_npz):
+    from clfusion import Experiment
+
+    recorder = PretrainRecorder()
+    exp = Experiment(
+        "fecam", data=digits_npz, seeds=2, experiences=2, progress=False, loggers=[recorder]
+    )
+    exp.run()
+    kinds = [k for k, _ in recorder.calls]
+    assert kinds == ["pretrain"] + ["before"] * 8  # 2 seeds x 2 domains x 2 experiences
+    got = recorder.calls[0][1]
+    assert got["run"] == {"strategy": "fecam", "benchmark": "folder"}  # no seed: shared
+    assert got["params"] == exp.recorded_params()
+    # features need no network: nothing trained, nothing from the cache
+    assert set(got["pretrain"]) == {"pixels", "voice"}
+    for made in got["pretrain"].values():
+        assert made == {
+            "modality": "features",
+            "network": False,
+            "from_cache": False,
+            "seconds": 0.0,
+            "accuracy": None,
+            "epochs": [],
+        }

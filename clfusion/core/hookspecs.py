@@ -59,20 +59,35 @@ def clfusion_loggers() -> list[type]:
 # -- lifecycle hooks ------------------------------------------------------------------------
 # Called by the run loop (clfusion.experiment.loop.run_seed) for every strategy and seed, on the
 # experiment's own plugin manager (clfusion.experiment.hooks.Hooks: the installed modules that
-# implement one of these hooks, the experiment's loggers and, seed by seed, its evaluator), in
-# this order per experience: before_experience, (learning), after_training_experience (the
-# built-in evaluator, clfusion.experiment.evaluation.Evaluator, measures here and calls
-# after_predict_batch), after_experience; then once per seed after_stream and after_run. Every
+# implement one of these hooks, the experiment's loggers and, seed by seed, its evaluator):
+# after_pretrain once per run before its first seed, then in this order per experience:
+# before_experience, (learning), after_training_experience (the built-in evaluator,
+# clfusion.experiment.evaluation.Evaluator, measures here and calls after_predict_batch),
+# after_experience; then once per seed after_stream and after_run. Every
 # lifecycle hook also receives what an observer needs:
 #
 # * ``strategy``: the strategy object itself (read ``memory_bytes()``, ``save()`` a checkpoint;
-#   an observer must not change it);
+#   an observer must not change it); not given to after_pretrain, called before any is built;
 # * ``out``: the run's output folder (a ``Path``; ``clfusion bench`` writes results.json there),
 #   or ``None`` where the run writes nothing of its own (``clfusion tune``, a direct call);
 # * ``params``: the strategy's parameters (``strategy.get_params()``).
 #
 # An implementation takes any subset of a hook's arguments (pluggy), so one written for the
 # older, shorter signatures keeps working.
+
+
+@hookspec
+def clfusion_after_pretrain(run: dict, pretrain: dict, out: Path | None, params: dict) -> None:
+    """Called once per run (by :meth:`clfusion.experiment.experiment.Experiment.run`, not
+    again when a run is resumed), before its first seed, with how each domain's frozen
+    extractor was made. ``run`` holds ``strategy`` and ``benchmark`` (no ``seed``: the
+    extractors are shared by every seed); ``pretrain`` maps each domain's name to
+    ``modality``, ``network`` (False for an identity extractor), ``from_cache`` (the weights
+    were loaded, nothing was trained), ``seconds`` (the training time; 0 from the cache),
+    ``accuracy`` (the last epoch's train accuracy in percent, ``None`` from the cache) and
+    ``epochs``: per epoch ``{"epoch", "loss", "accuracy"}`` (mean training cross-entropy, train
+    accuracy in percent), empty when nothing was trained.
+    """
 
 
 @hookspec

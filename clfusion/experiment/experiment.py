@@ -189,6 +189,12 @@ class Experiment:
             if self.resume:
                 table.resume(len(per_seed), done)
             self.hooks.add(table)
+        if not per_seed and current is None:  # a fresh run, not one resumed
+            params = self.recorded_params()
+            pretrain = prepared.pretraining()
+            self.hooks.hook.clfusion_after_pretrain(
+                run=info, pretrain=pretrain, out=self.out, params=params
+            )
         for seed in range(len(per_seed), self.seeds):
             strategy = self.strategy_for(seed)
             per_seed.append(self._seed(strategy, prepared, seed, info, per_seed, current))

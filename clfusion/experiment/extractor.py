@@ -13,7 +13,7 @@ import hashlib
 import json
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -69,6 +69,9 @@ class Extractor:
     cache_note: str = ""
     #: the extractor cache key its weights are stored under (results.json's provenance)
     cache_key: str | None = None
+    #: per epoch of pre-training ``{"epoch", "loss", "accuracy"}`` (mean training loss, train
+    #: accuracy in percent); empty when the weights came from the cache (nothing was trained)
+    history: list[dict[str, float]] = field(default_factory=list)
 
     @property
     def n_blocks(self) -> int:
@@ -169,13 +172,15 @@ def pretrain(
             if not note:
                 return Extractor(modality.name, blocks, from_cache=True, cache_key=key)
         start = time.perf_counter()
-        acc = _train(modality, blocks, head, X, y, seed, progress)
+        acc, history = _train(modality, blocks, head, X, y, seed, progress)
         state = {k: v.contiguous() for k, v in blocks.state_dict().items()}
         meta = {"sha256": _state_digest(state)}
         atomic_write(path, lambda tmp: save_file(state, str(tmp), metadata=meta))
     blocks.eval()
     seconds = time.perf_counter() - start
-    return Extractor(modality.name, blocks, acc, seconds, cache_note=note, cache_key=key)
+    return Extractor(
+        modality.name, blocks, acc, seconds, cache_note=note, cache_key=key, history=history
+    )
 
 
 def _state_digest(state: dict[str, Any]) -> str:
@@ -212,7 +217,9 @@ def _load_cached(blocks: Any, path: Path) -> str:
 
 def _train(
     modality: Any, blocks: Any, head: Any, X: np.ndarray, y: np.ndarray, seed: int, progress: bool
-) -> float:
+) -> tuple[float, list[dict[str, float]]]:
+    """Train ``blocks`` and ``head`` on ``X, y``; the last epoch's train accuracy and every
+    epoch's mean loss and accuracy (:attr:`Extractor.history`, which the loggers receive)."""
     import torch
     from torch import nn
     from tqdm.auto import tqdm
@@ -227,8 +234,9 @@ def _train(
     yt = torch.from_numpy(np.asarray(y, dtype=np.int64)).to(device)
     gen = torch.Generator().manual_seed(seed)
     acc = 0.0
+    history: list[dict[str, float]] = []
     bar = tqdm(range(epochs), desc=f"pre-train {modality.name}", disable=not progress, leave=False)
-    for _ in bar:
+    for epoch in bar:
         model.train()
         order = torch.randperm(len(Xt), generator=gen).to(device)
         correct = 0
@@ -245,7 +253,8 @@ def _train(
             total_loss += loss.item() * len(idx)
             correct += int((logits.argmax(1) == yt[idx]).sum())
         acc = 100.0 * correct / len(Xt)
+        history.append({"epoch": epoch, "loss": total_loss / len(Xt), "accuracy": acc})
         bar.set_postfix(loss=f"{total_loss / len(Xt):.3f}", acc=f"{acc:.1f}%")
     model.eval()
     model.to("cpu")  # kept, cached and copied on the CPU whatever the device
-    return acc
+    return acc, history

@@ -21,6 +21,7 @@ from clfusion.core.errors import UsageError
 
 #: the hooks the run loop calls (the rest are registration and report hooks)
 LIFECYCLE = (
+    "clfusion_after_pretrain",
     "clfusion_before_experience",
     "clfusion_after_training_experience",
     "clfusion_after_predict_batch",

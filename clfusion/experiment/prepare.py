@@ -46,6 +46,21 @@ class Prepared:
     def domains(self, layers: int) -> list[DomainFeatures]:
         return self.features[layers]
 
+    def pretraining(self) -> dict[str, dict[str, Any]]:
+        """Per domain, how its extractor was made: what the ``clfusion_after_pretrain`` hook
+        receives (:mod:`clfusion.core.hookspecs`), plain values a logger can write."""
+        return {
+            name: {
+                "modality": ex.modality,
+                "network": ex.blocks is not None,
+                "from_cache": ex.from_cache,
+                "seconds": float(ex.pretrain_seconds),
+                "accuracy": ex.pretrain_accuracy,
+                "epochs": [dict(e) for e in ex.history],
+            }
+            for name, ex in self.extractors.items()
+        }
+
 
 #: seed of the Gaussian input noise of :func:`prepare` (fixed: every stream seed and every
 #: strategy then sees the same noisy samples, so a clean and a noisy run differ only by noise)
