@@ -83,6 +83,8 @@ def _env(folder: Path) -> dict[str, str]:
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
     env["CLFUSION_CACHE"] = str(folder / ".cache")
     env["MPLBACKEND"] = "Agg"
+    for name in ("WANDB_CACHE_DIR", "WANDB_CONFIG_DIR", "WANDB_DATA_DIR"):
+        env[name] = str(folder / ".wandb")  # W&B's own files stay in the page's folder
     return env
 
 

@@ -167,10 +167,10 @@ def test_a_missing_optional_logger_package_names_the_extra(digits_npz, tmp_path,
 
 def test_an_unknown_logger_is_one_line(digits_npz, tmp_path, capsys):
     code, err = _bench(
-        capsys, "--strategy", "fecam", "--data", str(digits_npz), "--logger", "wandb",
+        capsys, "--strategy", "fecam", "--data", str(digits_npz), "--logger", "neptune",
         "--out", str(tmp_path / "o"),
     )  # fmt: skip
-    assert code == 2 and "unknown logger 'wandb' (registered: mlflow, tensorboard)" in err
+    assert code == 2 and "unknown logger 'neptune' (registered: mlflow, tensorboard, wandb)" in err
 
 
 def test_report_writes_a_csv_of_the_comparison(run, tmp_path, capsys):
