@@ -86,8 +86,8 @@ class WandbLogger:
 
 
 def _start(run: dict, out: Path, name: str, tags: list[str], config: dict) -> Any:
-    """A new W&B run (several in one process, one after the other: ``reinit``); W&B's refusal
-    to start (not logged in, no network) is one line naming the way out."""
+    """A new W&B run (several in one process: ``reinit="create_new"``, wandb 0.19.10 or
+    later); W&B's refusal to start (not logged in, no network) is one line naming the way out."""
     import wandb
 
     folder = Path(os.environ.get("WANDB_DIR") or out)

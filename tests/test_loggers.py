@@ -187,3 +187,20 @@ def test_wandb_offline_runs_hold_the_runs_numbers(logged):
     # nothing was written outside WANDB_DIR, and the warm run made no pre-training run
     assert not (logged["cold"] / "wandb").exists()
     assert set(_offline_runs(logged["root"] / "wandb-warm")) == {"fecam-seed0"}
+
+
+@pytest.mark.slow  # starts W&B's service process
+def test_wandb_refusing_to_start_is_one_line(digits_npz, tmp_path, capsys, monkeypatch):
+    """Online without an API key, W&B refuses the run: one line naming both ways out."""
+    monkeypatch.delenv("WANDB_API_KEY", raising=False)
+    monkeypatch.setenv("WANDB_MODE", "online")
+    monkeypatch.setenv("NETRC", str(tmp_path / "no-netrc"))
+    for name in ("WANDB_CACHE_DIR", "WANDB_CONFIG_DIR", "WANDB_DATA_DIR", "WANDB_DIR"):
+        monkeypatch.setenv(name, str(tmp_path / "wandb"))
+    argv = ["bench", "--strategy", "fecam", "--data", str(digits_npz), "--seeds", "1"]
+    code = main([*argv, "--quiet", "--logger", "wandb", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    (line,) = [line for line in err.splitlines() if "error" in line]
+    assert code == 2 and line.startswith("clfusion: error: logger 'wandb' could not start a run")
+    assert "wandb login" in line and "WANDB_MODE=offline" in line
+    assert not (tmp_path / "o" / "results.json").exists()
