@@ -77,5 +77,5 @@ def test_accepted_pseudo_labels_print_as_whole_numbers(one_domain_npz, tmp_path,
     out, err = capsys.readouterr()
     assert code == 0, err
     (line,) = [line for line in out.splitlines() if "pseudo-labels" in line]
-    assert re.search(r"accepted +\d+ ± +\d+ of \d+ offered", line), line
+    assert re.search(r"accepted \d+ ± \d+ of \d+ offered", line), line
     assert re.search(r"correct +\d+\.\d\d ± +\d+\.\d\d %", line), line

@@ -289,8 +289,8 @@ def _bench_out(args: argparse.Namespace, jobs: list, single: bool) -> Path:
 
 def _fmt(ms: dict[str, float] | None, count: bool = False) -> str:
     """A summary figure as every printer writes it (:func:`clfusion.core.formatting.mean_std`),
-    aligned for the summary's column."""
-    return mean_std(ms, count=count, align=True)
+    a percentage aligned for the summary's column (a count stands inside a sentence)."""
+    return mean_std(ms, count=count, align=not count)
 
 
 def print_table(result: dict[str, Any]) -> None:
