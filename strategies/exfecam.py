@@ -63,6 +63,7 @@ other modes have no streaming statistics to hold rows out of, so there the defau
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from numbers import Real
 from typing import Any
 
@@ -500,14 +501,25 @@ class ExFeCAM(Strategy):
         if "rng" in state:
             self._rng.bit_generator.state = state["rng"]
 
-    def merge(self, other: Strategy) -> None:
+    def merge(self, other: Strategy, classes: Mapping[int, int] | None = None) -> None:
         """Exact mode: per (domain, class), Chan et al.'s pairwise merge of the two running
-        moments, so the result equals one learner that saw the rows of both."""
-        same = isinstance(other, ExFeCAM) and other.get_params() == self.get_params()
-        if not same or self.mode != "exact":
-            raise UsageError("exfecam models merge only in mode=exact and with the same parameters")
+        moments (count, mean, scatter; ``other``'s class ``c`` is this one's ``classes[c]``),
+        so the result equals one learner that saw the rows of both: the shrinkage and the
+        inverses are computed from the moments afterwards (:meth:`finalise`), as after a fit.
+        The other modes keep processed covariances, which do not add up: refused."""
+        if not isinstance(other, ExFeCAM) or other.get_params() != self.get_params():
+            raise UsageError(
+                "exfecam models merge only with an exfecam model of the same parameters"
+            )
+        if self.mode != "exact":
+            raise UsageError(
+                f"exfecam mode={self.mode} models cannot be merged exactly (they keep processed "
+                "covariances, not counts and scatter matrices); use mode=exact"
+            )
         self.check_finalised("merging")
-        for key, theirs in other.moments_.items():
+        mapping = classes or {}
+        for (domain, cls), theirs in other.moments_.items():
+            key = (domain, int(mapping.get(cls, cls)))
             self.moments_.setdefault(key, RunningMoments(theirs.dim)).merge(theirs)
             self._dirty.add(key)
         self.finalise()

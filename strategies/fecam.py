@@ -42,6 +42,7 @@ refused.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -172,7 +173,7 @@ class FeCAM(Strategy):
         arrays = [*self.state_arrays().values(), *self.scorer_.workspace(), *self.ncm_.workspace()]
         return unique_nbytes(arrays)
 
-    def merge(self, other: Strategy) -> None:
+    def merge(self, other: Strategy, classes: Mapping[int, int] | None = None) -> None:
         """The union of the two models' prototypes, where no (domain, class) is in both: a
         prototype depends only on its class's rows of the experience that learned it, so the
         union (and the experiences counted together) is what one learner that learned both
@@ -184,11 +185,12 @@ class FeCAM(Strategy):
             raise UsageError("fecam models merge only with a fecam model of the same parameters")
         self.check_finalised("merging")
         other.check_finalised("merging")
+        mapping = classes or {}
         both = sorted(
             f"{domain} {cls}"
             for domain, table in other.scorer_.means.items()
             for cls in table
-            if cls in self.scorer_.means.get(domain, {})
+            if mapping.get(cls, cls) in self.scorer_.means.get(domain, {})
         )
         if both:
             raise UsageError(
@@ -200,7 +202,9 @@ class FeCAM(Strategy):
         for mine, theirs in ((self.scorer_, other.scorer_), (self.ncm_, other.ncm_)):
             for domain, table in theirs.means.items():
                 for cls, mean in table.items():
-                    mine.set_factor(domain, cls, mean, theirs.factors[domain][cls])
+                    mine.set_factor(
+                        domain, mapping.get(cls, cls), mean, theirs.factors[domain][cls]
+                    )
         self.tasks_ += other.tasks_
 
     def load_state_arrays(self, arrays: dict[str, np.ndarray]) -> None:

@@ -271,11 +271,17 @@ def test_merge_equals_one_learner(digits_npz, tmp_path):
 
 
 def test_merge_refuses_other_extractors_and_unmergeable(fitted, digits_npz, tmp_path, capsys):
+    import torch
+
     _, path, _ = fitted
-    Model.fit("exfecam", data=digits_npz).save(tmp_path / "npz")
-    assert main(["merge", str(path), str(tmp_path / "npz"), "--out", str(tmp_path / "x")]) == 2
+    other = Model.load(path)  # the same model with the vision extractor pre-trained otherwise
+    with torch.no_grad():
+        next(other.domains["vision"].extractor.blocks.parameters()).add_(1e-3)
+    other.save(tmp_path / "other")
+    assert main(["merge", str(path), str(tmp_path / "other"), "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err.strip()
-    assert "cannot merge" in err and "\n" not in err
+    assert "cannot merge: domain 'vision' has other extractors in model 1 (sha256 " in err
+    assert "\n" not in err and not (tmp_path / "x").exists()
     a = Model.fit("fecam", data=digits_npz)
     with pytest.raises(UsageError, match="cannot be merged where both learned a class") as err:
         a.merge(Model.fit("fecam", data=digits_npz))

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from clfusion.core.errors import UsageError
 from clfusion.core.files import atomic_write
 from clfusion.model.reading import UNKNOWN_QUANTILE
 
@@ -40,6 +41,9 @@ def add_commands(sub: Any, param_type: Any) -> None:
         help="continue a fit of --out that was killed, from its last learned domain (same "
         "arguments; a checkpoint .OUT.checkpoint beside --out is written after each domain)",
     )
+    fit.add_argument(
+        "--force", action="store_true", help="replace --out where a model bundle is there already"
+    )
     fit.add_argument("--quiet", action="store_true", help="no progress bars")
     predict = sub.add_parser("predict", help="classify the files of a manifest folder")
     predict.add_argument("--model", type=Path, required=True)
@@ -59,16 +63,29 @@ def add_commands(sub: Any, param_type: Any) -> None:
     learn.add_argument("--data", type=Path, required=True, help="a manifest folder")
     learn.add_argument("--out", type=Path, default=None, help="model folder (default --model)")
     learn.add_argument("--quiet", action="store_true", help="no progress bars")
-    merge = sub.add_parser("merge", help="add two models' statistics into one")
-    merge.add_argument("model_a", type=Path)
-    merge.add_argument("model_b", type=Path)
+    _no_wait(learn)
+    merge = sub.add_parser(
+        "merge", help="merge a fleet's models (same extractors, any class lists) into one"
+    )
+    merge.add_argument("models", type=Path, nargs="+", metavar="MODEL", help="two or more")
     merge.add_argument("--out", type=Path, required=True)
+    _no_wait(merge)
+
+
+def _no_wait(parser: Any) -> None:
+    parser.add_argument(
+        "--no-wait",
+        action="store_true",
+        help="refuse at once where another process holds the bundle's lock (default: wait)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
+    from clfusion.model.locking import bundle_lock
     from clfusion.model.model import Model
 
     if args.command == "fit":
+        _check_overwrite(args.out, args.force or args.resume)
         checkpoint = _fit_checkpoint(args)
         model = Model.fit(
             args.strategy,
@@ -84,15 +101,30 @@ def run(args: argparse.Namespace) -> int:
         checkpoint.remove()
         return 0
     if args.command == "learn":
-        model = Model.load(args.model)
-        model.learn(args.data, progress=not args.quiet)
-        _report_learned(model, model.save(args.out or args.model))
+        # the lock spans read, learn and write: a learn that waited reads what the other wrote
+        out = args.out or args.model
+        with bundle_lock(out, wait=not args.no_wait):
+            model = Model.load(args.model)
+            model.learn(args.data, progress=not args.quiet)
+            _report_learned(model, model.save(out))
         return 0
     if args.command == "merge":
-        model = Model.load(args.model_a).merge(Model.load(args.model_b))
-        _report_learned(model, model.save(args.out))
+        if len(args.models) < 2:
+            raise UsageError("merge takes at least two models")
+        with bundle_lock(args.out, wait=not args.no_wait):
+            models = [Model.load(m) for m in args.models]
+            model = models[0].merge(*models[1:])
+            _report_learned(model, model.save(args.out))
         return 0
     return _predict(Model.load(args.model), args.data, args.out, args.domain)
+
+
+def _check_overwrite(out: Path, force: bool) -> None:
+    """``fit --out`` over an existing bundle (or anything else) replaces it only with
+    ``--force``, as ``bench`` does: a model a robot learned for hours is not lost to a typo."""
+    if out.exists() and not force:
+        what = "a model bundle" if (out / "model.json").exists() else "something"
+        raise UsageError(f"{out} holds {what} already: pass --force to replace it")
 
 
 def _fit_checkpoint(args: argparse.Namespace) -> Any:
@@ -115,8 +147,7 @@ def _report_learned(model: Any, path: Path) -> None:
 
 
 def _predict(model: Any, data: Path, out: Path | None, domain: str | None = None) -> int:
-    from clfusion.model.model import PREDICT_COLUMNS
-    from clfusion.model.rows import summarise_predictions
+    from clfusion.model.rows import PREDICT_COLUMNS, summarise_predictions
 
     records = model.predict(data, domain)
     buf = io.StringIO()

@@ -116,6 +116,12 @@ def _add_learn(rsub: Any) -> None:
     )
     learn.add_argument("--windows", type=int, default=None, help="record N windows")
     learn.add_argument("--out", type=Path, default=None, help="model folder (default --model)")
+    learn.add_argument(
+        "--no-wait",
+        action="store_true",
+        help="where another process holds the bundle's lock when learning, give up (model "
+        "unchanged) instead of waiting",
+    )
 
 
 def _add_publish(rsub: Any) -> None:
@@ -273,5 +279,12 @@ def _listen(args: argparse.Namespace) -> int:
             raise UsageError("ros learn takes one of --duration S or --windows N")
         if args.windows is not None and args.windows < 2:
             raise UsageError("ros learn needs at least 2 windows (a class needs 2 samples)")
-        learning = node.Learning(args.label, args.out or args.model, args.windows, args.duration)
+        learning = node.Learning(
+            args.label,
+            args.out or args.model,
+            args.windows,
+            args.duration,
+            model_path=args.model,
+            wait=not args.no_wait,
+        )
     return node.run(model, args, learning)

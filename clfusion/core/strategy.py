@@ -21,6 +21,7 @@ from __future__ import annotations
 import inspect
 import json
 from abc import ABCMeta, abstractmethod
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, ClassVar
 from urllib.parse import quote, unquote
@@ -367,11 +368,16 @@ class Strategy(metaclass=_Checked):
         """Restore what :meth:`resume_state` returned (after :meth:`load_state_arrays`)."""
         return None
 
-    def merge(self, other: Strategy) -> None:
+    def merge(self, other: Strategy, classes: Mapping[int, int] | None = None) -> None:
         """Add ``other``'s learned state to this one's, as if one learner had seen the rows
-        of both (same class indices, features from the same extractors). Only a strategy
-        whose state is sufficient statistics can: by default a one-line ``UsageError``."""
-        raise UsageError(f"strategy {self.name!r} models cannot be merged")
+        of both (features from the same extractors); ``classes`` maps ``other``'s class
+        indices to this one's (default: the same). Only a strategy whose state is sufficient
+        statistics can do it exactly: by default a one-line ``UsageError``, so that no merge is
+        ever an approximation the user did not ask for."""
+        raise UsageError(
+            f"strategy {self.name!r} models cannot be merged exactly (its state is not "
+            "sufficient statistics of the rows): fit one model on the union of the data"
+        )
 
     def memory_bytes(self) -> int:
         """Bytes of learned state kept between experiences (the prototype memory)."""

@@ -6,13 +6,16 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from clfusion.core import registry
+from clfusion.core import capabilities, registry
 from clfusion.core.errors import DataError
 from clfusion.experiment.extractor import Extractor, pretrain
+
+if TYPE_CHECKING:
+    from clfusion.model.model import Model
 
 
 @dataclass
@@ -116,3 +119,51 @@ def fit_domain(
         extractor,
     )
     return part, X, dom.labels[used]
+
+
+def held_classes(model: Model, dom: Any, source: Any) -> tuple[int, ...] | None:
+    """For a domain the model lacks, the classes (the data's indices) whose rows pre-train
+    its extractor under ``disjoint``: the model's pre-training classes and the classes of
+    the domain's declared ``pretrain`` rows; ``None`` under ``shared`` (pre-training rows
+    are declared or carved from undeclared ones, as ``fit`` does) and for a known domain.
+    A modality without an extractor pre-trains nothing; under ``disjoint`` the model's
+    pre-training classes are still not learned. Checked before any file is read."""
+    if dom.name in model.domains:
+        return None
+    modality = registry.lookup("modalities", dom.modality)
+    trainable = capabilities.has(modality, "trainable")
+    labelled = dom.labels >= 0
+    pre = labelled & (np.asarray(dom.splits) == "pretrain")
+    names = set(model.pretrain_classes)
+    if not trainable:  # no extractor to pre-train; disjoint still never learns its classes
+        if model.pretrain_protocol == "shared":
+            return None
+        return tuple(int(c) for c in np.unique(dom.labels[labelled]) if source.classes[c] in names)
+    if model.pretrain_protocol == "shared":
+        pool = pre if pre.any() else labelled & (np.asarray(dom.splits) == "")
+        if len(np.unique(dom.labels[pool])) < 2:
+            raise DataError(
+                f"domain {dom.name!r} is new to the model: its extractor pre-trains (shared "
+                "protocol) on rows split=pretrain, or carved from rows with an empty split; "
+                "add such labelled rows of at least two classes"
+            )
+        return None
+    held = {int(c) for c in np.unique(dom.labels[pre])}
+    held |= {int(c) for c in np.unique(dom.labels[labelled]) if source.classes[c] in names}
+    learned = set(model.learned_classes)
+    overlap = sorted(source.classes[c] for c in held if source.classes[c] in learned)
+    if overlap:
+        raise DataError(
+            f"domain {dom.name!r} is new to the model: under disjoint pre-training its "
+            f"extractor may not pre-train on {', '.join(overlap)}, classes the model has "
+            "learned (mark rows of other classes split=pretrain)"
+        )
+    if len(held) < 2:
+        have = ", ".join(model.pretrain_classes) or "none"
+        raise DataError(
+            f"domain {dom.name!r} is new to the model: under disjoint pre-training its "
+            f"extractor needs rows of at least two classes the model has not learned (its "
+            f"pre-training classes: {have}); add such labelled rows, or mark rows "
+            "split=pretrain"
+        )
+    return tuple(sorted(held))

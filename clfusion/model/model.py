@@ -1,12 +1,15 @@
 """A model a robot can use: pre-trained extractors, preprocessing and a strategy, as one object.
 
 :meth:`Model.fit` pre-trains each domain's extractor on its pre-training rows (as ``bench``
-does) and learns every row whose split is ``train`` or empty; :meth:`Model.predict` classifies
-raw files of a manifest folder, flags rows far from every class as unknown and fuses the rows
-of a group; :meth:`Model.learn` continues from a saved model (a new domain pre-trained first,
-by the model's protocol); :meth:`Model.merge` adds two models' statistics. :meth:`Model.save`
-writes a bundle (:mod:`clfusion.core.bundle`, layout in ``docs/model.md``) and :meth:`Model.load`
-reads one with every check first.
+does) and learns every row whose split is ``train`` or empty. The estimator verbs take
+decoded samples as arrays (:mod:`clfusion.model.arrays`), in scikit-learn's manners:
+:meth:`Model.predict` (with ``return_unknown`` the unknown flags beside the names),
+:meth:`Model.decision_function`, :meth:`Model.score`, :attr:`Model.classes_`, and
+:meth:`Model.learn` / :meth:`Model.partial_fit` for more rows, a new class or a new domain;
+``predict`` and ``learn`` also take a manifest folder, the CLI's way in (dispatched on type).
+:meth:`Model.merge` adds other models' statistics (:mod:`clfusion.model.merging`).
+:meth:`Model.save` writes a bundle (:mod:`clfusion.core.bundle`, layout in ``docs/bundle.md``)
+and :meth:`Model.load` reads one with every check first.
 
 Unknown objects: per domain and class, ``cut`` is the ``1 - unknown_quantile`` quantile of
 the class's own score over its training rows; a row whose score is below the cut of every
@@ -18,6 +21,7 @@ accuracy and of ROS: each domain's scores rescaled per row to [0, 1] and average
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,7 +33,7 @@ from clfusion.core.bundle import BundleReader, BundleWriter
 from clfusion.core.errors import ClfusionError, DataError, UsageError
 from clfusion.core.strategy import Strategy, flatten_state
 from clfusion.experiment import fusion
-from clfusion.model.domain import DomainPart, fit_domain, weights_digest
+from clfusion.model.domain import DomainPart, fit_domain, held_classes, weights_digest
 from clfusion.model.reading import (
     STRATEGY_FILE,
     UNKNOWN_QUANTILE,
@@ -39,10 +43,9 @@ from clfusion.model.reading import (
     read_cuts,
     restore_strategy,
 )
-from clfusion.model.rows import load_row, read_files, read_rows
+from clfusion.model.rows import predict_folder
 
 BATCH = 32
-PREDICT_COLUMNS = ("path", "domain", "group", "label", "prediction", "score", "unknown", "fused")
 
 
 @dataclass
@@ -74,15 +77,29 @@ class Model:
         *,
         benchmark: str | None = None,
         data: str | Path | None = None,
+        X: Any = None,
+        y: Any = None,
+        domain: str | None = None,
+        modalities: dict[str, str] | None = None,
+        splits: Any = None,
+        groups: Any = None,
         **options: Any,
     ) -> Model:
         """Pre-train and learn (module docstring); ``data`` is a manifest folder or .npz,
-        ``benchmark`` a registered benchmark. The other keywords are :meth:`fit_source`'s
-        (``params``, ``pretrain_protocol``, ``progress``, ``cache``, ``unknown_quantile``,
-        ``checkpoint``)."""
+        ``benchmark`` a registered benchmark, or ``X, y`` decoded samples and their class
+        names with ``modalities`` (domain to modality, default the domain's name), ``splits``
+        and ``groups``, as :meth:`learn` takes them. The other keywords are
+        :meth:`fit_source`'s (``params``, ``pretrain_protocol``, ``progress``, ``cache``,
+        ``unknown_quantile``, ``checkpoint``)."""
         from clfusion.experiment.plan import resolve_source
+        from clfusion.model.arrays import as_source
 
-        return cls.fit_source(strategy, resolve_source(benchmark, data)[1], **options)
+        if X is None:
+            return cls.fit_source(strategy, resolve_source(benchmark, data)[1], **options)
+        if benchmark is not None or data is not None:
+            raise UsageError("fit takes X, y or data= or benchmark=, not both")
+        source = as_source(None, X, y, domain, splits=splits, groups=groups, modalities=modalities)
+        return cls.fit_source(strategy, source, **options)
 
     @classmethod
     def fit_source(
@@ -122,19 +139,62 @@ class Model:
         return model
 
     def learn(
-        self, data: str | Path, *, progress: bool = False, cache: Path | None = None
+        self,
+        X: Any,
+        y: Any = None,
+        *,
+        domain: str | None = None,
+        splits: Any = None,
+        groups: Any = None,
+        modalities: dict[str, str] | None = None,
+        progress: bool = False,
+        cache: Path | None = None,
     ) -> dict[str, Any]:
-        """Continue learning from a manifest folder: more rows of known classes, new classes,
-        new domains. A domain the model lacks is pre-trained first, by the model's protocol
-        (:meth:`_new_domain`); rows marked ``test`` or ``pretrain`` are not learned."""
-        from clfusion.experiment.decode import load_domain
+        """Continue learning: more rows of known classes, new classes, new domains. ``X`` is a
+        manifest folder (``y`` then unused), or decoded samples with their class names ``y``
+        (:mod:`clfusion.model.arrays`: a mapping of domain to samples, or one domain's with
+        ``domain=``; ``splits``, ``groups`` and, for a new domain, ``modalities`` as a
+        manifest's columns). A domain the model lacks is pre-trained first, by the model's
+        protocol (:meth:`_new_domain`); rows marked ``test`` or ``pretrain`` are not learned.
+        Returns what was learned (:attr:`learned`); a refused learn changes nothing."""
         from clfusion.experiment.plan import resolve_source
+        from clfusion.model.arrays import as_source
 
-        source = resolve_source(None, data)[1]
+        if isinstance(X, (str, os.PathLike)):
+            if y is not None:
+                raise UsageError("a folder's labels are its manifest's: leave out y")
+            source, what = resolve_source(None, X)[1], str(X)
+        else:
+            source = as_source(
+                self, X, y, domain, splits=splits, groups=groups, modalities=modalities
+            )
+            what = "arrays"
+        kept = (list(self.classes), list(self.pretrain_classes), dict(self.domains))
+        try:
+            learned, added = self._prepare_learning(source, what, progress, cache)
+        except BaseException:
+            self.classes, self.pretrain_classes, self.domains = kept
+            raise
+        self.learned = self._learn(learned)
+        self.history.append({"learn": what, **({"new_domains": added} if added else {})})
+        return self.learned
+
+    def partial_fit(self, X: Any, y: Any, domain: str | None = None, **options: Any) -> Model:
+        """:meth:`learn` in scikit-learn's name for an online learner: returns the model."""
+        self.learn(X, y, domain=domain, **options)
+        return self
+
+    def _prepare_learning(
+        self, source: Any, what: str, progress: bool, cache: Path | None
+    ) -> tuple[list[tuple[str, np.ndarray, np.ndarray]], list[str]]:
+        """Each domain's features and labels (this model's class indices) to learn from
+        ``source``, new classes and domains added; nothing is learned yet."""
+        from clfusion.experiment.decode import load_domain
+
         for dom in source.domains:
             if dom.name in self.domains:
                 self._check_domain(dom.name, dom.modality)
-        held = {d.name: self._held_classes(d, source) for d in source.domains}
+        held = {d.name: held_classes(self, d, source) for d in source.domains}
         for name in source.classes:
             if name not in self.classes:
                 self.classes.append(name)
@@ -155,59 +215,8 @@ class Model:
             X = part.features([raws[i] for i in keep], self.layers, [dom.origins[i] for i in keep])
             learned.append((dom.name, X, index[dom.labels[keep]]))
         if not learned:
-            raise DataError(f"{data}: no train or empty-split labelled rows to learn")
-        self.learned = self._learn(learned)
-        self.history.append({"learn": str(data), **({"new_domains": added} if added else {})})
-        return self.learned
-
-    def _held_classes(self, dom: Any, source: Any) -> tuple[int, ...] | None:
-        """For a domain the model lacks, the classes (the data's indices) whose rows pre-train
-        its extractor under ``disjoint``: the model's pre-training classes and the classes of
-        the domain's declared ``pretrain`` rows; ``None`` under ``shared`` (pre-training rows
-        are declared or carved from undeclared ones, as ``fit`` does) and for a known domain.
-        A modality without an extractor pre-trains nothing; under ``disjoint`` the model's
-        pre-training classes are still not learned. Checked before any file is read."""
-        if dom.name in self.domains:
-            return None
-        modality = registry.lookup("modalities", dom.modality)
-        trainable = capabilities.has(modality, "trainable")
-        labelled = dom.labels >= 0
-        pre = labelled & (np.asarray(dom.splits) == "pretrain")
-        names = set(self.pretrain_classes)
-        if not trainable:  # no extractor to pre-train; disjoint still never learns its classes
-            if self.pretrain_protocol == "shared":
-                return None
-            return tuple(
-                int(c) for c in np.unique(dom.labels[labelled]) if source.classes[c] in names
-            )
-        if self.pretrain_protocol == "shared":
-            pool = pre if pre.any() else labelled & (np.asarray(dom.splits) == "")
-            if len(np.unique(dom.labels[pool])) < 2:
-                raise DataError(
-                    f"domain {dom.name!r} is new to the model: its extractor pre-trains (shared "
-                    "protocol) on rows split=pretrain, or carved from rows with an empty split; "
-                    "add such labelled rows of at least two classes"
-                )
-            return None
-        held = {int(c) for c in np.unique(dom.labels[pre])}
-        held |= {int(c) for c in np.unique(dom.labels[labelled]) if source.classes[c] in names}
-        learned = set(self.learned_classes)
-        overlap = sorted(source.classes[c] for c in held if source.classes[c] in learned)
-        if overlap:
-            raise DataError(
-                f"domain {dom.name!r} is new to the model: under disjoint pre-training its "
-                f"extractor may not pre-train on {', '.join(overlap)}, classes the model has "
-                "learned (mark rows of other classes split=pretrain)"
-            )
-        if len(held) < 2:
-            have = ", ".join(self.pretrain_classes) or "none"
-            raise DataError(
-                f"domain {dom.name!r} is new to the model: under disjoint pre-training its "
-                f"extractor needs rows of at least two classes the model has not learned (its "
-                f"pre-training classes: {have}); add such labelled rows, or mark rows "
-                "split=pretrain"
-            )
-        return tuple(sorted(held))
+            raise DataError(f"{what}: no train or empty-split labelled rows to learn")
+        return learned, added
 
     def _new_domain(
         self,
@@ -321,62 +330,80 @@ class Model:
             )
 
     # -- merging ----------------------------------------------------------------------------
-    def merge(self, other: Model) -> Model:
-        """Add ``other``'s learned statistics to this model's (same classes and extractors;
-        :meth:`Strategy.merge` says what the strategy can merge exactly, and refuses the rest
-        before anything of this model changes)."""
-        if other.classes != self.classes:
-            raise UsageError(
-                "cannot merge: the models know different class lists "
-                f"({', '.join(self.classes)} / {', '.join(other.classes)})"
-            )
-        for name, part in other.domains.items():
-            mine = self.domains.get(name)
-            if mine is not None and mine.digest() != part.digest():
-                raise UsageError(
-                    f"cannot merge: domain {name!r} has different extractors in the two models "
-                    "(prototypes over different features do not add up)"
-                )
-        self.strategy.merge(other.strategy)
-        for name, part in other.domains.items():
-            self.domains.setdefault(name, part)
-        for name, cuts in other.cuts.items():
-            for c, cut in cuts.items():
-                mine_cuts = self.cuts.setdefault(name, {})
-                mine_cuts[c] = min(cut, mine_cuts.get(c, cut))
-        self.history.append({"merge": len(other.history)})
+    def merge(self, *others: Model) -> Model:
+        """Add the other models' learned statistics to this one's
+        (:func:`clfusion.model.merging.merge_models`: shared domains need the same
+        extractors, class lists may differ or overlap); refused in one line before anything of
+        this model changes where a strategy cannot merge exactly."""
+        from clfusion.model.merging import merge_models
+
+        merged = merge_models([self, *others])
+        vars(self).update(vars(merged))
         return self
 
     # -- prediction -------------------------------------------------------------------------
-    def predict(self, data: str | Path, domain: str | None = None) -> list[dict[str, Any]]:
-        """One record per sample of ``data/manifest.csv`` (labels optional), or with
-        ``domain`` per file of that domain's modality in the folder ``data`` (no manifest, no
-        labels), with the columns of :data:`PREDICT_COLUMNS`."""
-        rows = (
-            read_rows(Path(data), self) if domain is None else read_files(Path(data), self, domain)
-        )
-        out: list[dict[str, Any]] = [{} for _ in rows]
-        scores_of: dict[int, np.ndarray] = {}
-        for name in dict.fromkeys(r["domain"] for r in rows):
-            mine = [i for i, r in enumerate(rows) if r["domain"] == name]
-            modality = registry.lookup("modalities", self.domains[name].modality)
-            raws = [load_row(modality, rows[i]) for i in mine]
-            found = self.classify(name, raws, [rows[i]["origin"] for i in mine])
-            for i, (label, score, unknown, scores) in zip(
-                mine, zip(*found, strict=True), strict=True
-            ):
-                scores_of[i] = scores
-                r = rows[i]
-                out[i] = {k: r[k] for k in ("path", "domain", "group", "label")}
-                out[i].update(prediction=label, score=float(score), unknown=int(unknown))
-        self._fuse(out, scores_of)
-        return out
+    @property
+    def classes_(self) -> np.ndarray:
+        """The class names :meth:`predict` can return, in the column order of
+        :meth:`decision_function` (scikit-learn's ``classes_``): the learned classes."""
+        return np.array(self.learned_classes, dtype=object)
+
+    def decision_function(self, X: Any, domain: str | None = None) -> np.ndarray:
+        """Class scores ``(n, len(classes_))``, higher is closer. One domain's samples: the
+        strategy's raw scores (exfecam: minus the Mahalanobis distance); a mapping of several
+        domains, whose sample ``i`` is one observation: the fused scores in [0, 1]
+        (:func:`clfusion.experiment.fusion.fuse`, each domain's rescaled per row and averaged,
+        the rule of ``bench``'s fused accuracy and of ROS)."""
+        return self._decide(X, domain)[0]
+
+    def predict(self, X: Any, domain: str | None = None, *, return_unknown: bool = False) -> Any:
+        """Class names of decoded samples (``X`` as :meth:`decision_function`): an array of
+        ``n`` names, and with ``return_unknown`` also a boolean array, True for a sample far
+        from every class (:meth:`classify`; an observation of several domains is unknown where
+        every domain finds it so). A folder (``str`` or ``Path``) is the CLI's way in: one
+        record per row (:func:`clfusion.model.rows.predict_folder`)."""
+        if isinstance(X, (str, os.PathLike)):
+            if return_unknown:
+                raise UsageError(
+                    "a folder's records carry an unknown column: leave out return_unknown"
+                )
+            return predict_folder(self, Path(X), domain)
+        scores, unknown = self._decide(X, domain)
+        best = np.argmax(scores, axis=1)
+        names = np.array([self.learned_classes[b] for b in best], dtype=object)
+        return (names, unknown) if return_unknown else names
+
+    def score(self, X: Any, y: Any, domain: str | None = None) -> float:
+        """Mean accuracy of :meth:`predict` against the class names ``y`` (a fraction, as
+        scikit-learn's ``score``); an unknown flag does not count against it."""
+        names = self.predict(X, domain)
+        truth = np.asarray(y).astype(str)
+        if truth.shape != names.shape:
+            raise DataError(
+                f"expected {len(names)} labels (one per observation), got {truth.shape}"
+            )
+        return float(np.mean(names.astype(str) == truth))
+
+    def _decide(self, X: Any, domain: str | None) -> tuple[np.ndarray, np.ndarray]:
+        """Scores and unknown flags of ``X``, fused over the domains of a mapping."""
+        from clfusion.model.arrays import paired_length, samples_of
+
+        samples = samples_of(self, X, domain)
+        if len(samples) > 1:
+            paired_length(samples)
+        per = [self.classify(name, raws) for name, raws in samples.items()]
+        if len(per) == 1:
+            return per[0][3], per[0][2]
+        fused = fusion.fuse([p[3] for p in per])
+        return fused, np.all([p[2] for p in per], axis=0)
 
     def classify(
         self, domain: str, raws: list[np.ndarray], origins: list[str] | None = None
     ) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
-        """Decoded samples of ``domain`` to class names, best scores, unknown flags (far
-        from every class's cut) and every class's scores."""
+        """One domain's decoded samples to class names, best scores, unknown flags (far
+        from every class's cut) and every class's scores (:attr:`classes_` order): the
+        per-domain call under :meth:`predict`, which ROS and the tools use; ``origins``
+        name each sample in an error."""
         self._check_domain(domain)
         origins = origins or [f"{domain} sample {i}" for i in range(len(raws))]
         F = self.domains[domain].features(raws, self.layers, origins)
@@ -392,28 +419,6 @@ class Model:
         ``-inf`` for a class without one (:func:`clfusion.experiment.fusion.unknown`)."""
         cut = self.cuts.get(domain, {})
         return np.array([cut.get(int(c), -np.inf) for c in self.strategy.classes_])
-
-    def _fuse(self, out: list[dict[str, Any]], scores_of: dict[int, np.ndarray]) -> None:
-        """``fused``: per group with rows in several domains, the domains' scores of its rows
-        fused by :func:`clfusion.experiment.fusion.fuse` (the rule of ``bench``'s fused
-        accuracy, over the domains the group has rows in); a row without such a group keeps
-        its own prediction."""
-        groups: dict[str, list[int]] = {}
-        for i, r in enumerate(out):
-            r["fused"] = r["prediction"]
-            if r["group"]:
-                groups.setdefault(r["group"], []).append(i)
-        for members in groups.values():
-            per_domain: dict[str, list[np.ndarray]] = {}
-            for i in members:
-                per_domain.setdefault(out[i]["domain"], []).append(scores_of[i])
-            if len(per_domain) < 2:  # one sensor's rows of a group: not a fused observation
-                continue
-            parts = [np.stack(v) for v in per_domain.values()]
-            fused = fusion.fuse(parts, [np.zeros(len(p), dtype=np.int64) for p in parts])[0]
-            name = self.classes[int(self.strategy.classes_[int(np.argmax(fused))])]
-            for i in members:
-                out[i]["fused"] = name
 
     # -- saving and loading -----------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
@@ -562,5 +567,3 @@ def _strategy(spec: Any, params: dict[str, Any]) -> Strategy:
             "supports strategies over per-domain frozen features (exfecam, fecam, fetril)"
         )
     return cls.for_stream_seed(params, 0)
-
-

@@ -14,6 +14,9 @@ from clfusion.core.errors import DataError
 if TYPE_CHECKING:
     from clfusion.model.model import Model
 
+#: the columns of a folder's predictions (:func:`predict_folder`, ``clfusion predict``)
+PREDICT_COLUMNS = ("path", "domain", "group", "label", "prediction", "score", "unknown", "fused")
+
 
 def load_row(modality: Any, row: dict[str, Any]) -> np.ndarray:
     from clfusion.experiment.decode import load_raw
@@ -101,3 +104,49 @@ def summarise_predictions(records: list[dict[str, Any]], classes: list[str]) -> 
     if novel:
         out["unknown_rate_unknown"] = float(np.mean([r["unknown"] for r in novel]))
     return out
+
+
+def predict_folder(model: Model, data: Path, domain: str | None = None) -> list[dict[str, Any]]:
+    """:meth:`Model.predict` of a folder: one record per sample of ``data/manifest.csv``
+    (labels optional), or with ``domain`` per file of that domain's modality in the folder
+    (no manifest, no labels), with the columns of :data:`PREDICT_COLUMNS`."""
+    rows = read_rows(data, model) if domain is None else read_files(data, model, domain)
+    out: list[dict[str, Any]] = [{} for _ in rows]
+    scores_of: dict[int, np.ndarray] = {}
+    for name in dict.fromkeys(r["domain"] for r in rows):
+        mine = [i for i, r in enumerate(rows) if r["domain"] == name]
+        modality = registry.lookup("modalities", model.domains[name].modality)
+        raws = [load_row(modality, rows[i]) for i in mine]
+        found = model.classify(name, raws, [rows[i]["origin"] for i in mine])
+        for i, (label, score, unknown, scores) in zip(mine, zip(*found, strict=True), strict=True):
+            scores_of[i] = scores
+            r = rows[i]
+            out[i] = {k: r[k] for k in ("path", "domain", "group", "label")}
+            out[i].update(prediction=label, score=float(score), unknown=int(unknown))
+    _fuse(model, out, scores_of)
+    return out
+
+
+def _fuse(model: Model, out: list[dict[str, Any]], scores_of: dict[int, np.ndarray]) -> None:
+    """``fused``: per group with rows in several domains, the domains' scores of its rows
+    fused by :func:`clfusion.experiment.fusion.fuse` (the rule of ``bench``'s fused
+    accuracy, over the domains the group has rows in); a row without such a group keeps
+    its own prediction."""
+    from clfusion.experiment import fusion
+
+    groups: dict[str, list[int]] = {}
+    for i, r in enumerate(out):
+        r["fused"] = r["prediction"]
+        if r["group"]:
+            groups.setdefault(r["group"], []).append(i)
+    for members in groups.values():
+        per_domain: dict[str, list[np.ndarray]] = {}
+        for i in members:
+            per_domain.setdefault(out[i]["domain"], []).append(scores_of[i])
+        if len(per_domain) < 2:  # one sensor's rows of a group: not a fused observation
+            continue
+        parts = [np.stack(v) for v in per_domain.values()]
+        fused = fusion.fuse(parts, [np.zeros(len(p), dtype=np.int64) for p in parts])[0]
+        name = model.classes[int(model.strategy.classes_[int(np.argmax(fused))])]
+        for i in members:
+            out[i]["fused"] = name

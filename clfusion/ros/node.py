@@ -12,17 +12,18 @@ from __future__ import annotations
 import copy
 import json
 import sys
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from clfusion.core import registry
 from clfusion.core.errors import ClfusionError, UsageError
 from clfusion.ros import decode
-from clfusion.ros.windows import Window, Windower, predict_window, write_windows
+from clfusion.ros.windows import Window, Windower, predict_window
 
 #: the paper's rates (Hz) and grasp cycle (s)
 SENSOR_RATE, CAMERA_RATE, ACTUATION_RATE, WINDOW = 10.0, 20.0, 0.2, 15.0
@@ -57,6 +58,11 @@ class Learning:
     until: float | None = None
     recorded: list[Window] = field(default_factory=list)
     done: bool = False
+    #: the bundle the node loaded: where ``out`` is it, the learn adds to what is there then
+    #: (another process may have learned into it meanwhile: no lost update)
+    model_path: Path | None = None
+    #: wait for the bundle's lock (``--no-wait``: refuse, model unchanged)
+    wait: bool = True
 
     def wants(self, window: Window) -> bool:
         if self.done or (self.windows is not None and len(self.recorded) >= self.windows):
@@ -69,6 +75,27 @@ class Learning:
         if self.windows is not None and len(self.recorded) >= self.windows:
             return True
         return self.until is not None and now >= self.until and bool(self.recorded)
+
+
+def window_samples(
+    model: Any, windows: list[Window], label: str
+) -> tuple[dict[str, list[Any]], dict[str, list[str]], dict[str, list[str]]]:
+    """Recorded windows as the array ``learn`` takes them: per domain its samples (a window's
+    readings as one ``(steps, channels)`` series, each frame an image), labels and groups (one
+    group per window)."""
+    from clfusion.core import capabilities
+
+    X: dict[str, list[Any]] = {}
+    groups: dict[str, list[str]] = {}
+    for i, window in enumerate(windows):
+        for domain, samples in window.samples.items():
+            if not samples:
+                continue
+            modality = registry.lookup("modalities", model.domains[domain].modality)
+            rows = [np.stack(samples)] if capabilities.has(modality, "takes_readings") else samples
+            X.setdefault(domain, []).extend(rows)
+            groups.setdefault(domain, []).extend([f"{label}_ros{i}"] * len(rows))
+    return X, {d: [label] * len(v) for d, v in X.items()}, groups
 
 
 def kinds(model: Any) -> dict[str, str]:
@@ -219,22 +246,23 @@ class ClassifierNode:
                 rospy.loginfo(f"clfusion: domain {d} arriving again")
 
     def _learn(self) -> None:
-        """Learn the recorded windows as ``learn`` learns a manifest folder (written to a
-        temporary one), then save the bundle atomically; classification goes on with it."""
+        """Learn the recorded windows with the model's array ``learn`` (each window's readings
+        one series, each frame one image, as ``ros export`` writes them), then save the bundle
+        atomically, under its lock; classification goes on with it."""
         import rospy
+
+        from clfusion.model.locking import bundle_lock
 
         plan = self.learning
         assert plan is not None
         plan.done = True
-        modality_of = {n: p.modality for n, p in self.model.domains.items()}
-        named = [(w, plan.label, f"{plan.label}_ros{i}") for i, w in enumerate(plan.recorded)]
         started = time.time()
-        updated = copy.deepcopy(self.model)  # a failed learn leaves the running model as it was
         try:
-            with tempfile.TemporaryDirectory(prefix="clfusion-ros-learn-") as tmp:
-                write_windows(Path(tmp), named, modality_of)
-                updated.learn(tmp)
-            path = updated.save(plan.out)
+            with bundle_lock(plan.out, wait=plan.wait):
+                updated = self._base_for(plan)
+                X, y, groups = window_samples(updated, plan.recorded, plan.label)
+                updated.learn(X, y, groups=groups)
+                path = updated.save(plan.out)
         except ClfusionError as exc:
             rospy.logerr(f"clfusion: learning {plan.label} failed, model unchanged: {exc}")
             return
@@ -248,6 +276,15 @@ class ClassifierNode:
         rospy.loginfo(f"clfusion: {json.dumps(info)}")
         if not self.settings.quiet:
             print(json.dumps(info), flush=True)
+
+    def _base_for(self, plan: Learning) -> Any:
+        """What the learn adds to: the bundle as it is now where ``out`` is the loaded one
+        (under its lock), else a copy of the running model (a failed learn leaves it as it
+        was)."""
+        same = plan.model_path is not None and plan.out.resolve() == plan.model_path.resolve()
+        if same and (plan.out / "model.json").exists():
+            return type(self.model).load(plan.out)
+        return copy.deepcopy(self.model)
 
     def summary(self) -> dict[str, Any]:
         with self.lock:

@@ -8,6 +8,8 @@ class whose mean is nearest in Euclidean distance, after L2-normalising the feat
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 from clfusion.core.hookspecs import hookimpl
@@ -87,14 +89,16 @@ class NearestClassMean(Strategy):
             for domain, f in domains.items()
         }
 
-    def merge(self, other: Strategy) -> None:
+    def merge(self, other: Strategy, classes: Mapping[int, int] | None = None) -> None:
+        """Add counts and sums (exact); ``other``'s class ``c`` is this one's ``classes[c]``."""
         if not isinstance(other, NearestClassMean) or other.normalize != self.normalize:
             super().merge(other)  # the one-line refusal
+        mapping = classes or {}
         for domain, sums in other.sums_.items():
             mine = self.sums_.setdefault(domain, {})
             for c, (n, total) in sums.items():
-                n0, total0 = mine.get(c, (0, 0.0))
-                mine[c] = (n0 + n, total0 + total)
+                n0, total0 = mine.get(mapping.get(c, c), (0, 0.0))
+                mine[mapping.get(c, c)] = (n0 + n, total0 + total)
 
 
 @hookimpl

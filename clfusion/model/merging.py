@@ -1,0 +1,112 @@
+"""A fleet's models merged into one (:meth:`clfusion.model.model.Model.merge`,
+``clfusion merge A B C --out M``).
+
+Models merge when every domain they share has the same extractor: the same pre-trained
+weights and preprocessing state (:func:`extractor_digest`), so their prototypes are over the
+same features. Their class lists may differ or overlap: the merged model's classes are the
+first model's, then each other model's new ones in its order, and each other model's class
+indices are mapped onto that list before its strategy's state is added
+(:meth:`clfusion.core.strategy.Strategy.merge` with ``classes``). exfecam (``mode=exact``)
+adds counts, means and scatter matrices exactly (Chan et al.), so the merged model equals the
+model fitted on the union of the rows; a strategy whose state cannot be added exactly refuses
+in one line, before anything changes.
+
+Unknown cuts: a class only one model learned keeps that model's cut (calibrated on that class's
+rows alone, as a fit on the union computes it); a class several models learned keeps the lowest
+of their cuts (the rows of neither model are kept, so the union's cut cannot be recomputed)."""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from clfusion.core.errors import UsageError
+
+if TYPE_CHECKING:
+    from clfusion.model.domain import DomainPart
+    from clfusion.model.model import Model
+
+
+def extractor_digest(part: DomainPart) -> str:
+    """SHA-256 of what turns a domain's decoded sample into features: the extractor's weights
+    and the preprocessing state fitted on pre-training rows (both must match to merge)."""
+    h = hashlib.sha256(part.digest().encode())
+    for name in sorted(part.prep_state or {}):
+        arr = np.ascontiguousarray(part.prep_state[name])
+        h.update(f"{name}|{arr.dtype}|{arr.shape}|".encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
+
+
+def check_mergeable(models: list[Model]) -> None:
+    """Refuse, before anything changes, models whose shared domains differ in modality or
+    extractor (one line naming the digests), and a strategy of another kind."""
+    first = models[0]
+    seen: dict[str, tuple[str, str, int]] = {}
+    for k, model in enumerate(models):
+        if type(model.strategy) is not type(first.strategy):
+            raise UsageError(
+                f"cannot merge: model {k + 1} learned with {model.strategy.name}, model 1 with "
+                f"{first.strategy.name}"
+            )
+        for name, part in model.domains.items():
+            digest = extractor_digest(part)
+            if name not in seen:
+                seen[name] = (part.modality, digest, k)
+                continue
+            modality, other, j = seen[name]
+            if modality != part.modality:
+                raise UsageError(
+                    f"cannot merge: domain {name!r} is {modality} in model {j + 1} and "
+                    f"{part.modality} in model {k + 1}"
+                )
+            if digest != other:
+                raise UsageError(
+                    f"cannot merge: domain {name!r} has other extractors in model {j + 1} "
+                    f"(sha256 {other[:12]}) and model {k + 1} (sha256 {digest[:12]}): "
+                    "prototypes over different features do not add up (fit the fleet's models "
+                    "from the same pre-trained extractors)"
+                )
+
+
+def merge_models(models: list[Model]) -> Model:
+    """The first of ``models`` with every other's learned state added (module docstring);
+    every other model is left as it was, and the first too where the merge is refused."""
+    if len(models) < 2:
+        raise UsageError("merge takes at least two models")
+    check_mergeable(models)
+    merged = copy.deepcopy(models[0])
+    for other in models[1:]:
+        index = _union_classes(merged, other)
+        if all(k == v for k, v in index.items()):  # a plugin's merge(other) of old works
+            merged.strategy.merge(other.strategy)
+        else:
+            merged.strategy.merge(other.strategy, classes=index)
+        for name, part in other.domains.items():
+            merged.domains.setdefault(name, part)
+        for name, cuts in other.cuts.items():
+            mine = merged.cuts.setdefault(name, {})
+            for c, cut in cuts.items():
+                mine[index[c]] = min(cut, mine.get(index[c], cut))
+        for name in other.pretrain_classes:
+            if name not in merged.pretrain_classes and name not in merged.learned_classes:
+                merged.pretrain_classes.append(name)
+    # a class one model learned is not a pre-training class of the merged model
+    learned = set(merged.learned_classes)
+    merged.pretrain_classes = [c for c in merged.pretrain_classes if c not in learned]
+    merged.history.append({"merge": [len(m.history) for m in models]})
+    merged.learned = {}
+    return merged
+
+
+def _union_classes(merged: Model, other: Model) -> dict[int, int]:
+    """``other``'s class indices onto ``merged``'s class list, extended with its new names."""
+    index = {}
+    for i, name in enumerate(other.classes):
+        if name not in merged.classes:
+            merged.classes.append(name)
+        index[i] = merged.classes.index(name)
+    return index

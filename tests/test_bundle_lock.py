@@ -1,0 +1,134 @@
+"""No lost update (:mod:`clfusion.model.locking`): ``learn`` and ``merge`` hold the bundle's
+lock from reading it to writing it, so of two processes learning into one bundle the second
+waits, says who it waits for, then learns on top of the first's result; ``--no-wait``
+refuses in one line; ``fit --out`` over an existing bundle needs ``--force``."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from clfusion import Model
+from clfusion.cli.main import main
+from clfusion.model.locking import bundle_lock, lock_path
+
+
+def _folder(root: Path, X: np.ndarray, y: np.ndarray) -> Path:
+    (root / "rows").mkdir(parents=True)
+    with open(root / "manifest.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["path", "label", "modality", "split", "domain"])
+        for i, (x, label) in enumerate(zip(X, y, strict=True)):
+            np.save(root / "rows" / f"{i}.npy", x)
+            writer.writerow([f"rows/{i}.npy", label, "features", "train", "pixels"])
+    return root
+
+
+@pytest.fixture
+def bundle(tmp_path):
+    """A saved model of digits 0-3 and two folders, one of digit 8 and one of digit 9."""
+    from sklearn.datasets import load_digits
+
+    X, y = load_digits(return_X_y=True)
+    y = y.astype(str)
+    low = np.isin(y, list("0123"))
+    Model.fit(
+        "exfecam",
+        X=X[low],
+        y=y[low],
+        domain="pixels",
+        modalities={"pixels": "features"},
+        splits="train",
+    ).save(tmp_path / "m")
+    eights = _folder(tmp_path / "eights", X[y == "8"], y[y == "8"])
+    nines = _folder(tmp_path / "nines", X[y == "9"], y[y == "9"])
+    return tmp_path / "m", eights, nines
+
+
+@pytest.mark.slow  # two CLI processes, each importing torch
+def test_two_learning_processes_lose_no_update(bundle):
+    path, eights, nines = bundle
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    with bundle_lock(path):  # both must wait: the test holds the lock until they do
+        procs = [
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "clfusion.cli",
+                    "learn",
+                    "--model",
+                    str(path),
+                    "--data",
+                    str(data),
+                    "--quiet",
+                ],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                env=env,
+            )  # fmt: skip
+            for data in (eights, nines)
+        ]
+        waited = [proc.stderr.readline() for proc in procs]  # blocks until each says it waits
+        for line in waited:
+            assert (
+                line.strip()
+                == f"clfusion: waiting for the lock on {path} held by pid {os.getpid()}"
+            )
+        time.sleep(0.2)
+        assert all(proc.poll() is None for proc in procs)  # still waiting, nothing written
+    for proc in procs:
+        out, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err
+        assert f"wrote {path}" in out
+    learned = Model.load(path).learned_classes
+    assert {"8", "9"} <= set(learned) and {"0", "1", "2", "3"} <= set(learned)
+    assert not lock_path(path).with_suffix(".lock.pid").exists()
+
+
+def test_no_wait_refuses_in_one_line(bundle, capsys):
+    path, eights, _ = bundle
+    before = sorted(p.name for p in path.iterdir())
+    with bundle_lock(path):
+        assert main(["learn", "--model", str(path), "--data", str(eights), "--no-wait"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"clfusion: error: {path} is locked by pid {os.getpid()}")
+        assert "\n" not in err
+        args = ["merge", str(path), str(path), "--out", str(path), "--no-wait"]
+        assert main(args) == 2
+    assert sorted(p.name for p in path.iterdir()) == before
+    assert "8" not in Model.load(path).learned_classes
+    assert main(["learn", "--model", str(path), "--data", str(eights), "--no-wait"]) == 0
+    assert "8" in Model.load(path).learned_classes
+
+
+def test_fit_over_an_existing_bundle_needs_force(bundle, capsys):
+    path, eights, nines = bundle
+    both = nines.parent / "both"
+    data = _folder(both, *_rows_of(eights, nines))
+    args = ["fit", "--strategy", "exfecam", "--data", str(data), "--out", str(path), "--quiet"]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert (
+        err == f"clfusion: error: {path} holds a model bundle already: pass --force to replace it"
+    )
+    assert "0" in Model.load(path).learned_classes  # untouched
+    assert main([*args, "--force"]) == 0
+    assert sorted(Model.load(path).learned_classes) == ["8", "9"]
+
+
+def _rows_of(*folders: Path) -> tuple[np.ndarray, np.ndarray]:
+    X, y = [], []
+    for folder in folders:
+        for row in csv.DictReader((folder / "manifest.csv").read_text().splitlines()):
+            X.append(np.load(folder / row["path"]))
+            y.append(row["label"])
+    return np.array(X), np.array(y)
