@@ -129,6 +129,37 @@ def test_varying_length_samples_are_a_list(tmp_path):
 
     got = sample_list("touch", raws)
     assert [s.shape for s in got] == [r.shape for r in raws] and len(prepared) == 6
+    as_objects = np.empty(len(raws), dtype=object)
+    as_objects[:] = raws
+    assert [s.shape for s in sample_list("touch", as_objects)] == [r.shape for r in raws]
+
+
+def test_ros_learn_windows_become_the_arrays_learn_takes():
+    """``ros learn``: a window's readings are one series, each of its frames one image, one
+    group per window, every sample under the label."""
+    from types import SimpleNamespace
+
+    from clfusion.ros.node import window_samples
+    from clfusion.ros.windows import Window
+
+    model = SimpleNamespace(
+        domains={
+            "enc": SimpleNamespace(modality="tactile"),
+            "cam": SimpleNamespace(modality="vision"),
+        }
+    )
+    windows = []
+    for i in range(2):
+        w = Window(i, 0.0)
+        for t in range(4 + i):
+            w.add("enc", np.full(3, float(t)), 0)
+        for _ in range(2):
+            w.add("cam", np.zeros((8, 8, 3), dtype=np.uint8), 0)
+        windows.append(w)
+    X, y, groups = window_samples(model, windows, "mug")
+    assert [x.shape for x in X["enc"]] == [(4, 3), (5, 3)] and len(X["cam"]) == 4
+    assert y == {"enc": ["mug"] * 2, "cam": ["mug"] * 4}
+    assert groups["cam"] == ["mug_ros0", "mug_ros0", "mug_ros1", "mug_ros1"]
 
 
 @pytest.mark.parametrize(

@@ -64,6 +64,8 @@ def samples_of(model: Model | None, X: Any, domain: str | None, *, known: bool =
 def sample_list(domain: str, value: Any) -> list[np.ndarray]:
     """One domain's samples as a list of real-valued arrays (first axis of an array, or the
     items of a list); the rest of each sample's checks are the modality's."""
+    if isinstance(value, np.ndarray) and value.dtype == object and value.ndim == 1:
+        value = list(value)  # an object array of samples of varying shapes: a list
     if isinstance(value, np.ndarray):
         if value.ndim < 2:
             raise DataError(
