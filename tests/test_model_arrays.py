@@ -205,3 +205,36 @@ def test_a_folder_still_predicts_records(six, digits, tmp_path):
     assert [r["prediction"] for r in records] == list(six.predict(Xt))
     with pytest.raises(UsageError, match="leave out return_unknown"):
         six.predict(tmp_path / "t", return_unknown=True)
+
+
+@pytest.mark.parametrize(
+    ("modality", "good", "bad", "message"),
+    [
+        ("tactile", np.zeros((20, 3)), np.zeros((20, 5)),
+         r"domain 'd': d sample 1: 5 channels, but pre-training samples have 3 channels"),
+        ("tactile", np.zeros((20, 3)), np.zeros((2, 3, 4)),
+         r"domain 'd': d sample 1: expected a \(steps, channels\) array, got shape \(2, 3, 4\)"),
+        ("vision", np.zeros((28, 28), np.uint8), np.zeros((28, 28, 5), np.uint8),
+         r"domain 'd': vision sample 1: expected an \(H, W\).* got shape \(28, 28, 5\)"),
+        ("audio", np.zeros(800, np.float32), np.zeros((800, 2), np.float32),
+         r"domain 'd': audio sample 1: expected a 1-D waveform, got \(800, 2\)"),
+    ],
+)  # fmt: skip
+def test_channel_counts_and_shapes_of_sensor_domains(modality, good, bad, message):
+    """A sensor domain's samples are checked by its modality against what the model's
+    preprocessing was fitted on: one line naming the domain, what was expected and what came
+    (the extractor is left out here: the checks come before it)."""
+    from clfusion_strategies.exfecam import ExFeCAM
+
+    from clfusion.core import registry
+    from clfusion.experiment.extractor import Extractor
+    from clfusion.model.domain import DomainPart
+
+    kind = registry.lookup("modalities", modality)
+    state = kind.fit_prepare([good, good])
+    shape = tuple(kind.prepare([good], state).shape[1:])
+    part = DomainPart("d", modality, kind.config(), shape, 2, state, Extractor(modality, None))
+    model = Model(ExFeCAM(), ["a", "b"], {"d": part})
+    with pytest.raises(DataError, match=message) as err:
+        model.predict([good, bad])
+    assert "\n" not in str(err.value)
