@@ -132,3 +132,29 @@ def _rows_of(*folders: Path) -> tuple[np.ndarray, np.ndarray]:
             X.append(np.load(folder / row["path"]))
             y.append(row["label"])
     return np.array(X), np.array(y)
+
+
+def test_ros_learn_adds_to_the_bundle_as_it_is_when_it_learns(bundle, capsys):
+    """``ros learn`` into the bundle it loaded: a ``learn`` that wrote into it meanwhile is
+    kept (the node reloads it under the lock), and the windows' class is added."""
+    from types import SimpleNamespace
+
+    from clfusion.ros.node import ClassifierNode, Learning
+    from clfusion.ros.windows import Window
+
+    path, eights, nines = bundle
+    running = Model.load(path)  # what the node serves
+    assert main(["learn", "--model", str(path), "--data", str(nines), "--quiet"]) == 0
+    X, _ = _rows_of(eights)
+    windows = []
+    for i in range(3):
+        w = Window(i, 0.0)
+        for x in X[i::3][:10]:
+            w.add("pixels", x, 0)
+        windows.append(w)
+    node = ClassifierNode.__new__(ClassifierNode)  # no subscriptions: only the learn path
+    node.model, node.settings = running, SimpleNamespace(quiet=True)
+    node.learning = Learning("8", path, 3, None, windows, model_path=path)
+    node._learn()
+    learned = set(Model.load(path).learned_classes)
+    assert {"0", "1", "2", "3", "8", "9"} <= learned and set(node.model.learned_classes) == learned
