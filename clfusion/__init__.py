@@ -16,6 +16,7 @@ _LAZY = {
     "Results": "clfusion.experiment.results",
     "Model": "clfusion.model.model",
     "Strategy": "clfusion.core.strategy",
+    "Metric": "clfusion.experiment.evaluation",
     "hookimpl": "clfusion.core.hookspecs",
 }
 

@@ -10,7 +10,9 @@ One figure per benchmark, two panels:
 Runs whose domains or numbers of experiences differ from the benchmark's first run cannot
 share the axes and are left out of that figure. A one-domain benchmark gets the left panel
 only (the right would repeat it), and a panel with fewer than three axes is not drawn (two
-points make no polygon).
+points make no polygon). A benchmark with more runs than
+:data:`~clfusion.report.writer.RADAR_MAX_RUNS` gets no radar: its polygons would hide one
+another, and ``bars`` draws A_D and A_T with error bars instead.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from clfusion.core.hookspecs import hookimpl
-from clfusion.report.writer import safe_name, save_figure, structure
+from clfusion.report.writer import RADAR_MAX_RUNS, safe_name, save_figure, structure
 
 
 def per_position_over_domains(run: dict) -> np.ndarray:
@@ -74,6 +76,8 @@ def clfusion_report_figures(runs: list[dict], out: Path) -> list[Path]:
     written = []
     for bench in dict.fromkeys(r["benchmark"] for r in runs):
         group = [r for r in runs if r["benchmark"] == bench]
+        if len(group) > RADAR_MAX_RUNS:  # reports/bars.py draws these
+            continue
         usable = [r for r in group if structure(r) == structure(group[0])]
         n_pos = max(n for _, n in structure(usable[0]))
         panels = [

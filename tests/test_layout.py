@@ -49,6 +49,7 @@ PLUGIN_PACKAGES = (
     "clfusion_benchmarks",
     "clfusion_reports",
     "clfusion_loggers",
+    "clfusion_metrics",
 )
 #: plugin names that are also plain words ("has 0 features per sample"): in the core's strings
 #: only a string that *is* the name counts, not one that uses the word

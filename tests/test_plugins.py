@@ -209,6 +209,7 @@ def test_list_shows_every_plugin_with_distribution_and_hooks(tmp_path, fresh_reg
         "benchmarks",
         "reports",
         "loggers",
+        "metrics",
         "plugins",
     }
     assert any(

@@ -6,10 +6,10 @@ from clfusion.core import registry
 
 
 def cmd_list() -> int:
-    """Every plugin: the items of the registries (strategies, modalities, benchmarks), report
-    figures, loggers (those ``--logger`` chooses, then modules observing every run), then
-    each plugin's pluggy name (``group:distribution:entry point``, what ``CLFUSION_PLUGINS``
-    takes), module and hooks."""
+    """Every plugin: the items of the registries (strategies, modalities, benchmarks,
+    metrics), report figures, loggers (those ``--logger`` chooses, then modules observing
+    every run), then each plugin's pluggy name (``group:distribution:entry point``, what
+    ``CLFUSION_PLUGINS`` takes), module and hooks."""
     for kind in registry.KINDS:
         if kind == "loggers":
             continue

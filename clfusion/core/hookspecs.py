@@ -6,7 +6,8 @@ those same groups. Figures of ``clfusion report`` come from the modules of the g
 ``clfusion.reports``. Lifecycle hooks are called by the run loop so a plugin can observe or log
 a run without the loop knowing it exists; evaluation itself is such a plugin
 (:class:`clfusion.experiment.evaluation.Evaluator`), and observers (loggers) are listed in the
-group ``clfusion.loggers``. A module implementing a hook that is not specified here is refused when
+group ``clfusion.loggers``; the evaluator's own plugins, metrics, come from the group
+``clfusion.metrics``. A module implementing a hook that is not specified here is refused when
 the plugins load (``check_pending``), so a misspelled hook name cannot go unnoticed.
 """
 
@@ -53,6 +54,18 @@ def clfusion_loggers() -> list[type]:
     per chosen run and registered on the lifecycle hooks below for that run only: its methods
     decorated with ``hookimpl`` are called like a module's. A module of the group
     ``clfusion.loggers`` that implements lifecycle hooks itself observes every run.
+    """
+
+
+@hookspec
+def clfusion_metrics() -> list[type]:
+    """Return metric classes (subclasses of :class:`clfusion.experiment.evaluation.Metric`):
+    plugins of the built-in evaluator, each measured in every run, its value kept under its
+    ``name`` in results.json's ``metrics`` (per seed and over seeds) and, for one with
+    ``per_experience = True``, in a column of experiences.csv.
+
+    Called once when the registry is first used; a ``name`` another plugin also offers is
+    reachable (and recorded) as ``DISTRIBUTION:NAME``, as for strategies.
     """
 
 
@@ -127,7 +140,8 @@ def clfusion_after_experience(
 ) -> None:
     """Called after an experience is learned and evaluated; ``metrics`` has ``a_t`` (percent)
     and ``accuracy_row`` (accuracy on every experience seen so far, percent), as the built-in
-    evaluator recorded them."""
+    evaluator recorded them, and the value so far of every per-experience metric plugin under
+    its name (NaN where it has none yet)."""
 
 
 @hookspec

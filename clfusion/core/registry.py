@@ -1,13 +1,13 @@
 """The plugin manager and the registries built from it (as pytest's and llm's ``plugins``).
 
-Built-in strategies, modalities, benchmarks, report figures and loggers are entry points of the
-clfusion distribution itself, so a third-party package registers the same way. Each entry point
-is registered with pluggy as ``"<group>:<distribution>:<entry point>"``
+Built-in strategies, modalities, benchmarks, report figures, loggers and metrics are entry
+points of the clfusion distribution itself, so a third-party package registers the same way.
+Each entry point is registered with pluggy as ``"<group>:<distribution>:<entry point>"``
 (``clfusion.strategies:clfusion:fecam``): pluggy skips a name it already holds, so a bare entry
 point name would let one distribution silently replace another's plugin. Names of strategies,
-modalities, benchmarks and loggers are kept apart here, by the host: every item is reachable as
-``DISTRIBUTION:NAME`` (``mydist:fecam``), and by its bare name when the built-in offers it or a
-single plugin does (:func:`_registry`); a clash is a notice, never an error.
+modalities, benchmarks, loggers and metrics are kept apart here, by the host: every item is
+reachable as ``DISTRIBUTION:NAME`` (``mydist:fecam``), and by its bare name when the built-in
+offers it or a single plugin does (:func:`_registry`); a clash is a notice, never an error.
 
 ``CLFUSION_PLUGINS`` (comma-separated selectors and ``-`` exclusions) restricts what loads, per
 group; see :func:`parse_restriction`.
@@ -34,6 +34,7 @@ GROUPS = (
     "clfusion.benchmarks",
     "clfusion.reports",
     "clfusion.loggers",
+    "clfusion.metrics",
 )
 ENV_RESTRICT = "CLFUSION_PLUGINS"
 #: the distribution whose items keep their bare name whatever else offers that name
@@ -44,6 +45,7 @@ KINDS = {
     "modalities": "modality",
     "benchmarks": "benchmark",
     "loggers": "logger",
+    "metrics": "metric",
 }
 
 
@@ -373,6 +375,12 @@ def benchmarks() -> dict[str, Any]:
 def loggers() -> dict[str, type]:
     """Registered logger classes by the name they are listed under (``--logger``)."""
     return {name: item for name, (item, _) in _registry("loggers").items.items()}
+
+
+def metrics() -> dict[str, type]:
+    """Registered metric classes by the name they are listed under: the key of each one's
+    value under results.json's ``metrics``."""
+    return {name: item for name, (item, _) in _registry("metrics").items.items()}
 
 
 def origins(kind: str) -> dict[str, PluginInfo]:

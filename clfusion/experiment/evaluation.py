@@ -6,26 +6,106 @@ plugin on the lifecycle hooks of :mod:`clfusion.core.hookspecs`: after each expe
 and fills a row of the accuracy matrix, the domain's a_t and, from the second domain on, the
 fused accuracy on the classes every domain seen has learned (``fused_a_t``); after the stream
 (``clfusion_after_stream``) it measures the final and fused accuracies and the strategy's
-memory. The runner registers one per seed and assembles the results from what it recorded
-(:meth:`Evaluator.results`). Definitions of the metrics: :mod:`clfusion.experiment.metrics`.
+memory. Before each experience after a domain's first it also scores that experience's test
+rows, still unlearned (the ``before`` accuracies forward transfer needs), and after the stream
+it keeps each domain's final predictions. The runner registers one per seed and assembles the
+results from what it recorded (:meth:`Evaluator.results`).
+
+Further metrics are plugins of the evaluator: a :class:`Metric` (entry-point group
+``clfusion.metrics``, hook ``clfusion_metrics``; the built-ins in ``metrics/`` register the
+same way) computes its value from what the evaluator recorded (:class:`Measured`), after each
+experience where it has one and for the seed at the end; results.json keeps them under
+``metrics``. Definitions of the metrics: :mod:`clfusion.experiment.metrics`.
 """
 
 from __future__ import annotations
 
 import time
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
 
-from clfusion.core import capabilities
+from clfusion.core import capabilities, registry
+from clfusion.core.errors import ClfusionError
 from clfusion.core.hookspecs import hookimpl
 from clfusion.experiment import fusion, metrics, pairing
 from clfusion.experiment.stream import DomainFeatures, Experience, ExperienceInfo
 
 
+@dataclass(frozen=True)
+class Measured:
+    """What the evaluator recorded of one seed so far: what a :class:`Metric` computes from.
+
+    ``plan``: every experience of the stream; ``done``: how many are learned; ``matrix``: the
+    accuracy matrix (``R[i, j]``, NaN where not measured); ``before``: per experience the
+    accuracy on its test rows just before it was learned (NaN for the first experience of
+    each domain, where the learner has no model of the domain yet, and for those not reached);
+    ``a_t``: per domain its a_t so far; ``n_classes``: the number of class indices;
+    ``final``: per domain ``(y_true, y_pred)`` on all its test rows after the stream (empty
+    until then). Arrays are the evaluator's own: read them, do not change them."""
+
+    plan: list[ExperienceInfo]
+    done: int
+    matrix: np.ndarray
+    before: np.ndarray
+    a_t: dict[str, list[float]]
+    n_classes: int
+    final: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+
+    @property
+    def domains(self) -> list[str]:
+        """The domains of the stream, in order."""
+        return list(dict.fromkeys(e.domain for e in self.plan))
+
+    def indices(self, domain: str) -> list[int]:
+        """The stream positions of ``domain``'s learned experiences."""
+        return [e.index for e in self.plan[: self.done] if e.domain == domain]
+
+    def domain_matrix(self, domain: str) -> np.ndarray:
+        """``domain``'s own accuracy matrix: the rows and columns of its learned experiences."""
+        idx = self.indices(domain)
+        return self.matrix[np.ix_(idx, idx)]
+
+    def classes(self, domain: str) -> list[int]:
+        """Every class ``domain``'s stream teaches (its plan's, learned or not)."""
+        return [c for e in self.plan if e.domain == domain for c in e.classes]
+
+
+class Metric:
+    """A metric plugin of the evaluator (``docs/plugins.md``, "Metrics").
+
+    A subclass sets ``name`` (its key under results.json's ``metrics``) and ``description``,
+    and implements :meth:`result`; with ``per_experience = True`` also :meth:`after_experience`
+    (a column of experiences.csv and a key of ``clfusion_after_experience``'s ``metrics``). It
+    is built with no arguments for every seed and computes from :class:`Measured` only, so a
+    resumed run gives it what an uninterrupted one would."""
+
+    name: ClassVar[str] = ""
+    description: ClassVar[str] = ""
+    per_experience: ClassVar[bool] = False
+
+    def after_experience(self, measured: Measured) -> float | None:
+        """Its value after the latest learned experience (``measured.done`` of them)."""
+        return None
+
+    def result(self, measured: Measured) -> Any:
+        """The seed's value at the end of the stream: JSON (numbers, lists, dicts; NaN and
+        numpy values are fine, results.json writes them strictly)."""
+        raise NotImplementedError
+
+    @classmethod
+    def summary(cls, values: list[Any]) -> Any:
+        """The value over seeds (results.json's top-level ``metrics``) from each seed's
+        :meth:`result`: by default every number as ``{"mean", "std"}`` over seeds."""
+        return metrics.summary_over_seeds(values)
+
+
 class Evaluator:
     """Measures one seed's run (``run``, the dict the hooks receive): the accuracy matrix,
-    a_t, A_T, A_D, forgetting, final, fused and fused_a_t accuracy, memory and seconds."""
+    a_t, A_T, A_D, forgetting, final, fused and fused_a_t accuracy, memory and seconds, and
+    the values of the metric plugins ``metrics`` (by the name results.json keeps them under;
+    ``None``: every installed one)."""
 
     def __init__(
         self,
@@ -35,12 +115,18 @@ class Evaluator:
         n_classes: int,
         seed: int,
         hook: Any = None,
+        metrics: dict[str, type] | None = None,
     ) -> None:
         self.run, self.plan, self.n_classes, self.seed = run, plan, n_classes, seed
         #: the hook relay of the experiment's plugin manager it reports prediction batches on
         self.hook = hook
         self.domains = {d.name: d for d in domains}
         self.matrix = np.full((len(plan), len(plan)), np.nan)
+        self.before = np.full(len(plan), np.nan)
+        self.done = 0
+        chosen = registry.metrics() if metrics is None else metrics
+        self.plugins: dict[str, Metric] = {name: cls() for name, cls in chosen.items()}
+        self.predictions: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self.a_t: dict[str, list[float]] = {d.name: [] for d in domains}
         # after each experience of a later domain: fused accuracy over the domains learned so
         # far, on the classes every one of them has learned (the paper's noise figure)
@@ -57,11 +143,18 @@ class Evaluator:
         (:mod:`clfusion.experiment.resume`), with the stream seconds elapsed."""
         elapsed = time.perf_counter() - self.start if self.start is not None else 0.0
         matrix = np.where(np.isnan(self.matrix), None, self.matrix).tolist()
-        return {"matrix": matrix, "a_t": self.a_t, "fused_a_t": self.fused_a_t, "seconds": elapsed}
+        before = np.where(np.isnan(self.before), None, self.before).tolist()
+        return {
+            "matrix": matrix, "before": before, "done": self.done, "a_t": self.a_t,
+            "fused_a_t": self.fused_a_t, "seconds": elapsed,
+        }  # fmt: skip
 
     def restore(self, state: dict[str, Any]) -> None:
         """Continue from :meth:`state`: the stream clock resumes at the elapsed seconds."""
         self.matrix = np.array(state["matrix"], dtype=float)
+        if "before" in state:  # a checkpoint of an older version has none: NaN, undefined
+            self.before = np.array(state["before"], dtype=float)
+        self.done = int(state.get("done", np.isfinite(np.diag(self.matrix)).sum()))
         self.a_t = {k: [np.nan if v is None else v for v in vs] for k, vs in state["a_t"].items()}
         self.fused_a_t = {
             k: [np.nan if v is None else v for v in vs] for k, vs in state["fused_a_t"].items()
@@ -74,9 +167,19 @@ class Evaluator:
             self.hook.clfusion_after_predict_batch(**kwargs)
 
     @hookimpl
-    def clfusion_before_experience(self, run: dict) -> None:
+    def clfusion_before_experience(self, exp: Experience, strategy: Any) -> None:
+        """Start the clock; score the experience's test rows before it is learned (FWT's
+        ``R[j-1, j]``), from its domain's second experience on (before the first the learner
+        has no model of the domain to predict with)."""
         if self.start is None:
             self.start = time.perf_counter()
+        if exp.info.domain_index == 0:
+            return
+        test = self.domains[exp.domain]
+        sel = np.isin(test.y["test"], exp.classes)
+        if sel.any():
+            y_pred = strategy.predict(test.X["test"][sel], exp.domain)
+            self.before[exp.index] = metrics.accuracy(test.y["test"][sel], y_pred)
 
     @hookimpl
     def clfusion_after_training_experience(
@@ -93,6 +196,7 @@ class Evaluator:
                 self.matrix[exp.index, e.index] = metrics.accuracy(rows.y[sel], y_pred[sel])
             if name == exp.domain:
                 self.a_t[name].append(metrics.accuracy(rows.y, y_pred))
+        self.done = exp.index + 1
         if exp.domain in self.fused_a_t:
             learned = [
                 {c for e in rows.experiences for c in e.classes} for rows in exp.test.values()
@@ -107,22 +211,38 @@ class Evaluator:
     @hookimpl
     def clfusion_after_stream(self, run: dict, strategy: Any) -> None:
         self.seconds = time.perf_counter() - (self.start or time.perf_counter())
-        self.final = {
-            name: metrics.accuracy(d.y["test"], strategy.predict(d.X["test"], name))
+        self.predictions = {
+            name: (d.y["test"], strategy.predict(d.X["test"], name))
             for name, d in self.domains.items()
         }
+        self.final = {name: metrics.accuracy(*p) for name, p in self.predictions.items()}
         self.fused = fused_accuracy(
             strategy, list(self.domains.values()), self.n_classes, self.seed
         )
         self.memory_bytes = int(strategy.memory_bytes())
 
+    def measured(self) -> Measured:
+        """What the metric plugins compute from (see :class:`Measured`)."""
+        return Measured(
+            self.plan, self.done, self.matrix, self.before, self.a_t, self.n_classes,
+            self.predictions,
+        )  # fmt: skip
+
     def metrics(self, index: int) -> dict[str, Any]:
-        """What ``clfusion_after_experience`` receives for experience ``index``."""
+        """What ``clfusion_after_experience`` receives for experience ``index``: a_t, the
+        accuracy row and the value so far of every per-experience metric plugin (NaN where
+        it has none yet)."""
         domain = self.plan[index].domain
-        return {
+        out: dict[str, Any] = {
             "a_t": self.a_t[domain][-1],
             "accuracy_row": self.matrix[index, : index + 1].tolist(),
         }
+        measured = self.measured()
+        for name, plugin in self.plugins.items():
+            if plugin.per_experience:
+                value = _plugin_call(name, plugin.after_experience, measured)
+                out[name] = float("nan") if value is None else float(value)
+        return out
 
     def results(self) -> dict[str, Any]:
         """One seed's results (results.json's ``per_seed`` entry, without ``ssl``)."""
@@ -141,7 +261,24 @@ class Evaluator:
             "fused_a_t": self.fused_a_t,
             "memory_bytes": self.memory_bytes,
             "seconds": self.seconds,
+            "metrics": self._plugin_results(),
         }
+
+    def _plugin_results(self) -> dict[str, Any]:
+        """Every metric plugin's value for the seed."""
+        measured = self.measured()
+        return {name: _plugin_call(name, p.result, measured) for name, p in self.plugins.items()}
+
+
+def _plugin_call(name: str, method: Any, measured: Measured) -> Any:
+    """``method(measured)`` of metric plugin ``name``; a plugin that raises is one line naming
+    it (a third party's bug must say whose it is)."""
+    try:
+        return method(measured)
+    except Exception as exc:
+        reason = " ".join(str(exc).split())
+        why = type(exc).__name__ + (f": {reason}" if reason else "")
+        raise ClfusionError(f"metric plugin {name!r} failed: {why}") from exc
 
 
 def fused_accuracy(

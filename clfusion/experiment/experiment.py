@@ -30,6 +30,7 @@ from clfusion.experiment.loop import run_seed, summarise
 from clfusion.experiment.plan import (
     check_counts,
     resolve_loggers,
+    resolve_metrics,
     resolve_source,
     resolve_ssl,
     resolve_strategy,
@@ -57,7 +58,9 @@ class Experiment:
     ``None`` (the ``data`` folder or ``.npz``, else the default benchmark). ``ssl``: ``None``,
     ``"random"``, ``"unseen"`` or an :class:`~clfusion.experiment.ssl.SSLConfig`.
     ``loggers``: names, classes or objects observing the lifecycle hooks; ``evaluator``: the
-    class that measures each seed (:class:`~clfusion.experiment.evaluation.Evaluator`).
+    class that measures each seed (:class:`~clfusion.experiment.evaluation.Evaluator`);
+    ``metrics``: metric plugin classes it measures besides the installed ones
+    (:class:`~clfusion.experiment.evaluation.Metric` subclasses).
     ``out``: the folder results go to (``None``: nothing is written); ``resume`` continues
     the run there from its last finished experience, ``force`` replaces an earlier run.
     ``split="validation"`` evaluates on a validation split of the training rows (tuning).
@@ -80,6 +83,7 @@ class Experiment:
         noise: tuple[str, float] | None = None,
         evaluator: type = Evaluator,
         loggers: Any = (),
+        metrics: Any = (),
         out: str | Path | None = None,
         resume: bool = False,
         force: bool = False,
@@ -101,6 +105,8 @@ class Experiment:
         self.noise_record = check_noise(self.source, noise)
         self.evaluator, self.tuning = evaluator, tuning
         self.hooks = Hooks(resolve_loggers(loggers))
+        #: the metric plugins measured, by the name results.json keeps them under
+        self.metrics = resolve_metrics(metrics)
         self.out = Path(out) if out is not None else None
         self.resume, self.force, self.progress, self.cache = resume, force, progress, cache
         self.threads = threads
@@ -206,6 +212,7 @@ class Experiment:
             seed,
             hooks=self.hooks,
             evaluator=self.evaluator,
+            metrics=self.metrics,
             n_experiences=self.experiences,
             batch_size=self.batch_size,
             run_info=info,
@@ -221,7 +228,9 @@ class Experiment:
 
         from clfusion.core.device import current_device
 
-        result = summarise(self.name, self.benchmark, self.recorded_params(), per_seed, prepared)
+        result = summarise(
+            self.name, self.benchmark, self.recorded_params(), per_seed, prepared, self.metrics
+        )
         result["threads"] = self.threads if self.threads is not None else torch.get_num_threads()
         result["device"] = current_device()
         result.update(self.extra)

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from clfusion.core import capabilities
+from clfusion.core import capabilities, registry
 from clfusion.core.errors import UsageError
 from clfusion.experiment import metrics, pairing
 from clfusion.experiment.evaluation import Evaluator
@@ -74,6 +74,7 @@ def run_seed(
     *,
     hooks: Hooks | None = None,
     evaluator: type = Evaluator,
+    metrics: dict[str, type] | None = None,
     n_experiences: int | None = None,
     batch_size: int = 32,
     run_info: dict | None = None,
@@ -90,7 +91,9 @@ def run_seed(
     :class:`Hooks` when not given); what a run measures is recorded by an ``evaluator``
     (:class:`clfusion.experiment.evaluation.Evaluator`) registered on them for this seed, and
     the results are assembled from it. ``run_info`` is what the hooks' ``run`` holds (``seed``
-    added); ``out`` the run's output folder, handed to the hooks as their own argument.
+    added); ``out`` the run's output folder, handed to the hooks as their own argument;
+    ``metrics`` the evaluator's metric plugins by name (``None``: the evaluator's default,
+    every installed one).
 
     With an active ``ssl`` protocol, the seed's labeled/unlabeled split is made here (not in
     preparation, which all seeds share), and each experience's unlabeled rows are offered to
@@ -109,7 +112,10 @@ def run_seed(
     ctx = SeedRun(hooks or Hooks(), dict(run_info or {}, seed=seed), out, strategy)
     routing = ssl.unlabeled if hidden else "pool"
     stream = experiences(domains, plan, seed, hidden=hidden, routing=routing)
-    measure = evaluator(ctx.run, domains, plan, prepared.n_classes, seed, hook=ctx.hooks.hook)
+    chosen = {} if metrics is None else {"metrics": metrics}  # an evaluator of old may lack it
+    measure = evaluator(
+        ctx.run, domains, plan, prepared.n_classes, seed, hook=ctx.hooks.hook, **chosen
+    )
     resume = _restore(strategy, measure, resumed, checkpoint)
     with ctx.hooks.registered(measure):
         ssl_rows = _replay(stream, len(plan), measure, ctx, batch_size, progress, resume)
@@ -205,9 +211,16 @@ def _learn(strategy: Any, exp: Experience, batch_size: int) -> list[dict]:
 
 
 def summarise(
-    strategy_name: str, benchmark: str, params: dict, per_seed: list[dict], prepared: Prepared
+    strategy_name: str,
+    benchmark: str,
+    params: dict,
+    per_seed: list[dict],
+    prepared: Prepared,
+    metric_plugins: dict[str, type] | None = None,
 ) -> dict:
-    """Aggregate per-seed results into results.json's shape (mean and std over seeds)."""
+    """Aggregate per-seed results into results.json's shape (mean and std over seeds); each
+    metric plugin's values by its ``summary`` (``metric_plugins`` by name, ``None``: the
+    installed ones; a plugin not among them by the default: every number as mean and std)."""
     domains = list(per_seed[0]["A_T"])
     return {
         "strategy": strategy_name,
@@ -230,7 +243,21 @@ def summarise(
         "memory_bytes": int(max(r["memory_bytes"] for r in per_seed)),
         "seconds": metrics.mean_std([r["seconds"] for r in per_seed]),
         "prepare_seconds": prepared.seconds,
+        "metrics": _metric_summaries(
+            per_seed, registry.metrics() if metric_plugins is None else metric_plugins
+        ),
         "per_seed": per_seed,
         "notes": prepared.notes,
         "ssl": ssl_summary(per_seed),
     }
+
+
+def _metric_summaries(per_seed: list[dict], plugins: dict[str, type]) -> dict[str, Any]:
+    """Each metric plugin's value over the seeds that measured it."""
+    names = list(dict.fromkeys(n for r in per_seed for n in r.get("metrics", {})))
+    out = {}
+    for name in names:
+        values = [r["metrics"][name] for r in per_seed if name in r.get("metrics", {})]
+        summary = getattr(plugins.get(name), "summary", None) or metrics.summary_over_seeds
+        out[name] = summary(values)
+    return out

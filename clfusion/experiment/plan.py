@@ -124,3 +124,25 @@ def _logger_class(name: str) -> type:
         how = f"pip install 'clfusion[{extra}]'" if extra else f"pip install {needs}"
         raise UsageError(f"logger {cls.name!r} needs the {needs} package: {how}")
     return cls
+
+
+def resolve_metrics(extra: Any = ()) -> dict[str, type]:
+    """The metric plugins a run measures, by the name results.json keeps each under: every
+    installed one (``clfusion list``), then the classes of ``extra`` (a
+    :class:`~clfusion.experiment.evaluation.Metric` subclass each, by its ``name``, which no
+    installed metric may hold)."""
+    from clfusion.experiment.evaluation import Metric
+
+    chosen = dict(registry.metrics())
+    for cls in [extra] if inspect.isclass(extra) else list(extra or []):
+        if not (inspect.isclass(cls) and issubclass(cls, Metric)):
+            raise UsageError(f"metrics: expected Metric subclasses, got {cls!r}")
+        if not isinstance(cls.name, str) or not cls.name:
+            raise UsageError(f"metrics: {cls.__name__} has no name")
+        if cls.name in chosen and chosen[cls.name] is not cls:
+            raise UsageError(
+                f"metrics: {cls.__name__} is named {cls.name!r}, as an installed metric "
+                "(clfusion list); give it another name"
+            )
+        chosen[cls.name] = cls
+    return chosen

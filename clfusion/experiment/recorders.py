@@ -1,12 +1,15 @@
 """What an experiment writes beside results.json while it runs: ``experiences.csv``, one row
 per seed and experience, rewritten whole after each experience (an interrupted run leaves a
 valid file of the experiences it finished). A results file like results.json, written by the
-experiment itself, not a logger a user chooses."""
+experiment itself, not a logger a user chooses. After the fixed :data:`COLUMNS`, one column per
+per-experience metric plugin (``bwt``, ``fwt`` so far: the value after that experience for
+its domain), empty where it has no value yet."""
 
 from __future__ import annotations
 
 import csv
 import io
+import math
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +28,8 @@ class ExperienceTable:
     def __init__(self, out: Path) -> None:
         self.path = Path(out) / "experiences.csv"
         self.rows: list[dict[str, Any]] = []
+        #: the metric plugins' columns, in the order they first came
+        self.extra: list[str] = []
 
     def resume(self, seeds_done: int, current_seed_done: int) -> None:
         """Continue an interrupted run's table: keep the rows it wrote for the experiences
@@ -33,7 +38,9 @@ class ExperienceTable:
         if not self.path.is_file():
             return
         with open(self.path, newline="", encoding="utf-8") as fh:
-            rows = list(csv.DictReader(fh))
+            reader = csv.DictReader(fh)
+            rows = list(reader)
+            self.extra = [c for c in reader.fieldnames or [] if c not in COLUMNS]
         self.rows = [
             r
             for r in rows
@@ -56,10 +63,20 @@ class ExperienceTable:
                 "a_t": f"{metrics['a_t']:.4f}",
                 "accuracy_row": " ".join(f"{a:.4f}" for a in metrics["accuracy_row"]),
                 "memory_bytes": int(strategy.memory_bytes()),
+                **{k: _cell(v) for k, v in metrics.items() if k not in (*COLUMNS, "accuracy_row")},
             }
         )
+        self.extra += [k for k in self.rows[-1] if k not in COLUMNS and k not in self.extra]
         text = io.StringIO()
-        writer = csv.DictWriter(text, fieldnames=COLUMNS, lineterminator="\n")
+        fields = [*COLUMNS, *self.extra]
+        writer = csv.DictWriter(text, fieldnames=fields, lineterminator="\n", restval="")
         writer.writeheader()
         writer.writerows(self.rows)
         atomic_write(self.path, text.getvalue())
+
+
+def _cell(value: Any) -> str:
+    """A metric plugin's value as a cell: four decimals, empty where undefined."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return ""
+    return f"{float(value):.4f}"

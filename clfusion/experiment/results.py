@@ -5,7 +5,9 @@ reject ``NaN`` and ``Infinity``, so every non-finite number is written as ``null
 file is written with ``allow_nan=False``: a value that slipped through is an error here, not a
 file another tool cannot read. ``schema_version`` names the shape; the JSON Schema
 (``clfusion/experiment/schemas/results.schema.json``, shipped as package data) declares it, and
-:func:`validate` checks a file or a dict against it, for users as for the test suite.
+:func:`validate` checks a file or a dict against it, for users as for the test suite. The
+schemas of earlier versions ship too (:data:`SCHEMA_FILES`), so a file written by an older
+clfusion is still checked against the shape it was written in.
 """
 
 from __future__ import annotations
@@ -22,8 +24,11 @@ import numpy as np
 from clfusion.core.errors import DataError
 from clfusion.core.files import atomic_write
 
-SCHEMA_VERSION = 1
+#: 2: the metric plugins' values (``metrics``, per seed and over seeds); 1: before them
+SCHEMA_VERSION = 2
 SCHEMA_FILE = "results.schema.json"
+#: the shipped schema of every version :func:`validate` knows
+SCHEMA_FILES = {1: "results.v1.schema.json", SCHEMA_VERSION: SCHEMA_FILE}
 
 
 def strict(obj: Any) -> Any:
@@ -57,27 +62,32 @@ def write(path: str | Path, result: dict[str, Any]) -> Path:
 
 
 @cache
-def schema() -> dict[str, Any]:
-    """The shipped JSON Schema of results.json."""
-    text = resources.files("clfusion.experiment.schemas").joinpath(SCHEMA_FILE).read_text("utf-8")
+def schema(version: int = SCHEMA_VERSION) -> dict[str, Any]:
+    """The shipped JSON Schema of results.json of ``version`` (the current one by default)."""
+    name = SCHEMA_FILES[version]
+    text = resources.files("clfusion.experiment.schemas").joinpath(name).read_text("utf-8")
     return json.loads(text)
 
 
 def validate(source: str | Path | dict[str, Any]) -> dict[str, Any]:
     """Check a results.json (a path or the loaded dict) against the schema; return the dict.
 
-    Raises a one-line :class:`~clfusion.core.errors.DataError` naming the first offending value
-    (its JSON path) for a file that is not strict JSON or does not fit the schema."""
+    The schema is the one of the file's ``schema_version`` (an older file fits its own
+    version's shape); a version this clfusion does not know is checked against the current
+    one. Raises a one-line :class:`~clfusion.core.errors.DataError` naming the first offending
+    value (its JSON path) for a file that is not strict JSON or does not fit the schema."""
     import jsonschema
 
     where = "results" if isinstance(source, dict) else str(source)
     data = source if isinstance(source, dict) else _load_strict(Path(source))
-    validator = jsonschema.Draft202012Validator(schema())
+    given = data.get("schema_version") if isinstance(data, dict) else None
+    version = given if isinstance(given, int) and given in SCHEMA_FILES else SCHEMA_VERSION
+    validator = jsonschema.Draft202012Validator(schema(version))
     error = jsonschema.exceptions.best_match(validator.iter_errors(data))
     if error is not None:
         message = " ".join(error.message.split())
         message = message if len(message) <= 200 else message[:197] + "..."
-        raise DataError(f"{where}: {error.json_path}: {message} (results schema {SCHEMA_VERSION})")
+        raise DataError(f"{where}: {error.json_path}: {message} (results schema {version})")
     return data
 
 
@@ -127,6 +137,12 @@ class Results:
     @property
     def per_seed(self) -> list[dict[str, Any]]:
         return self.data["per_seed"]
+
+    @property
+    def metrics(self) -> dict[str, Any]:
+        """Every metric plugin's value over seeds, by name (``bwt``, ``fwt``, ``per_class``,
+        ``confusion`` and any third party's); ``{}`` for a file of schema version 1."""
+        return self.data.get("metrics", {})
 
     @property
     def matrix(self) -> list[list[list[float]]]:

@@ -23,6 +23,9 @@ from clfusion.experiment import comparison
 
 #: fields a results.json must have for the report to read it
 REQUIRED = ("strategy", "benchmark", "domains", "seeds", "A_D", "A_T", "a_t", "per_seed")
+#: the most runs of one benchmark a radar is drawn for: with more, its polygons hide one
+#: another, and a bar chart with error bars takes its place (``reports/bars.py``)
+RADAR_MAX_RUNS = 5
 
 
 # -- helpers for figure plugins -------------------------------------------------------------
@@ -57,6 +60,21 @@ def matrices(run: dict[str, Any]) -> np.ndarray:
         ],
         dtype=float,
     )
+
+
+def by_benchmark(runs: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    """The runs of each benchmark, benchmarks in the order they first appear."""
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for run in runs:
+        groups.setdefault(run["benchmark"], []).append(run)
+    return groups
+
+
+def numbers(values: Any) -> np.ndarray:
+    """A results.json list (of lists) of numbers as floats, ``null`` as NaN."""
+    if isinstance(values, list):
+        return np.array([numbers(v) for v in values], dtype=float)
+    return np.array(np.nan if values is None else float(values))
 
 
 def structure(run: dict[str, Any]) -> tuple[tuple[str, int], ...]:
