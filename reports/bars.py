@@ -61,7 +61,7 @@ def _draw(fig, data: dict) -> None:
     right.set_xlim(0, 100)
     right.set_xlabel("A_T (%)")
     right.set_title("A_T per domain, mean ± std over seeds", fontsize=10)
-    right.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=min(k, 4))
+    right.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="domain")
     for ax in (left, right):
         ax.grid(axis="x", alpha=0.3)
     fig.set_size_inches(10, 1.2 + 0.38 * n * max(1, k / 2))

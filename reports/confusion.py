@@ -66,9 +66,13 @@ def clfusion_report_figures(runs: list[dict], out: Path) -> list[Path]:
             continue
         size = max(4.0, 0.42 * max(len(p[1]) for p in panels) + 2.2)
         fig = Figure(figsize=(size * len(panels) + 1.0, size))
-        axes = fig.subplots(1, len(panels), squeeze=False)[0]
+        same = all(p[1] == panels[0][1] for p in panels)  # then the first panel names the rows
+        axes = fig.subplots(1, len(panels), squeeze=False, gridspec_kw={"wspace": 0.1 if same
+                                                                        else 0.6})[0]  # fmt: skip
         for ax, (d, labels, counts, percent) in zip(axes, panels, strict=True):
             image = _panel(ax, labels, percent, f"{d} ({int(counts.sum())} test predictions)")
+            if same and ax is not axes[0]:
+                ax.set_yticklabels([])
         axes[0].set_ylabel("true class")
         fig.colorbar(image, ax=list(axes), fraction=0.03, pad=0.03, label="% of the true class")
         fig.suptitle(
