@@ -304,3 +304,16 @@ def test_results_of_schema_2_are_validated_and_version_1_files_still_fit_their_o
     results.validate({**old, "schema_version": 1})  # a file of version 1 fits version 1
     with pytest.raises(DataError, match="schema 1"):
         results.validate({**data, "schema_version": 1})  # per_seed entries: no metrics then
+
+
+def test_the_docs_metric_example_installs_and_measures_as_written(tmp_path, fresh_registry):
+    from test_plugin_examples import doc_example
+
+    entry_points, modules = doc_example("clfusion.metrics")
+    install_distribution(tmp_path, "mypkg", modules, {"clfusion.metrics": entry_points})
+    fresh_registry.syspath_prepend(str(tmp_path))
+    assert registry.origins("metrics")["worst-class"].distribution == "mypkg"
+    result = run_seed(Scripted(tuple(SCRIPTS[0])), _prepared(), 0, n_experiences=2,
+                      batch_size=3, progress=False)  # fmt: skip
+    # seed 0's per-class accuracy at the end: A [0, 50, 0, 50], B [100, 75, 100]
+    assert result["metrics"]["worst-class"] == {"A": 0.0, "B": 75.0}
