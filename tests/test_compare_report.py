@@ -277,9 +277,12 @@ def test_report_on_a_real_comparison_and_ablation(av_digits_runs, tmp_path, caps
     assert code == 0, err
     pngs = sorted(tmp_path.glob("*.png"))
     names = {p.name for p in pngs}
-    assert "radar-av-digits.png" in names and "ilfr-exfecam-av-digits.png" in names
+    # nine runs (every strategy and two ablation values): more than a radar shows, so bars
+    assert "bars-av-digits.png" in names and "radar-av-digits.png" not in names
+    assert "ilfr-exfecam-av-digits.png" in names and "a_t-av-digits.png" in names
     for name in registry.strategies():
         assert f"matrix-all_{name}.png" in names or f"matrix-{name}.png" in names
+        assert f"confusion-all_{name}.png" in names or f"confusion-{name}.png" in names
     for png in pngs:
         _check_png(png)
     report = (tmp_path / "report.md").read_text()
