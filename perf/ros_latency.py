@@ -47,9 +47,17 @@ PAIRS = [("c0", "blue_bear", "0"), ("c1", "empty_coke", "1"), ("c2", "med_coke",
 PRETRAIN = [("p0", "none", "3"), ("p1", "lotion", "4"), ("p2", "monkey_toy", "5")]
 
 
-def build_data(folder: Path, trials: range, split: str, pairs: list, per_group: int = 5) -> None:
+def build_data(
+    folder: Path,
+    trials: range,
+    split: str,
+    pairs: list,
+    per_group: int = 5,
+    size: tuple[int, int] | None = None,
+) -> None:
     """A manifest folder: per trial and pair one group, its encoders CSV and ``per_group``
-    digit images (symbolic links to the vendored PNGs)."""
+    digit images (symbolic links to the vendored PNGs, or with ``size`` (W, H) copies
+    enlarged to it, the camera's resolution)."""
     from clfusion_benchmarks.icub_grasp import load_grasps
 
     g = load_grasps()
@@ -72,9 +80,19 @@ def build_data(folder: Path, trials: range, split: str, pairs: list, per_group: 
             for src in mine[k * per_group : (k + 1) * per_group]:
                 dst = folder / "vision" / Path(src).name
                 if not dst.exists():
-                    os.symlink(AV / src, dst)
+                    _place(AV / src, dst, size)
                 lines.append(f"vision/{dst.name},{cls},vision,{group},{split},vision")
     (folder / "manifest.csv").write_text("\n".join(lines) + "\n")
+
+
+def _place(src: Path, dst: Path, size: tuple[int, int] | None) -> None:
+    if size is None:
+        os.symlink(src, dst)
+        return
+    import cv2
+
+    image = cv2.imread(str(src), cv2.IMREAD_COLOR)
+    cv2.imwrite(str(dst), cv2.resize(image, size, interpolation=cv2.INTER_LINEAR))
 
 
 def fit_model(root: Path) -> Path:
@@ -94,23 +112,48 @@ def fit_model(root: Path) -> Path:
     return model.save(root / "model")
 
 
-def baseline(model_path: Path, hold: float, rates: tuple[float, float], repeats: int) -> float:
-    """Median seconds of ``predict_window`` on a window of a held grasp, without ROS."""
+def baseline(model_path: Path, hold: float, rates: tuple[float, float], repeats: int) -> dict:
+    """The close of a held grasp's window without ROS, median ms of ``repeats``: with every
+    frame extracted at the close (``at_close_ms``, the node before issue 22) and with the
+    frames extracted while the window was open, as the node does now (``incremental_ms``:
+    the close extracts the series and scores); and what the window holds, raw and extracted
+    (bytes)."""
+    import threading
+
     from clfusion import Model
     from clfusion.ros.replay import read_groups, schedule
-    from clfusion.ros.windows import Window, predict_window
+    from clfusion.ros.windows import Window, extract_pending, predict_window
 
     model = Model.load(model_path)
     group = read_groups(model_path.parent / "replay", None, None)[0]
-    window = Window(0, 0.0)
-    for _, domain, value in schedule(group, {"encoders": rates[0], "vision": rates[1]}, hold):
-        window.add(domain, value, 300)
-    times = []
+    events = schedule(group, {"encoders": rates[0], "vision": rates[1]}, hold)
+
+    def window() -> Window:
+        w = Window(0, 0.0)
+        for _, domain, value in events:
+            w.add(domain, value, 300)
+        return w
+
+    raw, lock = window(), threading.Lock()
+    raw_bytes = sum(v.nbytes for vs in raw.samples.values() for v in vs)
+    at_close, incremental, feature_bytes = [], [], 0
     for _ in range(repeats):
+        w = window()
         t = time.perf_counter()
-        predict_window(model, window, list(model.domains))
-        times.append(time.perf_counter() - t)
-    return float(np.median(times))
+        predict_window(model, w, list(model.domains))
+        at_close.append(time.perf_counter() - t)
+        w = window()
+        while extract_pending(model, w, "vision", lock):
+            pass
+        feature_bytes = sum(getattr(v, "row", v).nbytes for vs in w.samples.values() for v in vs)
+        t = time.perf_counter()
+        predict_window(model, w, list(model.domains))
+        incremental.append(time.perf_counter() - t)
+    return {
+        "at_close_ms": round(1000 * float(np.median(at_close)), 2),
+        "incremental_ms": round(1000 * float(np.median(incremental)), 2),
+        "window_bytes": {"raw": int(raw_bytes), "extracted": int(feature_bytes)},
+    }
 
 
 class Listener:
@@ -159,79 +202,105 @@ def _stop(proc: subprocess.Popen) -> None:
             proc.wait(10)
 
 
-def run(args: argparse.Namespace, root: Path) -> dict:
-    model = fit_model(root)
-    build_data(root / "replay", range(15, 15 + -(-args.windows // len(PAIRS))), "test", PAIRS)
-    port = _free_port()
-    os.environ.update(
-        ROS_MASTER_URI=f"http://127.0.0.1:{port}",
-        ROS_IP="127.0.0.1",
-        ROS_HOME=str(root / "ros"),
-        ROS_LOG_DIR=str(root / "ros" / "log"),
-    )
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
-    cli = [sys.executable, "-m", "clfusion.cli", "ros"]
-    procs: list[subprocess.Popen] = []
+class Graph:
+    """The processes of one measurement (roscore, classifier, publisher), each in a session of
+    its own with its output in ``root``, all stopped by pid on :meth:`stop_all`."""
 
-    def start(argv: list[str], name: str) -> subprocess.Popen:
+    def __init__(self, root: Path) -> None:
+        self.root, self.port = root, _free_port()
+        os.environ.update(
+            ROS_MASTER_URI=f"http://127.0.0.1:{self.port}",
+            ROS_IP="127.0.0.1",
+            ROS_HOME=str(root / "ros"),
+            ROS_LOG_DIR=str(root / "ros" / "log"),
+        )
+        self.env = {
+            **os.environ,
+            "OMP_NUM_THREADS": "1",
+            "MKL_NUM_THREADS": "1",
+            "PYTHONUNBUFFERED": "1",
+        }
+        self.cli = [sys.executable, "-m", "clfusion.cli", "ros"]
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, argv: list[str], name: str) -> subprocess.Popen:
+        root = self.root
         with open(root / f"{name}.out", "w") as out, open(root / f"{name}.err", "w") as err:
-            proc = subprocess.Popen(argv, stdout=out, stderr=err, env=env, start_new_session=True)
-        procs.append(proc)
+            proc = subprocess.Popen(
+                argv, stdout=out, stderr=err, env=self.env, start_new_session=True
+            )
+        self.procs.append(proc)
         return proc
 
-    try:
-        start(["roscore", "-p", str(port)], "roscore")
-        _wait(lambda: _port_open(port), 30, "roscore")
-        node = start([*cli, "classify", "--model", str(model), "--threads", "1"], "classify")
-        _wait(lambda: "ready" in (root / "classify.err").read_text(), 120, "classifier")
-        listener = Listener()
-        pub = start(
-            [
-                *cli,
-                "publish",
-                "--data",
-                str(root / "replay"),
-                "--hold",
-                str(args.hold),
-                "--subscribers",
-                "2",
-                "--gap",
-                "1.0",
-                "--groups",
-                str(args.windows),
-            ],
-            "publish",
-        )
-        pub.wait(args.windows * (args.hold + 4) + 60)
-        _wait(lambda: len(listener.predicted) >= args.windows, 30 + args.hold, "predictions")
-        _stop(node)
-        sent = json.loads((root / "publish.out").read_text())["replayed"]["sent"]
-        summary = [
-            json.loads(ln)
-            for ln in (root / "classify.out").read_text().splitlines()
-            if ln.startswith('{"summary"')
-        ][0]["summary"]
-    finally:
-        for proc in reversed(procs):
+    def stop_all(self) -> None:
+        for proc in reversed(self.procs):
             _stop(proc)
+
+
+def replay(graph: Graph, model: Path, args: argparse.Namespace) -> tuple[Listener, dict, dict]:
+    """roscore, the classifier and the listener up, then the grasps replayed; the listener,
+    the publisher's counts sent and the classifier's summary."""
+    root = graph.root
+    graph.start(["roscore", "-p", str(graph.port)], "roscore")
+    _wait(lambda: _port_open(graph.port), 30, "roscore")
+    node = graph.start(
+        [*graph.cli, "classify", "--model", str(model), "--threads", "1"], "classify"
+    )
+    _wait(lambda: "ready" in (root / "classify.err").read_text(), 120, "classifier")
+    listener = Listener()
+    flags = ["--hold", str(args.hold), "--subscribers", "2", "--gap", "1.0"]
+    pub = graph.start(
+        [
+            *graph.cli,
+            "publish",
+            "--data",
+            str(root / "replay"),
+            *flags,
+            "--groups",
+            str(args.windows),
+        ],
+        "publish",
+    )
+    pub.wait(args.windows * (args.hold + 4) + 60)
+    _wait(lambda: len(listener.predicted) >= args.windows, 30 + args.hold, "predictions")
+    _stop(node)
+    sent = json.loads((root / "publish.out").read_text())["replayed"]["sent"]
+    lines = (root / "classify.out").read_text().splitlines()
+    summary = [json.loads(ln) for ln in lines if ln.startswith('{"summary"')][0]["summary"]
+    return listener, sent, summary
+
+
+def run(args: argparse.Namespace, root: Path) -> dict:
+    model = fit_model(root)
+    groups = range(15, 15 + -(-args.windows // len(PAIRS)))
+    build_data(root / "replay", groups, "test", PAIRS, size=args.frame_size)
+    load_before = os.getloadavg()
+    graph = Graph(root)
+    try:
+        listener, sent, summary = replay(graph, model, args)
+    finally:
+        graph.stop_all()
+    load_after = os.getloadavg()
     lat_l = [1000 * (t - o) for (t, _), o in zip(listener.predicted, listener.opened, strict=False)]
     lat_n = [r["latency_ms"] for _, r in listener.predicted]
     base = baseline(model, args.hold, (10.0, 20.0), args.repeats)
-    samples = listener.predicted[0][1]["samples"] if listener.predicted else {}
+    first = listener.predicted[0][1] if listener.predicted else {}
     return {
         "threads": 1,
         "hold_s": args.hold,
+        "frame_size": list(args.frame_size) if args.frame_size else "28x28 (av-digits)",
         "rates_hz": {"sensor": 10.0, "camera": 20.0, "actuation": 0.2},
+        "load_average_1_5_15": {"before": load_before, "after": load_after},
         "windows_replayed": args.windows,
         "windows_predicted": len(listener.predicted),
-        "samples_per_window": samples,
+        "samples_per_window": first.get("samples", {}),
+        "clock": first.get("clock"),
         "sent": sent,
         "received": summary["received"],
         "dropped": {d: sent[d] - summary["received"].get(d, 0) for d in sent},
         "latency_listener_ms": _stats(lat_l),
         "latency_node_ms": _stats(lat_n),
-        "baseline_ms": round(1000 * base, 2),
-        "node_over_baseline": round(float(np.median(lat_n)) / (1000 * base), 3) if lat_n else None,
+        "baseline": base,
     }
 
 
@@ -267,6 +336,13 @@ def main() -> None:
     parser.add_argument("--hold", type=float, default=15.0, help="seconds per grasp (paper 15)")
     parser.add_argument("--repeats", type=int, default=5, help="baseline repeats")
     parser.add_argument("--out", type=Path, default=None, help="JSON file to write")
+    parser.add_argument(
+        "--frame-size",
+        type=lambda t: tuple(int(v) for v in t.lower().split("x")),
+        default=None,
+        metavar="WxH",
+        help="replay the images at this size (e.g. 640x480; default their own 28x28)",
+    )
     args = parser.parse_args()
     from clfusion.core.threads import limit_threads
 

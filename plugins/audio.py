@@ -47,6 +47,8 @@ class AudioModality(ModalityBase):
     name = "audio"
     description = "sound (wav/flac/ogg, any rate, mono/stereo) -> 8 kHz 1 s log-mel CNN"
     extensions = (".wav", ".flac", ".ogg")
+    #: a sample is a waveform at ``sample_rate``: over ROS, chunks of samples per message
+    takes_waveform = True
     sample_rate = 8000
     duration = 1.0
     n_fft = 512
@@ -98,11 +100,19 @@ class AudioModality(ModalityBase):
                 f"{resampled:.3g} samples at {self.sample_rate} Hz, over the limit of "
                 f"{MAX_RESAMPLED} (a damaged header, or a recording far longer than a clip)"
             )
+        return self.resample(wave, rate)
+
+    def resample(self, wave: np.ndarray, rate: float) -> np.ndarray:
+        """``wave`` recorded at ``rate`` Hz as float32 at :attr:`sample_rate` (soxr, high
+        quality): a file's samples (:meth:`load`) and a ROS stream's (``takes_waveform``)."""
         if rate != self.sample_rate:
             import librosa
 
             wave = librosa.resample(
-                wave, orig_sr=rate, target_sr=self.sample_rate, res_type="soxr_hq"
+                np.asarray(wave, dtype=np.float32),
+                orig_sr=rate,
+                target_sr=self.sample_rate,
+                res_type="soxr_hq",
             )
         return np.ascontiguousarray(wave, dtype=np.float32)
 

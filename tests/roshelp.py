@@ -1,5 +1,7 @@
 """A private roscore and the ``clfusion ros`` processes of a test, every one bounded in time.
 
+Also the models the ROS tests classify with (:func:`fit_icub`, :func:`fit_digits`).
+
 The core listens on 127.0.0.1 on a free port of its own, with ROS_HOME and the logs in the
 test's temporary folder, so tests never meet another ROS graph. Every process is started in a
 session of its own and stopped by its pid: SIGINT (rospy's shutdown), then SIGKILL of its
@@ -17,6 +19,7 @@ import time
 from contextlib import contextmanager, suppress
 from importlib.util import find_spec
 from pathlib import Path
+from types import SimpleNamespace
 
 #: roscore on the machine and rospy importable here (``.ci/run`` makes both so)
 ROS_AVAILABLE = Path("/usr/bin/roscore").exists() and find_spec("rospy") is not None
@@ -131,3 +134,63 @@ def roscore(root: Path, timeout: float = 30.0):
         yield procs
     finally:
         procs.stop_all()
+
+
+# -- the models the ROS tests classify with ---------------------------------------------------
+
+KNOWN = ("blue_bear", "empty_coke", "med_coke")
+HELD_OUT = range(15, 21)
+
+
+def fit_icub(root: Path) -> SimpleNamespace:
+    """An exfecam model of three iCub objects (three others pre-train only) and manifest
+    folders of held-out grasps of those objects and of grasps of ``book``, which it never saw."""
+    import torch
+    from realdata import icub_manifest
+
+    from clfusion import Model
+
+    torch.set_num_threads(1)
+    plan = {o: ("pretrain", range(1, 7)) for o in ("none", "monkey_toy", "lotion")}
+    plan.update({o: ("train", range(1, 13)) for o in KNOWN})
+    icub_manifest(root / "train", plan)
+    model = Model.fit("exfecam", data=root / "train", cache=root / "cache")
+    test = icub_manifest(root / "test", {o: ("test", HELD_OUT) for o in KNOWN})
+    book = icub_manifest(root / "book", {"book": ("train", range(1, 7))})
+    book_test = icub_manifest(root / "book_test", {"book": ("test", range(15, 19))})
+    return SimpleNamespace(
+        model=model.save(root / "model"), test=test, book=book, book_test=book_test, root=root
+    )
+
+
+def fit_digits(root: Path) -> SimpleNamespace:
+    """A vision model of three digits (av-digits PNGs, shared pre-training) and a folder of
+    other images of those digits, five per group."""
+    import torch
+    from realdata import mnist_files
+
+    from clfusion import Model
+
+    torch.set_num_threads(1)
+    files = mnist_files(40, labels=[0, 1, 2])
+    lines = ["path,label,modality,group,split,domain"]
+    test = ["path,label,modality,group,split,domain"]
+    for i, (label, path) in enumerate(files):
+        k = i % 40
+        if k < 30:
+            split = "pretrain" if k < 15 else "train"
+            lines.append(f"{path},{label},vision,,{split},vision")
+        else:
+            test.append(f"{path},{label},vision,d{label}_{k // 35},,vision")
+    for folder, body in ((root / "train", lines), (root / "test", test)):
+        folder.mkdir()
+        rows = []
+        for ln in body[1:]:
+            src, rest = ln.split(",", 1)
+            os.symlink(src, folder / Path(src).name)
+            rows.append(f"{Path(src).name},{rest}")
+        (folder / "manifest.csv").write_text("\n".join([body[0], *rows]) + "\n")
+    model = Model.fit(
+        "exfecam", data=root / "train", pretrain_protocol="shared", cache=root / "cache"
+    )
+    return SimpleNamespace(model=model.save(root / "model"), test=root / "test")

@@ -35,6 +35,7 @@ def test_builtin_plugins_declare_their_tags():
     mods = registry.modalities()
     assert capabilities.declared(mods["tactile"], "modality") == ["trainable", "takes_readings"]
     assert capabilities.declared(mods["vision"], "modality") == ["trainable", "takes_frames"]
+    assert capabilities.declared(mods["audio"], "modality") == ["trainable", "takes_waveform"]
     assert capabilities.declared(mods["features"], "modality") == []
     strategies = registry.strategies()
     assert capabilities.declared(strategies["naive-concat"], "strategy") == ["fuses_domains"]
@@ -45,6 +46,7 @@ def test_builtin_plugins_declare_their_tags():
 def test_ros_kind_comes_from_the_tags_not_the_name():
     assert decode.kind(Camera()) == "frames" and decode.kind(BareModality()) is None
     assert decode.kind(registry.modalities()["tactile"]) == "readings"
+    assert decode.kind(registry.modalities()["audio"]) == "waveform"
     frames = [np.zeros((2, 2), np.uint8), np.ones((2, 2), np.uint8)]
     assert len(window_raws(Camera(), frames)) == 2
     readings = [np.zeros(3), np.ones(3)]

@@ -19,14 +19,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from realdata import icub_grasp, icub_manifest, mnist_files
-from roshelp import ROS_AVAILABLE, roscore
+from roshelp import ROS_AVAILABLE, fit_digits, fit_icub, roscore
 
 from clfusion.ros import decode
 from clfusion.ros.windows import Windower
 
 needs_ros = pytest.mark.skipif(not ROS_AVAILABLE, reason="ROS 1 (Debian ros-core) not installed")
-KNOWN = ("blue_bear", "empty_coke", "med_coke")
-HELD_OUT = range(15, 21)
 FAST = ("--sensor-rate", "100", "--gap", "0.1")
 
 
@@ -110,24 +108,7 @@ def test_export_of_a_missing_bag_is_one_line(tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def icub(tmp_path_factory):
-    """An exfecam model of three objects (three others pre-train only) and manifest folders
-    of held-out grasps of those objects and of grasps of ``book``, which it never saw."""
-    import torch
-
-    from clfusion import Model
-
-    torch.set_num_threads(1)
-    root = tmp_path_factory.mktemp("icub")
-    plan = {o: ("pretrain", range(1, 7)) for o in ("none", "monkey_toy", "lotion")}
-    plan.update({o: ("train", range(1, 13)) for o in KNOWN})
-    icub_manifest(root / "train", plan)
-    model = Model.fit("exfecam", data=root / "train", cache=root / "cache")
-    test = icub_manifest(root / "test", {o: ("test", HELD_OUT) for o in KNOWN})
-    book = icub_manifest(root / "book", {"book": ("train", range(1, 7))})
-    book_test = icub_manifest(root / "book_test", {"book": ("test", range(15, 19))})
-    return SimpleNamespace(
-        model=model.save(root / "model"), test=test, book=book, book_test=book_test, root=root
-    )
+    return fit_icub(tmp_path_factory.mktemp("icub"))
 
 
 def _truths(folder: Path) -> list[str]:
@@ -343,36 +324,7 @@ def test_recorded_bag_exports_a_folder_fit_accepts(icub, pipeline, tmp_path):
 
 @pytest.fixture(scope="module")
 def digits(tmp_path_factory):
-    """A vision model of three digits (av-digits PNGs, shared pre-training) and a folder of
-    other images of those digits, five per group."""
-    import torch
-
-    from clfusion import Model
-
-    torch.set_num_threads(1)
-    root = tmp_path_factory.mktemp("digits")
-    files = mnist_files(40, labels=[0, 1, 2])
-    lines = ["path,label,modality,group,split,domain"]
-    test = ["path,label,modality,group,split,domain"]
-    for i, (label, path) in enumerate(files):
-        k = i % 40
-        if k < 30:
-            split = "pretrain" if k < 15 else "train"
-            lines.append(f"{path},{label},vision,,{split},vision")
-        else:
-            test.append(f"{path},{label},vision,d{label}_{k // 35},,vision")
-    for folder, body in ((root / "train", lines), (root / "test", test)):
-        folder.mkdir()
-        rows = []
-        for ln in body[1:]:
-            src, rest = ln.split(",", 1)
-            os.symlink(src, folder / Path(src).name)
-            rows.append(f"{Path(src).name},{rest}")
-        (folder / "manifest.csv").write_text("\n".join([body[0], *rows]) + "\n")
-    model = Model.fit(
-        "exfecam", data=root / "train", pretrain_protocol="shared", cache=root / "cache"
-    )
-    return SimpleNamespace(model=model.save(root / "model"), test=root / "test")
+    return fit_digits(tmp_path_factory.mktemp("digits"))
 
 
 @needs_ros
@@ -443,14 +395,14 @@ def test_fixed_windows_without_actuation_from_a_ros_param(icub, tmp_path):
 
 
 def test_a_domain_no_message_carries_is_refused_at_start(digits_npz, tmp_path, capsys):
-    """A model over feature vectors (or audio) has no ROS message type: one line, exit 2."""
+    """A model over feature vectors has no ROS message type: one line, exit 2."""
     from clfusion import Model
     from clfusion.cli.main import main
 
     path = Model.fit("exfecam", data=digits_npz).save(tmp_path / "m")
     assert main(["ros", "classify", "--model", str(path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert "a modality that takes readings or frames" in err and "\n" not in err
+    assert "a modality that takes readings, frames or a waveform" in err and "\n" not in err
 
 
 @needs_ros

@@ -51,7 +51,8 @@ def _listen_options(cmd: argparse.ArgumentParser) -> None:
         default=[],
         metavar="DOMAIN=FORMAT",
         help="readings (tactile): array (Float32MultiArray, default) or csv (String); "
-        "frames (vision): image (Image, default) or compressed (CompressedImage)",
+        "frames (vision): image (Image, default) or compressed (CompressedImage); "
+        "waveform (audio): array (Float32MultiArray chunks)",
     )
     cmd.add_argument(
         "--window",
@@ -70,6 +71,13 @@ def _listen_options(cmd: argparse.ArgumentParser) -> None:
         type=_positive,
         default=None,
         help=f"rate of frames domains, the camera's (Hz; default {CAMERA_RATE:g})",
+    )
+    cmd.add_argument(
+        "--audio-rate",
+        type=_positive,
+        default=None,
+        help="samples per second of waveform domains' chunks (Hz; default the modality's "
+        "own, audio: 8000)",
     )
     cmd.add_argument(
         "--threshold",
@@ -144,6 +152,12 @@ def _add_publish(rsub: Any) -> None:
     publish.add_argument("--sensor-rate", type=_positive, default=SENSOR_RATE)
     publish.add_argument("--camera-rate", type=_positive, default=CAMERA_RATE)
     publish.add_argument("--actuation-rate", type=_positive, default=ACTUATION_RATE)
+    publish.add_argument(
+        "--audio-chunk",
+        type=_positive,
+        default=0.1,
+        help="seconds of a waveform per message (audio; default 0.1)",
+    )
     publish.add_argument(
         "--gap",
         type=float,
@@ -232,6 +246,16 @@ def _ros_available() -> None:
         raise ClfusionError(f"no ROS master at {uri} (start roscore, or set ROS_MASTER_URI)")
 
 
+def _rosbags_available(command: str) -> None:
+    """``record`` and ``export`` write and read bags with rosbags, the ``ros`` extra."""
+    try:
+        import rosbags.rosbag1  # noqa: F401
+    except ImportError:
+        raise UsageError(
+            f"ros {command} needs the rosbags package: pip install 'clfusion[ros]'"
+        ) from None
+
+
 def strip_ros_args(argv: list[str]) -> list[str]:
     """The arguments without ROS's own (``_window:=2``, ``__name:=x``, ``from:=to``), which
     ``rospy.init_node`` reads from ``sys.argv`` itself (as ``rospy.myargv`` does)."""
@@ -242,6 +266,8 @@ def run(args: argparse.Namespace) -> int:
     for name in ("topic", "format", "domain", "modality"):
         if hasattr(args, name):
             setattr(args, name, dict(getattr(args, name)))
+    if args.ros_command in ("export", "record"):
+        _rosbags_available(args.ros_command)
     if args.ros_command == "export":
         from clfusion.ros import bag
 

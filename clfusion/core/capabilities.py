@@ -51,6 +51,13 @@ TAGS: dict[str, Tag] = {
         False,
         "a raw sample is one image: over ROS each message is one frame and one sample (vision)",
     ),
+    "takes_waveform": Tag(
+        "modality",
+        False,
+        "a raw sample is a 1-D waveform at the modality's sample_rate (Hz): over ROS each "
+        "message is a chunk of samples at a declared rate, and a window's chunks, joined and "
+        "brought to sample_rate by the modality's resample(wave, rate), are one sample (audio)",
+    ),
     "needs_data": Tag("benchmark", False, "reads --data DIR (a bring-your-own folder)"),
 }
 

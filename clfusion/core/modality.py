@@ -52,9 +52,9 @@ class Modality(Protocol):
         extensions: file endings (lower case, with dot) this modality can load.
         trainable: whether :meth:`build_network` returns a network to pre-train.
 
-    Capabilities (``trainable``, ``takes_readings``, ``takes_frames``) are boolean class
-    attributes read only through :func:`clfusion.core.capabilities.has`, which supplies the
-    default of a tag a modality leaves out (:data:`clfusion.core.capabilities.TAGS`).
+    Capabilities (``trainable``, ``takes_readings``, ``takes_frames``, ``takes_waveform``) are
+    boolean class attributes read only through :func:`clfusion.core.capabilities.has`, which
+    supplies the default of a tag a modality leaves out (:data:`clfusion.core.capabilities.TAGS`).
 
     Optional (see :class:`ModalityBase`): ``expand(path)``, for files that hold several
     samples, such as the frames of a video.
@@ -121,10 +121,11 @@ class ModalityBase:
     lr = 1e-3
     #: capabilities (:mod:`clfusion.core.capabilities`): False for identity extractors, for
     #: which no pre-training rows are carved; whether ROS carries its samples as readings or
-    #: as frames (neither: ``ros classify`` refuses its domains)
+    #: as frames or as a waveform (none: ``ros classify`` refuses its domains)
     trainable = True
     takes_readings = False
     takes_frames = False
+    takes_waveform = False
 
     def fit_prepare(self, raws: Sequence[np.ndarray]) -> dict[str, np.ndarray] | None:
         return None

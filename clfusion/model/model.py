@@ -160,6 +160,24 @@ class Model:
         self.history.append({"learn": str(data), **({"new_domains": added} if added else {})})
         return self.learned
 
+    def learn_features(
+        self, rows: dict[str, np.ndarray], label: str, note: dict[str, Any]
+    ) -> dict[str, Any]:
+        """Learn feature rows of one class, per known domain (already through its frozen
+        extractor), as :meth:`learn` learns a folder's rows of a class: ``ros learn``, whose
+        windows hold features, not raw samples. ``note`` goes to the history."""
+        for name in rows:
+            self._check_domain(name)
+        if not any(len(F) for F in rows.values()):
+            raise DataError(f"no rows of {label!r} to learn")
+        if label not in self.classes:
+            self.classes.append(label)
+        c = self.classes.index(label)
+        learned = [(n, F, np.full(len(F), c, dtype=np.int64)) for n, F in rows.items() if len(F)]
+        self.learned = self._learn(learned)
+        self.history.append(note)
+        return self.learned
+
     def _held_classes(self, dom: Any, source: Any) -> tuple[int, ...] | None:
         """For a domain the model lacks, the classes (the data's indices) whose rows pre-train
         its extractor under ``disjoint``: the model's pre-training classes and the classes of
@@ -562,5 +580,3 @@ def _strategy(spec: Any, params: dict[str, Any]) -> Strategy:
             "supports strategies over per-domain frozen features (exfecam, fecam, fetril)"
         )
     return cls.for_stream_seed(params, 0)
-
-

@@ -211,8 +211,9 @@ def _add_sample(
     t: float,
     msg: Any,
 ) -> bool:
-    """Add one sample message; ``False`` when it is malformed (a readings domain's channel
-    count is that of its first reading)."""
+    """Add one sample message, timed as the node times it (its ``header.stamp``, else its
+    recording time); ``False`` when it is malformed (a readings domain's channel count is
+    that of its first reading)."""
     modality_of, width = seen
     kind, fmt = SAMPLE_TYPES[conn.msgtype]
     domain = domain_of(conn.topic, args.domain)
@@ -226,7 +227,8 @@ def _add_sample(
             value = decode.frame(fmt, msg)
     except decode.Malformed:
         return False
-    windower.sample(domain, t, value)
+    at, stamped = decode.timed(msg, t)
+    windower.sample(domain, at, value, stamped, t)
     return True
 
 

@@ -7,8 +7,13 @@ What a domain's messages carry follows from its modality's capabilities
 or, as the authors' serial bridge sends it, ``std_msgs/String`` of comma-separated numbers. A
 ``takes_frames`` modality (vision) gets one frame per message: ``sensor_msgs/Image`` (mono8,
 rgb8, bgr8, rgba8, bgra8) or ``sensor_msgs/CompressedImage`` (JPEG/PNG), decoded to the RGB
-(or gray) array the vision modality's ``load`` gives. Anything else raises
-:class:`Malformed`, which the node counts and skips.
+(or gray) array the vision modality's ``load`` gives. A ``takes_waveform`` modality (audio)
+gets a chunk of samples per message, ``std_msgs/Float32MultiArray`` at a rate the node is told
+(``--audio-rate``); a layout of two dimensions (frames, channels) is averaged to mono.
+Anything else raises :class:`Malformed`, which the node counts and skips.
+
+A message with a ``header`` is timed by its ``header.stamp`` (when the sample was taken), one
+without by its arrival (:func:`timed`).
 """
 
 from __future__ import annotations
@@ -21,7 +26,14 @@ import numpy as np
 from clfusion.core import capabilities
 
 #: message formats per kind of sample (:func:`kind`); the first is the default
-FORMATS = {"readings": ("array", "csv"), "frames": ("image", "compressed")}
+FORMATS = {
+    "readings": ("array", "csv"),
+    "frames": ("image", "compressed"),
+    "waveform": ("array",),
+}
+#: a stamp further than this from the arrival (s) is not trusted: the publisher's clock is
+#: another (a bag replayed without ``/use_sim_time``), and its arrival times the sample
+STAMP_SKEW = 1.0
 #: ROS message type of each format
 MSG_TYPES = {
     "array": "std_msgs/Float32MultiArray",
@@ -94,25 +106,68 @@ def frame(fmt: str, msg: Any) -> np.ndarray:
     return np.ascontiguousarray(image)
 
 
+def chunk(msg: Any) -> np.ndarray:
+    """A chunk of a waveform as float32 ``(n,)``, mono (a ``(frames, channels)`` layout is
+    averaged over its channels)."""
+    values = np.asarray(msg.data, dtype=np.float32).ravel()
+    dims = list(getattr(getattr(msg, "layout", None), "dim", None) or [])
+    if len(dims) == 2 and int(dims[1].size) > 1:
+        channels = int(dims[1].size)
+        if values.size % channels:
+            raise Malformed(f"{values.size} values do not make frames of {channels} channels")
+        values = values.reshape(-1, channels).mean(axis=1, dtype=np.float32)
+    if not values.size:
+        raise Malformed("no samples")
+    if not np.all(np.isfinite(values)):
+        raise Malformed("a value is not finite")
+    return values
+
+
 def kind(modality: Any) -> str | None:
-    """``readings`` or ``frames``: what a modality's messages carry (its capabilities);
-    ``None`` for a modality ROS carries no message of (audio, features)."""
+    """``readings``, ``frames`` or ``waveform``: what a modality's messages carry (its
+    capabilities); ``None`` for a modality ROS carries no message of (features)."""
     if capabilities.has(modality, "takes_readings"):
         return "readings"
     if capabilities.has(modality, "takes_frames"):
         return "frames"
+    if capabilities.has(modality, "takes_waveform"):
+        return "waveform"
     return None
 
 
 def sample(kind: str, fmt: str, msg: Any, channels: int) -> np.ndarray:
     """A message of ``fmt`` as one sample of a domain whose messages carry ``kind``."""
-    return reading(fmt, msg, channels) if kind == "readings" else frame(fmt, msg)
+    if kind == "readings":
+        return reading(fmt, msg, channels)
+    return frame(fmt, msg) if kind == "frames" else chunk(msg)
+
+
+def stamp(msg: Any) -> float | None:
+    """The message's ``header.stamp`` in seconds (rospy's ``secs``/``nsecs`` or rosbags'
+    ``sec``/``nanosec``); ``None`` without a header or with a zero stamp (not set)."""
+    st = getattr(getattr(msg, "header", None), "stamp", None)
+    if st is None:
+        return None
+    secs = getattr(st, "secs", getattr(st, "sec", 0))
+    nsecs = getattr(st, "nsecs", getattr(st, "nanosec", 0))
+    t = float(secs) + float(nsecs) * 1e-9
+    return t if t > 0 else None
+
+
+def timed(msg: Any, arrival: float, skew: float = STAMP_SKEW) -> tuple[float, bool]:
+    """``(time, stamped)``: the message's stamp where it has one within ``skew`` of its
+    arrival, else its arrival."""
+    t = stamp(msg)
+    if t is None or abs(t - arrival) > skew:
+        return arrival, False
+    return t, True
 
 
 # -- the other way: what the replay publisher and the tests send --------------------------
 
 
 def encode_reading(fmt: str, values: np.ndarray, msg_cls: Any) -> Any:
+    """One reading (or one waveform chunk, format ``array``) as a message."""
     if fmt == "csv":
         return msg_cls(data=",".join(repr(float(v)) for v in values))
     return msg_cls(data=[float(v) for v in values])

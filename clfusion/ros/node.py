@@ -1,10 +1,14 @@
 """``clfusion ros classify`` and ``ros learn``: the classifying subscriber.
 
 Callbacks (rospy runs one thread per subscription) only decode a message and append it to
-the current window under a lock; the main loop closes windows, predicts and publishes, so a
-slow prediction delays the next one but never a message. A malformed message is counted and
-skipped; a domain that stops arriving is logged, and windows without it are predicted from
-the others (``silent`` in the JSON). Message formats and JSON: ``docs/ros.md``.
+the current window under a lock; the main loop extracts the open window's frames a few at a
+time (:func:`clfusion.ros.windows.extract_pending` semantics: a window holds features, not
+raw frames), closes windows, predicts and publishes, so a slow prediction delays the next one
+but never a message. Times are ROS time (``rospy.get_time``: the wall clock, or ``/clock``
+under ``/use_sim_time``), a message's ``header.stamp`` where it has one. A malformed message is
+counted and skipped; a domain without samples in a window that closes (or none for 5 of its
+periods) is logged, and windows without it are predicted from the others (``silent`` in the
+JSON). Message formats and JSON: ``docs/ros.md``.
 """
 
 from __future__ import annotations
@@ -12,17 +16,20 @@ from __future__ import annotations
 import copy
 import json
 import sys
-import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from clfusion.core import registry
 from clfusion.core.errors import ClfusionError, UsageError
 from clfusion.ros import decode
-from clfusion.ros.windows import Window, Windower, predict_window, write_windows
+from clfusion.ros.outliers import outlier_windows
+from clfusion.ros.windows import Window, Windower, extract_pending, predict_window
 
 #: the paper's rates (Hz) and grasp cycle (s)
 SENSOR_RATE, CAMERA_RATE, ACTUATION_RATE, WINDOW = 10.0, 20.0, 0.2, 15.0
@@ -81,7 +88,7 @@ def kinds(model: Any) -> dict[str, str]:
         if found is None:
             raise UsageError(
                 f"domain {name!r} is {part.modality}: ros classify reads domains of a modality "
-                "that takes readings or frames (docs/ros.md); fit a model without it"
+                "that takes readings, frames or a waveform (docs/ros.md); fit a model without it"
             )
         out[name] = found
     return out
@@ -104,11 +111,7 @@ def settings_for(model: Any, args: Any) -> Settings:
                 f"domain {name!r} ({model.domains[name].modality}) takes formats "
                 f"{', '.join(decode.FORMATS[kind])}, not {formats[name]!r}"
             )
-        rates[name] = float(
-            param("sensor_rate", args.sensor_rate, SENSOR_RATE)
-            if kind == "readings"
-            else param("camera_rate", args.camera_rate, CAMERA_RATE)
-        )
+        rates[name] = float(_rate(model, name, kind, param, args))
     return Settings(
         topics,
         formats,
@@ -120,26 +123,52 @@ def settings_for(model: Any, args: Any) -> Settings:
     )
 
 
-class ClassifierNode:
-    """The subscriber: see the module docstring."""
+def _rate(model: Any, name: str, kind: str, param: Any, args: Any) -> float:
+    """A readings domain's messages per second, a frames domain's, or a waveform domain's
+    samples per second (default: the modality's own ``sample_rate``)."""
+    if kind == "readings":
+        return param("sensor_rate", args.sensor_rate, SENSOR_RATE)
+    if kind == "frames":
+        return param("camera_rate", args.camera_rate, CAMERA_RATE)
+    own = registry.lookup("modalities", model.domains[name].modality).sample_rate
+    rate = param("audio_rate", getattr(args, "audio_rate", None), own)
+    if not float(rate) > 0:
+        raise UsageError(f"the audio rate must be a positive number of Hz, got {rate!r}")
+    return rate
 
-    def __init__(self, model: Any, settings: Settings, learning: Learning | None) -> None:
+
+class ClassifierNode:
+    """The subscriber: see the module docstring. ``clock`` gives the node's time (seconds):
+    ``rospy.get_time`` under ROS."""
+
+    def __init__(
+        self,
+        model: Any,
+        settings: Settings,
+        learning: Learning | None,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
         self.model, self.settings, self.learning = model, settings, learning
+        self.clock = clock
         self.domains = list(model.domains)
         self.kinds = kinds(model)
-        self.windower = Windower(settings.window, settings.threshold, settings.max_frames)
+        waves = frozenset(d for d, k in self.kinds.items() if k == "waveform")
+        self.frames = [d for d, k in self.kinds.items() if k == "frames"]
+        self.windower = Windower(
+            settings.window, settings.threshold, settings.max_frames, uncapped=waves
+        )
         self.lock = threading.Lock()
-        now = time.time()
         self.received = dict.fromkeys(self.domains, 0)
         self.malformed = dict.fromkeys(self.domains, 0)
-        self.last = dict.fromkeys(self.domains, now)
+        self.last: dict[str, float | None] = dict.fromkeys(self.domains, None)
+        self.period = {d: 1.0 / settings.rates[d] for d in self.domains}
         self.silent: set[str] = set()
         self.predicted = 0
         self.failed = 0
 
     # -- callbacks (subscriber threads) ---------------------------------------------------
     def on_message(self, msg: Any, domain: str) -> None:
-        t = time.time()
+        arrival = self.clock()
         part = self.model.domains[domain]
         try:
             value = decode.sample(
@@ -152,41 +181,52 @@ class ClassifierNode:
                 self.malformed[domain] += 1
             rospy.logwarn_throttle(5.0, f"clfusion: malformed {domain} message skipped: {exc}")
             return
+        t, stamped = decode.timed(msg, arrival)
         with self.lock:
             self.received[domain] += 1
-            self.last[domain] = t
-            self.windower.sample(domain, t, value)
+            self.last[domain] = arrival
+            if self.kinds[domain] == "waveform":  # a chunk lasts its samples over the rate
+                self.period[domain] = len(value) / self.settings.rates[domain]
+            self.windower.sample(domain, t, value, stamped, arrival)
 
     def on_actuation(self, msg: Any) -> None:
-        t = time.time()
+        t = self.clock()
         with self.lock:
             self.windower.actuation(t, float(msg.data))
 
     # -- main loop ------------------------------------------------------------------------
-    def spin(self, publish: Any) -> None:
+    def step(self, publish: Callable[[str], None]) -> None:
+        """One turn of the loop: extract the open window's new frames, close what is due,
+        predict and publish closed windows, learn when the recording is complete."""
+        with self.lock:
+            current = self.windower.current
+        for name in self.frames if current is not None else ():
+            extract_pending(self.model, current, name, self.lock)
+        now = self.clock()
+        with self.lock:
+            self.windower.tick(now)
+            windows = self.windower.pop(now)
+        for window in windows:
+            self._handle(window, publish)
+        if self.learning is not None and self.learning.due(self.clock()):
+            self._learn()
+
+    def spin(self, publish: Callable[[str], None]) -> None:
         import rospy
 
         while not rospy.is_shutdown():
-            now = time.time()
-            with self.lock:
-                self.windower.tick(now)
-                windows = self.windower.pop()
-            self._watch_silence(now)
-            for window in windows:
-                self._handle(window, publish)
-            if self.learning is not None and self.learning.due(time.time()):
-                self._learn()
+            self.step(publish)
             time.sleep(0.005)
 
-    def _handle(self, window: Window, publish: Any) -> None:
-        import rospy
-
+    def _handle(self, window: Window, publish: Callable[[str], None]) -> None:
+        self._watch_silence(window)
         try:
-            record = predict_window(self.model, window, self.domains)
+            record = predict_window(self.model, window, self.domains, self.settings.rates)
         except (ClfusionError, ValueError) as exc:
             self.failed += 1
-            rospy.logwarn(f"clfusion: window {window.index} not predicted: {exc}")
+            _log("logwarn", f"clfusion: window {window.index} not predicted: {exc}")
             return
+        window.samples.clear()  # the features are kept (window.features); raw samples go
         if self.learning is not None and self.learning.wants(window):
             self.learning.recorded.append(window)
             record["learning"] = self.learning.label
@@ -195,57 +235,72 @@ class ClassifierNode:
                 "received": dict(self.received),
                 "malformed": dict(self.malformed),
                 "outside_windows": self.windower.outside,
+                "late": self.windower.late,
             }
-        record["latency_ms"] = round((time.time() - window.end) * 1000.0, 3)
+        record["latency_ms"] = round((self.clock() - window.end) * 1000.0, 3)
         text = json.dumps(record)
         publish(text)
         self.predicted += 1
         if not self.settings.quiet:
             print(text, flush=True)
 
-    def _watch_silence(self, now: float) -> None:
-        import rospy
-
+    def _watch_silence(self, window: Window) -> None:
+        """At a window's close: a domain without samples in it, or without a message for 5
+        of its periods (at least 1 s), is silent (logged once, and once when it is back).
+        Nothing is said before a window closes, so a node started before its publishers is
+        not reported silent."""
+        with self.lock:
+            last = dict(self.last)
         for d in self.domains:
-            limit = max(1.0, SILENT_PERIODS / self.settings.rates[d])
-            if now - self.last[d] > limit and d not in self.silent:
+            limit = max(1.0, SILENT_PERIODS * self.period[d])
+            gone = last[d] is None or window.end - last[d] > limit
+            quiet = gone or not window.samples.get(d)
+            if quiet and d not in self.silent:
                 self.silent.add(d)
-                rospy.logwarn(
-                    f"clfusion: domain {d} silent (no message for {limit:g} s); "
-                    "predicting from the others"
+                ago = "none yet" if last[d] is None else f"last {window.end - last[d]:.3g} s ago"
+                _log(
+                    "logwarn",
+                    f"clfusion: domain {d} silent (window {window.index}: "
+                    f"{len(window.samples.get(d, []))} samples, {ago}); predicting from the others",
                 )
-            elif now - self.last[d] <= limit and d in self.silent:
+            elif not quiet and d in self.silent:
                 self.silent.discard(d)
-                rospy.loginfo(f"clfusion: domain {d} arriving again")
+                _log("loginfo", f"clfusion: domain {d} arriving again")
 
     def _learn(self) -> None:
-        """Learn the recorded windows as ``learn`` learns a manifest folder (written to a
-        temporary one), then save the bundle atomically; classification goes on with it."""
-        import rospy
-
+        """Learn the recorded windows' feature rows under the label, as ``learn`` learns a
+        manifest folder's rows, leaving out the windows that are outliers among them
+        (:func:`clfusion.ros.outliers.outlier_windows`: a slipped or failed grasp); then save
+        the bundle atomically. Classification goes on with the updated model."""
         plan = self.learning
         assert plan is not None
         plan.done = True
-        modality_of = {n: p.modality for n, p in self.model.domains.items()}
-        named = [(w, plan.label, f"{plan.label}_ros{i}") for i, w in enumerate(plan.recorded)]
         started = time.time()
+        left_out = outlier_windows(plan.recorded, self.domains)
+        kept = [w for i, w in enumerate(plan.recorded) if i not in left_out]
+        rows = {
+            d: np.concatenate([w.features[d] for w in kept if d in w.features])
+            for d in self.domains
+            if any(d in w.features for w in kept)
+        }
+        note = {"ros learn": plan.label, "windows": len(kept), "left_out": len(left_out)}
         updated = copy.deepcopy(self.model)  # a failed learn leaves the running model as it was
         try:
-            with tempfile.TemporaryDirectory(prefix="clfusion-ros-learn-") as tmp:
-                write_windows(Path(tmp), named, modality_of)
-                updated.learn(tmp)
+            updated.learn_features(rows, plan.label, note)
             path = updated.save(plan.out)
         except ClfusionError as exc:
-            rospy.logerr(f"clfusion: learning {plan.label} failed, model unchanged: {exc}")
+            _log("logerr", f"clfusion: learning {plan.label} failed, model unchanged: {exc}")
             return
         self.model = updated
         info = {
             "learned": plan.label,
-            "windows": len(plan.recorded),
+            "windows": len(kept),
+            "left_out": len(left_out),
+            "left_out_windows": [plan.recorded[i].index for i in sorted(left_out)],
             "model": str(path),
             "seconds": round(time.time() - started, 3),
         }
-        rospy.loginfo(f"clfusion: {json.dumps(info)}")
+        _log("loginfo", f"clfusion: {json.dumps(info)}")
         if not self.settings.quiet:
             print(json.dumps(info), flush=True)
 
@@ -257,7 +312,15 @@ class ClassifierNode:
                 "received": dict(self.received),
                 "malformed": dict(self.malformed),
                 "outside_windows": self.windower.outside,
+                "late": self.windower.late,
             }
+
+
+def _log(level: str, text: str) -> None:
+    """``rospy.logwarn`` and its kin (rospy imported only here, in a running node)."""
+    import rospy
+
+    getattr(rospy, level)(text)
 
 
 def run(model: Any, args: Any, learning: Learning | None = None) -> int:
@@ -268,9 +331,9 @@ def run(model: Any, args: Any, learning: Learning | None = None) -> int:
     kinds(model)
     rospy.init_node(args.name, anonymous=False)
     settings = settings_for(model, args)
-    node = ClassifierNode(model, settings, learning)
+    node = ClassifierNode(model, settings, learning, clock=rospy.get_time)
     if learning is not None and learning.until is not None:
-        learning.until = time.time() + learning.until
+        learning.until = rospy.get_time() + learning.until
     for name, topic in settings.topics.items():
         cls = message_class(settings.formats[name])
         rospy.Subscriber(topic, cls, node.on_message, callback_args=name, queue_size=settings.queue)

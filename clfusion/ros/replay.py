@@ -4,7 +4,9 @@ manifest folder group by group at the real rates, so a demo or a test runs witho
 Per group, in the order the manifest first names the groups: the truth JSON on
 ``/clfusion/replay/truth``, the actuation command closing the finger, a gap, every domain's
 samples interleaved at their rates (the rows of a readings file, tactile's, at the sensor
-rate; images and video frames at the camera rate; :func:`clfusion.ros.decode.kind`), a gap,
+rate; images and video frames at the camera rate, each stamped (``header.stamp``) when sent;
+a waveform, audio's, in chunks of ``--audio-chunk`` s at the modality's sample rate, in real
+time; :func:`clfusion.ros.decode.kind`), a gap,
 the command opening the finger, a gap. The actuation command is repeated at its own rate
 (0.2 Hz) in between, as P3 does.
 """
@@ -33,12 +35,16 @@ CLOSE, OPEN = 1.0, 0.0
 class Group:
     name: str
     label: str
-    #: per domain: what its messages carry (readings or frames) and its samples in order
+    #: per domain: what its messages carry (readings, frames or waveform) and its samples
+    #: (a waveform's chunks) in order
     streams: dict[str, tuple[str, list[np.ndarray]]]
 
 
-def read_groups(folder: Path, split: str | None, domains: list[str] | None) -> list[Group]:
-    """The manifest's rows as groups (a row without a group is a group of its own)."""
+def read_groups(
+    folder: Path, split: str | None, domains: list[str] | None, chunk: float = 0.1
+) -> list[Group]:
+    """The manifest's rows as groups (a row without a group is a group of its own); a
+    waveform cut into chunks of ``chunk`` seconds."""
     from clfusion.experiment.data import MANIFEST, check_relative, read_manifest
     from clfusion.experiment.decode import load_raw
 
@@ -58,7 +64,8 @@ def read_groups(folder: Path, split: str | None, domains: list[str] | None) -> l
         kind = decode.kind(modality)
         if kind is None:
             raise DataError(
-                f"{at}: ros publish replays rows of a modality that takes readings or frames, "
+                f"{at}: ros publish replays rows of a modality that takes readings, frames or a "
+                "waveform, "
                 f"not {modality_name!r}"
             )
         rel = check_relative(cells["path"], at)
@@ -70,6 +77,9 @@ def read_groups(folder: Path, split: str | None, domains: list[str] | None) -> l
         frames = modality.expand(file) if hasattr(modality, "expand") else None
         raw = frames if frames is not None else [load_raw(modality, file, f"{at} ({rel})")]
         samples = list(raw[0]) if kind == "readings" else list(raw)
+        if kind == "waveform":
+            step = max(1, round(chunk * modality.sample_rate))
+            samples = [raw[0][i : i + step] for i in range(0, len(raw[0]), step)]
         group.streams.setdefault(domain, (kind, []))[1].extend(samples)
     if not groups:
         which = f" with split {split}" if split else ""
@@ -109,9 +119,12 @@ class Replayer:
                     f"domain {d!r} ({kind[d]}) takes formats "
                     f"{', '.join(decode.FORMATS[kind[d]])}, not {fmt!r}"
                 )
-        self.rates = {
-            d: args.sensor_rate if kind[d] == "readings" else args.camera_rate for d in domains
+        per_kind = {
+            "readings": args.sensor_rate,
+            "frames": args.camera_rate,
+            "waveform": 1.0 / getattr(args, "audio_chunk", 0.1),
         }
+        self.rates = {d: per_kind[kind[d]] for d in domains}
         self.kind = kind
         self.classes = {d: message_class(f) for d, f in self.formats.items()}
         self.pubs = {
@@ -201,9 +214,13 @@ class Replayer:
         if every and self.sent[domain] % every == 0:
             self.bad[domain] += 1
             return malformed(fmt, cls, value, self.bad[domain])
-        if self.kind[domain] == "readings":
+        if self.kind[domain] != "frames":
             return decode.encode_reading(fmt, value, cls)
-        return decode.encode_frame(fmt, value, cls, self.args.encoding)
+        import rospy
+
+        msg = decode.encode_frame(fmt, value, cls, self.args.encoding)
+        msg.header.stamp = rospy.Time.now()  # when the frame is taken: now, in a replay
+        return msg
 
 
 def malformed(fmt: str, cls: Any, value: np.ndarray, n: int) -> Any:
@@ -230,7 +247,7 @@ def malformed(fmt: str, cls: Any, value: np.ndarray, n: int) -> Any:
 def run(args: Any) -> int:
     import rospy
 
-    groups = read_groups(Path(args.data), args.split, args.domains)
+    groups = read_groups(Path(args.data), args.split, args.domains, args.audio_chunk)
     if args.groups is not None:
         groups = groups[: args.groups]
     rospy.init_node("clfusion_replay", anonymous=True)

@@ -1,6 +1,13 @@
 """Grasp windows: the samples of one grasp, delimited by the actuation command or by a fixed
 duration, their prediction, and their writing as a manifest folder. No ROS import: the live
 node and ``ros export`` (a bag read offline) cut windows with the same :class:`Windower`.
+
+The live node extracts a frames domain's samples while the window is still open
+(:func:`extract_pending`, a few frames at a time as they arrive), so a window holds feature
+rows (:class:`Extracted`), not raw frames, and its close costs only what is left: the last
+frames, one series per readings domain, one clip per waveform domain, and the scoring.
+Extractors are frozen and in eval mode, so a frame's features do not depend on when, or in
+which batch, it was extracted.
 """
 
 from __future__ import annotations
@@ -15,29 +22,49 @@ from typing import Any
 import numpy as np
 
 from clfusion.core import capabilities, registry
+from clfusion.core.errors import ClfusionError
 from clfusion.experiment import fusion
 from clfusion.ros.decode import finite
+
+#: frames extracted at most per call of :func:`extract_pending` (the node's loop runs every
+#: 5 ms, so at 20 Hz a call finds one or two)
+BATCH = 16
+
+
+@dataclass(frozen=True)
+class Extracted:
+    """One frame already through its domain's extractor: its feature row."""
+
+    row: np.ndarray
 
 
 @dataclass
 class Window:
-    """One grasp: per domain its samples in arrival order, with their times (seconds)."""
+    """One grasp: per domain its samples in arrival order (raw, or :class:`Extracted`), with
+    their times (seconds)."""
 
     index: int
     start: float
     end: float = float("nan")
-    samples: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    samples: dict[str, list[Any]] = field(default_factory=dict)
     #: ``actuation`` (the finger opened) or ``duration`` (no actuation: fixed length)
     closed_by: str = ""
     #: the replayed truth current when the window closed (``ros export``), if any
     truth: dict[str, Any] | None = None
+    #: per domain, samples timed by their ``header.stamp`` (the others: by their arrival)
+    stamped: dict[str, int] = field(default_factory=dict)
+    #: per domain, the feature rows the prediction used (set by :func:`predict_window`)
+    features: dict[str, np.ndarray] = field(default_factory=dict)
+    #: why a sample of the window could not be extracted (the window is then not predicted)
+    error: str | None = None
     _seen: dict[str, int] = field(default_factory=dict, repr=False)
     _stride: dict[str, int] = field(default_factory=dict, repr=False)
 
-    def add(self, domain: str, value: np.ndarray, cap: int) -> None:
+    def add(self, domain: str, value: Any, cap: int, stamped: bool = False) -> None:
         """Keep at most ``cap`` samples of a domain (0: all): past it every second kept one
         is dropped and only every ``stride``-th arrival is kept from then on (the stride
         doubles), so a long window stays spread evenly and bounded."""
+        self.stamped[domain] = self.stamped.get(domain, 0) + bool(stamped)
         seen = self._seen.get(domain, 0)
         self._seen[domain] = seen + 1
         stride = self._stride.get(domain, 1)
@@ -52,6 +79,33 @@ class Window:
     def counts(self) -> dict[str, int]:
         return {d: len(v) for d, v in self.samples.items()}
 
+    def clock(self) -> str:
+        """``header.stamp`` when every sample was timed by its stamp, ``arrival`` when none
+        was, ``mixed`` otherwise (the prediction JSON's ``clock``)."""
+        seen, stamped = sum(self._seen.values()), sum(self.stamped.values())
+        if seen and stamped == seen:
+            return "header.stamp"
+        return "mixed" if stamped else "arrival"
+
+    def pending(self, domain: str, limit: int = BATCH) -> list[np.ndarray]:
+        """Up to ``limit`` raw samples of ``domain`` not yet extracted, oldest first."""
+        return [s for s in self.samples.get(domain, []) if not isinstance(s, Extracted)][:limit]
+
+    def replace(self, domain: str, raws: list[Any], rows: np.ndarray | None) -> None:
+        """Put the feature rows of ``raws`` where those samples are still kept (one may have
+        been dropped by the cap meanwhile: its row is then dropped too); ``rows`` ``None``
+        drops them (they could not be extracted)."""
+        where = {id(r): i for i, r in enumerate(raws)}  # raws hold them: the ids stay unique
+        kept = self.samples.get(domain, [])
+        out = []
+        for s in kept:
+            i = where.get(id(s))
+            if i is None:
+                out.append(s)
+            elif rows is not None:
+                out.append(Extracted(rows[i]))
+        kept[:] = out
+
 
 class Windower:
     """Cuts a stream of samples into windows.
@@ -59,30 +113,67 @@ class Windower:
     Until an actuation command arrives, a window starts at its first sample and lasts
     ``duration`` seconds. Once one has arrived, a window runs from the command that closes the
     finger (value above ``threshold``) to the one that opens it; samples between grasps are
-    counted in :attr:`outside` and not used. ``cap`` bounds the samples kept per domain.
+    counted in :attr:`outside` and not used. ``cap`` bounds the samples kept per domain,
+    except the domains in ``uncapped`` (a waveform's chunks are all kept: dropping one would
+    cut the sound).
+
+    Samples are placed by their time: a stamped one (``header.stamp``) may arrive after the
+    window it was taken in has closed. So a closed window is handed out by :meth:`pop` only
+    once the longest recent transport delay of stamped samples (arrival minus stamp) has
+    passed, and a sample arriving meanwhile joins it; one timed before any window still open
+    to it is counted in :attr:`late` and not used.
     """
 
-    def __init__(self, duration: float, threshold: float = 0.5, cap: int = 0) -> None:
+    def __init__(
+        self,
+        duration: float,
+        threshold: float = 0.5,
+        cap: int = 0,
+        uncapped: frozenset[str] = frozenset(),
+    ) -> None:
         self.duration = duration
         self.threshold = threshold
         self.cap = cap
+        self.uncapped = uncapped
         self.actuated = False
         self.grasping = False
         self.current: Window | None = None
         self.done: deque[Window] = deque()
         self.outside = 0
+        self.late = 0
         self.count = 0
+        self.last_end = -float("inf")
+        #: recent transport delays of stamped samples (s)
+        self.lags: deque[float] = deque(maxlen=100)
         self.truth: dict[str, Any] | None = None
 
-    def sample(self, domain: str, t: float, value: np.ndarray) -> None:
+    def sample(
+        self,
+        domain: str,
+        t: float,
+        value: Any,
+        stamped: bool = False,
+        arrival: float | None = None,
+    ) -> None:
+        if stamped and arrival is not None:
+            self.lags.append(max(0.0, arrival - t))
         self.tick(t)
+        cap = 0 if domain in self.uncapped else self.cap
+        opened = self.current.start if self.current is not None else self.last_end
+        if t < opened:
+            closed = next((w for w in self.done if w.start <= t < w.end), None)
+            if closed is None:
+                self.late += 1
+            else:
+                closed.add(domain, value, cap, stamped)
+            return
         if self.actuated and not self.grasping:
             self.outside += 1
             return
         if self.current is None:
             self._open(t)
         assert self.current is not None
-        self.current.add(domain, value, self.cap)
+        self.current.add(domain, value, cap, stamped)
 
     def actuation(self, t: float, value: float) -> None:
         closing = value > self.threshold
@@ -107,9 +198,13 @@ class Windower:
         if self.current is not None and self.current.samples:
             self._close(t, "actuation" if self.actuated else "duration")
 
-    def pop(self) -> list[Window]:
-        out = list(self.done)
-        self.done.clear()
+    def pop(self, now: float | None = None) -> list[Window]:
+        """The closed windows whose stamped samples cannot still be in flight at ``now``
+        (``None``: every closed window, as at the end of a bag)."""
+        wait = max(self.lags, default=0.0)
+        out = []
+        while self.done and (now is None or self.done[0].end + wait <= now):
+            out.append(self.done.popleft())
         return out
 
     def _open(self, t: float) -> None:
@@ -121,6 +216,7 @@ class Windower:
         if cur is None:
             return
         cur.end, cur.closed_by, cur.truth = t, why, self.truth
+        self.last_end = max(self.last_end, t)
         self.done.append(cur)
 
 
@@ -134,20 +230,80 @@ def window_raws(modality: Any, samples: list[np.ndarray]) -> list[np.ndarray]:
     return [np.stack(samples)] if capabilities.has(modality, "takes_readings") else list(samples)
 
 
-def predict_window(model: Any, window: Window, domains: list[str]) -> dict[str, Any]:
+def waveform(modality: Any, chunks: list[np.ndarray], rate: float | None) -> np.ndarray:
+    """A ``takes_waveform`` domain's chunks as one waveform at the modality's own rate: joined
+    in arrival order and resampled from ``rate`` (the publisher's declared rate, Hz) by the
+    modality's ``resample`` (the one its ``load`` uses for a file at another rate)."""
+    wave = np.concatenate([np.asarray(c, dtype=np.float32).ravel() for c in chunks])
+    if rate is None or float(rate) == float(modality.sample_rate):
+        return wave
+    return modality.resample(wave, rate)
+
+
+def extract(model: Any, window: Window, name: str, raws: list[Any], first: int = 0) -> np.ndarray:
+    """Feature rows of raw samples of ``name`` (through the model's frozen extractor);
+    ``first``: the number of the first one in the window (for an error's origin)."""
+    origins = [f"window {window.index} {name} sample {first + i}" for i in range(len(raws))]
+    return model.domains[name].features(raws, model.layers, origins)
+
+
+def extract_pending(model: Any, window: Window, name: str, lock: Any, limit: int = BATCH) -> int:
+    """Extract up to ``limit`` raw frames of ``name`` in the open ``window``: taken under
+    ``lock`` (the callbacks append under it), extracted outside it, put back under it. Returns
+    how many; frames the extractor refuses are dropped and set ``window.error`` (the window is
+    then not predicted, as it would not have been at its close)."""
+    with lock:
+        raws = window.pending(name, limit)
+        first = sum(isinstance(s, Extracted) for s in window.samples.get(name, []))
+    if not raws:
+        return 0
+    try:
+        rows = extract(model, window, name, raws, first)
+    except ClfusionError as exc:
+        with lock:
+            window.error = str(exc)
+            window.replace(name, raws, None)
+        return 0
+    with lock:
+        window.replace(name, raws, rows)
+    return len(raws)
+
+
+def domain_features(model: Any, window: Window, name: str, rate: float | None = None) -> np.ndarray:
+    """The feature rows of a domain's samples in the window, in order: rows extracted while
+    it was open (:class:`Extracted`) and the rest extracted now."""
+    got = window.samples.get(name) or []
+    modality = registry.lookup("modalities", model.domains[name].modality)
+    if capabilities.has(modality, "takes_waveform"):
+        return extract(model, window, name, [waveform(modality, got, rate)])
+    done = sum(isinstance(s, Extracted) for s in got)
+    raws = window_raws(modality, [s for s in got if not isinstance(s, Extracted)])
+    fresh = extract(model, window, name, raws, done) if raws else None
+    if not done:
+        assert fresh is not None
+        return fresh
+    rest = iter(fresh if fresh is not None else [])  # frames: keep the window's order
+    return np.stack([s.row if isinstance(s, Extracted) else next(rest) for s in got])
+
+
+def predict_window(
+    model: Any, window: Window, domains: list[str], rates: dict[str, float] | None = None
+) -> dict[str, Any]:
     """The JSON record of one window: per domain with samples the mean of its samples'
     scores (flagged unknown by :func:`clfusion.experiment.fusion.unknown`), and the domains'
     samples fused by :func:`clfusion.experiment.fusion.fuse`, as ``clfusion predict`` fuses
-    a group and ``bench`` its fused accuracy."""
+    a group and ``bench`` its fused accuracy. The feature rows used are kept in
+    ``window.features`` (``ros learn`` learns them). ``rates``: a waveform domain's declared
+    sample rate."""
+    if window.error is not None:
+        raise ValueError(window.error)
     per_domain, parts = {}, []
     for name in domains:
-        got = window.samples.get(name)
-        if not got:
+        if not window.samples.get(name):
             continue
-        modality = registry.lookup("modalities", model.domains[name].modality)
-        raws = window_raws(modality, got)
-        origins = [f"window {window.index} {name} sample {i}" for i in range(len(raws))]
-        scores = model.classify(name, raws, origins)[3]
+        F = domain_features(model, window, name, (rates or {}).get(name))
+        window.features[name] = F
+        scores = model.strategy.decision_function(F, name)
         mean = np.mean(scores, axis=0)
         unknown = bool(fusion.unknown(mean, model.class_cuts(name)))
         per_domain[name] = {"label": _best(model, mean), "unknown": unknown}
@@ -167,6 +323,7 @@ def predict_window(model: Any, window: Window, domains: list[str]) -> dict[str, 
         "samples": {d: len(window.samples.get(d, [])) for d in domains},
         "silent": [d for d in domains if not window.samples.get(d)],
         "closed_by": window.closed_by,
+        "clock": window.clock(),
     }
 
 
