@@ -145,7 +145,7 @@ def baseline(model_path: Path, hold: float, rates: tuple[float, float], repeats:
         w = window()
         while extract_pending(model, w, "vision", lock):
             pass
-        feature_bytes = sum(getattr(v, "row", v).nbytes for vs in w.samples.values() for v in vs)
+        feature_bytes = sum(_held(v) for vs in w.samples.values() for v in vs)
         t = time.perf_counter()
         predict_window(model, w, list(model.domains))
         incremental.append(time.perf_counter() - t)
@@ -154,6 +154,13 @@ def baseline(model_path: Path, hold: float, rates: tuple[float, float], repeats:
         "incremental_ms": round(1000 * float(np.median(incremental)), 2),
         "window_bytes": {"raw": int(raw_bytes), "extracted": int(feature_bytes)},
     }
+
+
+def _held(value) -> int:
+    """Bytes a window holds for one sample: an extracted frame's feature row and scores."""
+    if hasattr(value, "row"):
+        return int(value.row.nbytes + value.scores.nbytes)
+    return int(value.nbytes)
 
 
 class Listener:

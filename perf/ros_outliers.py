@@ -20,8 +20,6 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 OTHERS = ("book", "empty_vitamin_water", "full_coke", "full_vitamin_water", "med_vitamin_water")
 

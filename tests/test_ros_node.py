@@ -95,7 +95,7 @@ def test_frames_extracted_as_they_arrive_give_the_prediction_of_extraction_at_cl
     dropped by the cap too): the window holds feature rows, not frames, by its close, and its
     record equals that of the same frames kept raw and extracted at the close (eval-mode
     extractors: per-frame results, batch size aside, within float tolerance)."""
-    n, published = node, []
+    published: list[str] = []
     cls, clock = _node(digits.model, {"frames": 20.0}, window=1.0, max_frames=8)
     held = []
     for i, image in enumerate(frames[:20]):
@@ -119,7 +119,7 @@ def test_frames_extracted_as_they_arrive_give_the_prediction_of_extraction_at_cl
     assert record["label"] == reference["label"] and record["unknown"] == reference["unknown"]
     for c, v in reference["scores"].items():
         assert record["scores"][c] == pytest.approx(v, abs=1e-5)
-    assert record["clock"] == "arrival" and n.SILENT_PERIODS == 5
+    assert record["clock"] == "arrival" and not logged  # no domain silent
 
 
 def test_extract_pending_is_the_extractor_on_those_frames(digits, frames):
@@ -136,6 +136,9 @@ def test_extract_pending_is_the_extractor_on_those_frames(digits, frames):
     rows = np.stack([s.row for s in window.samples["vision"]])
     at_once = model.domains["vision"].features(frames[:5], model.layers, ["f"] * 5)
     np.testing.assert_allclose(rows, at_once, rtol=1e-5, atol=1e-6)
+    scores = np.stack([s.scores for s in window.samples["vision"]])
+    want = model.strategy.decision_function(at_once, "vision")
+    np.testing.assert_allclose(scores, want, rtol=1e-5, atol=1e-6)  # scored when extracted
 
 
 def test_stamps_time_messages_and_a_skewed_or_missing_one_falls_back_to_arrival():

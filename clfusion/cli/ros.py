@@ -64,13 +64,13 @@ def _listen_options(cmd: argparse.ArgumentParser) -> None:
         "--sensor-rate",
         type=_positive,
         default=None,
-        help=f"rate of readings domains (Hz; silence is 5 periods; default {SENSOR_RATE:g})",
+        help=f"rate of readings domains (Hz; default {SENSOR_RATE:g}; informative)",
     )
     cmd.add_argument(
         "--camera-rate",
         type=_positive,
         default=None,
-        help=f"rate of frames domains, the camera's (Hz; default {CAMERA_RATE:g})",
+        help=f"rate of frames domains, the camera's (Hz; default {CAMERA_RATE:g}; informative)",
     )
     cmd.add_argument(
         "--audio-rate",

@@ -6,9 +6,9 @@ time (:func:`clfusion.ros.windows.extract_pending` semantics: a window holds fea
 raw frames), closes windows, predicts and publishes, so a slow prediction delays the next one
 but never a message. Times are ROS time (``rospy.get_time``: the wall clock, or ``/clock``
 under ``/use_sim_time``), a message's ``header.stamp`` where it has one. A malformed message is
-counted and skipped; a domain without samples in a window that closes (or none for 5 of its
-periods) is logged, and windows without it are predicted from the others (``silent`` in the
-JSON). Message formats and JSON: ``docs/ros.md``.
+counted and skipped; a domain without samples in a window that closes is logged, and windows
+without it are predicted from the others (``silent`` in the JSON). Message formats and JSON:
+``docs/ros.md``.
 """
 
 from __future__ import annotations
@@ -34,8 +34,6 @@ from clfusion.ros.windows import Window, Windower, extract_pending, predict_wind
 #: the paper's rates (Hz) and grasp cycle (s)
 SENSOR_RATE, CAMERA_RATE, ACTUATION_RATE, WINDOW = 10.0, 20.0, 0.2, 15.0
 PREFIX = "/clfusion"
-#: a domain is reported silent after this many of its periods without a message (at least 1 s)
-SILENT_PERIODS = 5
 
 
 @dataclass
@@ -161,7 +159,6 @@ class ClassifierNode:
         self.received = dict.fromkeys(self.domains, 0)
         self.malformed = dict.fromkeys(self.domains, 0)
         self.last: dict[str, float | None] = dict.fromkeys(self.domains, None)
-        self.period = {d: 1.0 / settings.rates[d] for d in self.domains}
         self.silent: set[str] = set()
         self.predicted = 0
         self.failed = 0
@@ -185,8 +182,6 @@ class ClassifierNode:
         with self.lock:
             self.received[domain] += 1
             self.last[domain] = arrival
-            if self.kinds[domain] == "waveform":  # a chunk lasts its samples over the rate
-                self.period[domain] = len(value) / self.settings.rates[domain]
             self.windower.sample(domain, t, value, stamped, arrival)
 
     def on_actuation(self, msg: Any) -> None:
@@ -245,23 +240,20 @@ class ClassifierNode:
             print(text, flush=True)
 
     def _watch_silence(self, window: Window) -> None:
-        """At a window's close: a domain without samples in it, or without a message for 5
-        of its periods (at least 1 s), is silent (logged once, and once when it is back).
-        Nothing is said before a window closes, so a node started before its publishers is
-        not reported silent."""
+        """At a window's close: a domain without samples in it is silent (logged once, and
+        once when it is back). Nothing is said before a window closes, so a node started
+        before its publishers is not reported silent."""
         with self.lock:
             last = dict(self.last)
         for d in self.domains:
-            limit = max(1.0, SILENT_PERIODS * self.period[d])
-            gone = last[d] is None or window.end - last[d] > limit
-            quiet = gone or not window.samples.get(d)
+            quiet = not window.samples.get(d)
             if quiet and d not in self.silent:
                 self.silent.add(d)
-                ago = "none yet" if last[d] is None else f"last {window.end - last[d]:.3g} s ago"
+                ago = "none yet" if last[d] is None else f"the last {window.end - last[d]:.3g} s"
                 _log(
                     "logwarn",
-                    f"clfusion: domain {d} silent (window {window.index}: "
-                    f"{len(window.samples.get(d, []))} samples, {ago}); predicting from the others",
+                    f"clfusion: domain {d} silent (no message in window {window.index}; {ago} "
+                    "before its end); predicting from the others",
                 )
             elif not quiet and d in self.silent:
                 self.silent.discard(d)

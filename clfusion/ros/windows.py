@@ -33,9 +33,13 @@ BATCH = 16
 
 @dataclass(frozen=True)
 class Extracted:
-    """One frame already through its domain's extractor: its feature row."""
+    """One frame already through its domain's extractor and scored: its feature row, its
+    class scores and the model that scored it (a model ``ros learn`` replaced meanwhile
+    scores it again at the close)."""
 
     row: np.ndarray
+    scores: np.ndarray
+    model: Any = field(repr=False, compare=False)
 
 
 @dataclass
@@ -91,10 +95,10 @@ class Window:
         """Up to ``limit`` raw samples of ``domain`` not yet extracted, oldest first."""
         return [s for s in self.samples.get(domain, []) if not isinstance(s, Extracted)][:limit]
 
-    def replace(self, domain: str, raws: list[Any], rows: np.ndarray | None) -> None:
-        """Put the feature rows of ``raws`` where those samples are still kept (one may have
-        been dropped by the cap meanwhile: its row is then dropped too); ``rows`` ``None``
-        drops them (they could not be extracted)."""
+    def replace(self, domain: str, raws: list[Any], done: list[Extracted] | None) -> None:
+        """Put the extracted ``done`` of ``raws`` where those samples are still kept (one may
+        have been dropped by the cap meanwhile: its row is then dropped too); ``done``
+        ``None`` drops them (they could not be extracted)."""
         where = {id(r): i for i, r in enumerate(raws)}  # raws hold them: the ids stay unique
         kept = self.samples.get(domain, [])
         out = []
@@ -102,8 +106,8 @@ class Window:
             i = where.get(id(s))
             if i is None:
                 out.append(s)
-            elif rows is not None:
-                out.append(Extracted(rows[i]))
+            elif done is not None:
+                out.append(done[i])
         kept[:] = out
 
 
@@ -248,8 +252,9 @@ def extract(model: Any, window: Window, name: str, raws: list[Any], first: int =
 
 
 def extract_pending(model: Any, window: Window, name: str, lock: Any, limit: int = BATCH) -> int:
-    """Extract up to ``limit`` raw frames of ``name`` in the open ``window``: taken under
-    ``lock`` (the callbacks append under it), extracted outside it, put back under it. Returns
+    """Extract and score up to ``limit`` raw frames of ``name`` in the open ``window``: taken
+    under ``lock`` (the callbacks append under it), extracted outside it, put back under it
+    (a frame's scores depend on that frame only, so they can be computed early). Returns
     how many; frames the extractor refuses are dropped and set ``window.error`` (the window is
     then not predicted, as it would not have been at its close)."""
     with lock:
@@ -259,13 +264,15 @@ def extract_pending(model: Any, window: Window, name: str, lock: Any, limit: int
         return 0
     try:
         rows = extract(model, window, name, raws, first)
+        scores = model.strategy.decision_function(rows, name)
     except ClfusionError as exc:
         with lock:
             window.error = str(exc)
             window.replace(name, raws, None)
         return 0
+    done = [Extracted(r, c, model) for r, c in zip(rows, scores, strict=True)]
     with lock:
-        window.replace(name, raws, rows)
+        window.replace(name, raws, done)
     return len(raws)
 
 
@@ -303,7 +310,7 @@ def predict_window(
             continue
         F = domain_features(model, window, name, (rates or {}).get(name))
         window.features[name] = F
-        scores = model.strategy.decision_function(F, name)
+        scores = _scores(model, window.samples[name], F, name)
         mean = np.mean(scores, axis=0)
         unknown = bool(fusion.unknown(mean, model.class_cuts(name)))
         per_domain[name] = {"label": _best(model, mean), "unknown": unknown}
@@ -325,6 +332,17 @@ def predict_window(
         "closed_by": window.closed_by,
         "clock": window.clock(),
     }
+
+
+def _scores(model: Any, got: list[Any], F: np.ndarray, name: str) -> np.ndarray:
+    """The class scores of a domain's rows ``F``: those of frames scored when extracted, by
+    this same model, are kept; the others are computed now."""
+    ready = [isinstance(s, Extracted) and s.model is model for s in got]
+    if len(got) != len(F) or not any(ready):
+        return model.strategy.decision_function(F, name)
+    fresh = np.flatnonzero(~np.asarray(ready))
+    rows = iter(model.strategy.decision_function(F[fresh], name) if len(fresh) else [])
+    return np.stack([s.scores if r else next(rows) for s, r in zip(got, ready, strict=True)])
 
 
 def _best(model: Any, scores: np.ndarray) -> str | None:
