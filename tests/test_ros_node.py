@@ -258,10 +258,11 @@ def spoken(tmp_path_factory):
     lines = ["path,label,modality,group,split,domain"]
     with open(AV_DIGITS / "manifest.csv") as fh:
         rows = [r.split(",") for r in fh.read().splitlines()[1:]]
+    (root / "train").mkdir()
     for path, label, modality, _, split, _ in rows:
         if modality == "audio" and label in ("0", "1", "2") and split != "test":
-            lines.append(f"{AV_DIGITS / path},{label},audio,,{split},voice")
-    (root / "train").mkdir()
+            os.symlink(AV_DIGITS / path, root / "train" / Path(path).name)
+            lines.append(f"{Path(path).name},{label},audio,,{split},voice")
     (root / "train" / "manifest.csv").write_text("\n".join(lines) + "\n")
     model = Model.fit(
         "exfecam", data=root / "train", pretrain_protocol="shared", cache=root / "cache"

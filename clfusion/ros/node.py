@@ -156,6 +156,8 @@ class ClassifierNode:
             settings.window, settings.threshold, settings.max_frames, uncapped=waves
         )
         self.lock = threading.Lock()
+        #: set when the actuation closes a window: the loop wakes at once instead of sleeping
+        self.wake = threading.Event()
         self.received = dict.fromkeys(self.domains, 0)
         self.malformed = dict.fromkeys(self.domains, 0)
         self.last: dict[str, float | None] = dict.fromkeys(self.domains, None)
@@ -188,6 +190,9 @@ class ClassifierNode:
         t = self.clock()
         with self.lock:
             self.windower.actuation(t, float(msg.data))
+            closed = bool(self.windower.done)
+        if closed:
+            self.wake.set()
 
     # -- main loop ------------------------------------------------------------------------
     def step(self, publish: Callable[[str], None]) -> None:
@@ -211,7 +216,8 @@ class ClassifierNode:
 
         while not rospy.is_shutdown():
             self.step(publish)
-            time.sleep(0.005)
+            self.wake.wait(0.005)
+            self.wake.clear()
 
     def _handle(self, window: Window, publish: Callable[[str], None]) -> None:
         self._watch_silence(window)
