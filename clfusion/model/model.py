@@ -184,6 +184,24 @@ class Model:
         self.learn(X, y, domain=domain, **options)
         return self
 
+    def learn_features(
+        self, rows: dict[str, np.ndarray], label: str, note: dict[str, Any]
+    ) -> dict[str, Any]:
+        """Learn feature rows of one class, per known domain (already through its frozen
+        extractor): ``ros learn``, whose windows hold features, not raw samples. ``note`` goes
+        to the history."""
+        for name in rows:
+            self._check_domain(name)
+        if not any(len(F) for F in rows.values()):
+            raise DataError(f"no rows of {label!r} to learn")
+        if label not in self.classes:
+            self.classes.append(label)
+        c = self.classes.index(label)
+        learned = [(n, F, np.full(len(F), c, dtype=np.int64)) for n, F in rows.items() if len(F)]
+        self.learned = self._learn(learned)
+        self.history.append(note)
+        return self.learned
+
     def _prepare_learning(
         self, source: Any, what: str, progress: bool, cache: Path | None
     ) -> tuple[list[tuple[str, np.ndarray, np.ndarray]], list[str]]:

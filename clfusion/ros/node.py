@@ -1,10 +1,14 @@
 """``clfusion ros classify`` and ``ros learn``: the classifying subscriber.
 
 Callbacks (rospy runs one thread per subscription) only decode a message and append it to
-the current window under a lock; the main loop closes windows, predicts and publishes, so a
-slow prediction delays the next one but never a message. A malformed message is counted and
-skipped; a domain that stops arriving is logged, and windows without it are predicted from
-the others (``silent`` in the JSON). Message formats and JSON: ``docs/ros.md``.
+the current window under a lock; the main loop extracts the open window's frames a few at a
+time (:func:`clfusion.ros.windows.extract_pending` semantics: a window holds features, not
+raw frames), closes windows, predicts and publishes, so a slow prediction delays the next one
+but never a message. Times are ROS time (``rospy.get_time``: the wall clock, or ``/clock``
+under ``/use_sim_time``), a message's ``header.stamp`` where it has one. A malformed message is
+counted and skipped; a domain without samples in a window that closes is logged, and windows
+without it are predicted from the others (``silent`` in the JSON). Message formats and JSON:
+``docs/ros.md``.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ import json
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,13 +28,12 @@ import numpy as np
 from clfusion.core import registry
 from clfusion.core.errors import ClfusionError, UsageError
 from clfusion.ros import decode
-from clfusion.ros.windows import Window, Windower, predict_window
+from clfusion.ros.outliers import outlier_windows
+from clfusion.ros.windows import Window, Windower, extract_pending, predict_window
 
 #: the paper's rates (Hz) and grasp cycle (s)
 SENSOR_RATE, CAMERA_RATE, ACTUATION_RATE, WINDOW = 10.0, 20.0, 0.2, 15.0
 PREFIX = "/clfusion"
-#: a domain is reported silent after this many of its periods without a message (at least 1 s)
-SILENT_PERIODS = 5
 
 
 @dataclass
@@ -77,27 +81,6 @@ class Learning:
         return self.until is not None and now >= self.until and bool(self.recorded)
 
 
-def window_samples(
-    model: Any, windows: list[Window], label: str
-) -> tuple[dict[str, list[Any]], dict[str, list[str]], dict[str, list[str]]]:
-    """Recorded windows as the array ``learn`` takes them: per domain its samples (a window's
-    readings as one ``(steps, channels)`` series, each frame an image), labels and groups (one
-    group per window)."""
-    from clfusion.core import capabilities
-
-    X: dict[str, list[Any]] = {}
-    groups: dict[str, list[str]] = {}
-    for i, window in enumerate(windows):
-        for domain, samples in window.samples.items():
-            if not samples:
-                continue
-            modality = registry.lookup("modalities", model.domains[domain].modality)
-            rows = [np.stack(samples)] if capabilities.has(modality, "takes_readings") else samples
-            X.setdefault(domain, []).extend(rows)
-            groups.setdefault(domain, []).extend([f"{label}_ros{i}"] * len(rows))
-    return X, {d: [label] * len(v) for d, v in X.items()}, groups
-
-
 def kinds(model: Any) -> dict[str, str]:
     """What each domain's messages carry (:func:`clfusion.ros.decode.kind`), read from the
     modality the model records for it; a domain whose modality no message carries is refused,
@@ -108,7 +91,7 @@ def kinds(model: Any) -> dict[str, str]:
         if found is None:
             raise UsageError(
                 f"domain {name!r} is {part.modality}: ros classify reads domains of a modality "
-                "that takes readings or frames (docs/ros.md); fit a model without it"
+                "that takes readings, frames or a waveform (docs/ros.md); fit a model without it"
             )
         out[name] = found
     return out
@@ -131,11 +114,7 @@ def settings_for(model: Any, args: Any) -> Settings:
                 f"domain {name!r} ({model.domains[name].modality}) takes formats "
                 f"{', '.join(decode.FORMATS[kind])}, not {formats[name]!r}"
             )
-        rates[name] = float(
-            param("sensor_rate", args.sensor_rate, SENSOR_RATE)
-            if kind == "readings"
-            else param("camera_rate", args.camera_rate, CAMERA_RATE)
-        )
+        rates[name] = float(_rate(model, name, kind, param, args))
     return Settings(
         topics,
         formats,
@@ -147,26 +126,53 @@ def settings_for(model: Any, args: Any) -> Settings:
     )
 
 
-class ClassifierNode:
-    """The subscriber: see the module docstring."""
+def _rate(model: Any, name: str, kind: str, param: Any, args: Any) -> float:
+    """A readings domain's messages per second, a frames domain's, or a waveform domain's
+    samples per second (default: the modality's own ``sample_rate``)."""
+    if kind == "readings":
+        return param("sensor_rate", args.sensor_rate, SENSOR_RATE)
+    if kind == "frames":
+        return param("camera_rate", args.camera_rate, CAMERA_RATE)
+    own = registry.lookup("modalities", model.domains[name].modality).sample_rate
+    rate = param("audio_rate", getattr(args, "audio_rate", None), own)
+    if not float(rate) > 0:
+        raise UsageError(f"the audio rate must be a positive number of Hz, got {rate!r}")
+    return rate
 
-    def __init__(self, model: Any, settings: Settings, learning: Learning | None) -> None:
+
+class ClassifierNode:
+    """The subscriber: see the module docstring. ``clock`` gives the node's time (seconds):
+    ``rospy.get_time`` under ROS."""
+
+    def __init__(
+        self,
+        model: Any,
+        settings: Settings,
+        learning: Learning | None,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
         self.model, self.settings, self.learning = model, settings, learning
+        self.clock = clock
         self.domains = list(model.domains)
         self.kinds = kinds(model)
-        self.windower = Windower(settings.window, settings.threshold, settings.max_frames)
+        waves = frozenset(d for d, k in self.kinds.items() if k == "waveform")
+        self.frames = [d for d, k in self.kinds.items() if k == "frames"]
+        self.windower = Windower(
+            settings.window, settings.threshold, settings.max_frames, uncapped=waves
+        )
         self.lock = threading.Lock()
-        now = time.time()
+        #: set when the actuation closes a window: the loop wakes at once instead of sleeping
+        self.wake = threading.Event()
         self.received = dict.fromkeys(self.domains, 0)
         self.malformed = dict.fromkeys(self.domains, 0)
-        self.last = dict.fromkeys(self.domains, now)
+        self.last: dict[str, float | None] = dict.fromkeys(self.domains, None)
         self.silent: set[str] = set()
         self.predicted = 0
         self.failed = 0
 
     # -- callbacks (subscriber threads) ---------------------------------------------------
     def on_message(self, msg: Any, domain: str) -> None:
-        t = time.time()
+        arrival = self.clock()
         part = self.model.domains[domain]
         try:
             value = decode.sample(
@@ -179,41 +185,54 @@ class ClassifierNode:
                 self.malformed[domain] += 1
             rospy.logwarn_throttle(5.0, f"clfusion: malformed {domain} message skipped: {exc}")
             return
+        t, stamped = decode.timed(msg, arrival)
         with self.lock:
             self.received[domain] += 1
-            self.last[domain] = t
-            self.windower.sample(domain, t, value)
+            self.last[domain] = arrival
+            self.windower.sample(domain, t, value, stamped, arrival)
 
     def on_actuation(self, msg: Any) -> None:
-        t = time.time()
+        t = self.clock()
         with self.lock:
             self.windower.actuation(t, float(msg.data))
+            closed = bool(self.windower.done)
+        if closed:
+            self.wake.set()
 
     # -- main loop ------------------------------------------------------------------------
-    def spin(self, publish: Any) -> None:
+    def step(self, publish: Callable[[str], None]) -> None:
+        """One turn of the loop: extract the open window's new frames, close what is due,
+        predict and publish closed windows, learn when the recording is complete."""
+        with self.lock:
+            current = self.windower.current
+        for name in self.frames if current is not None else ():
+            extract_pending(self.model, current, name, self.lock)
+        now = self.clock()
+        with self.lock:
+            self.windower.tick(now)
+            windows = self.windower.pop(now)
+        for window in windows:
+            self._handle(window, publish)
+        if self.learning is not None and self.learning.due(self.clock()):
+            self._learn()
+
+    def spin(self, publish: Callable[[str], None]) -> None:
         import rospy
 
         while not rospy.is_shutdown():
-            now = time.time()
-            with self.lock:
-                self.windower.tick(now)
-                windows = self.windower.pop()
-            self._watch_silence(now)
-            for window in windows:
-                self._handle(window, publish)
-            if self.learning is not None and self.learning.due(time.time()):
-                self._learn()
-            time.sleep(0.005)
+            self.step(publish)
+            self.wake.wait(0.005)
+            self.wake.clear()
 
-    def _handle(self, window: Window, publish: Any) -> None:
-        import rospy
-
+    def _handle(self, window: Window, publish: Callable[[str], None]) -> None:
+        self._watch_silence(window)
         try:
-            record = predict_window(self.model, window, self.domains)
+            record = predict_window(self.model, window, self.domains, self.settings.rates)
         except (ClfusionError, ValueError) as exc:
             self.failed += 1
-            rospy.logwarn(f"clfusion: window {window.index} not predicted: {exc}")
+            _log("logwarn", f"clfusion: window {window.index} not predicted: {exc}")
             return
+        window.samples.clear()  # the features are kept (window.features); raw samples go
         if self.learning is not None and self.learning.wants(window):
             self.learning.recorded.append(window)
             record["learning"] = self.learning.label
@@ -222,58 +241,72 @@ class ClassifierNode:
                 "received": dict(self.received),
                 "malformed": dict(self.malformed),
                 "outside_windows": self.windower.outside,
+                "late": self.windower.late,
             }
-        record["latency_ms"] = round((time.time() - window.end) * 1000.0, 3)
+        record["latency_ms"] = round((self.clock() - window.end) * 1000.0, 3)
         text = json.dumps(record)
         publish(text)
         self.predicted += 1
         if not self.settings.quiet:
             print(text, flush=True)
 
-    def _watch_silence(self, now: float) -> None:
-        import rospy
-
+    def _watch_silence(self, window: Window) -> None:
+        """At a window's close: a domain without samples in it is silent (logged once, and
+        once when it is back). Nothing is said before a window closes, so a node started
+        before its publishers is not reported silent."""
+        with self.lock:
+            last = dict(self.last)
         for d in self.domains:
-            limit = max(1.0, SILENT_PERIODS / self.settings.rates[d])
-            if now - self.last[d] > limit and d not in self.silent:
+            quiet = not window.samples.get(d)
+            if quiet and d not in self.silent:
                 self.silent.add(d)
-                rospy.logwarn(
-                    f"clfusion: domain {d} silent (no message for {limit:g} s); "
-                    "predicting from the others"
+                ago = "none yet" if last[d] is None else f"the last {window.end - last[d]:.3g} s"
+                _log(
+                    "logwarn",
+                    f"clfusion: domain {d} silent (no message in window {window.index}; {ago} "
+                    "before its end); predicting from the others",
                 )
-            elif now - self.last[d] <= limit and d in self.silent:
+            elif not quiet and d in self.silent:
                 self.silent.discard(d)
-                rospy.loginfo(f"clfusion: domain {d} arriving again")
+                _log("loginfo", f"clfusion: domain {d} arriving again")
 
     def _learn(self) -> None:
-        """Learn the recorded windows with the model's array ``learn`` (each window's readings
-        one series, each frame one image, as ``ros export`` writes them), then save the bundle
-        atomically, under its lock; classification goes on with it."""
-        import rospy
-
+        """Learn the recorded windows' feature rows under the label, as ``learn`` learns a
+        manifest folder's rows, leaving out the windows that are outliers among them
+        (:func:`clfusion.ros.outliers.outlier_windows`: a slipped or failed grasp); then save
+        the bundle atomically, under its lock. Classification goes on with the updated model."""
         from clfusion.model.locking import bundle_lock
 
         plan = self.learning
         assert plan is not None
         plan.done = True
         started = time.time()
+        left_out = outlier_windows(plan.recorded, self.domains)
+        kept = [w for i, w in enumerate(plan.recorded) if i not in left_out]
+        rows = {
+            d: np.concatenate([w.features[d] for w in kept if d in w.features])
+            for d in self.domains
+            if any(d in w.features for w in kept)
+        }
+        note = {"ros learn": plan.label, "windows": len(kept), "left_out": len(left_out)}
         try:
             with bundle_lock(plan.out, wait=plan.wait):
                 updated = self._base_for(plan)
-                X, y, groups = window_samples(updated, plan.recorded, plan.label)
-                updated.learn(X, y, groups=groups)
+                updated.learn_features(rows, plan.label, note)
                 path = updated.save(plan.out)
         except ClfusionError as exc:
-            rospy.logerr(f"clfusion: learning {plan.label} failed, model unchanged: {exc}")
+            _log("logerr", f"clfusion: learning {plan.label} failed, model unchanged: {exc}")
             return
         self.model = updated
         info = {
             "learned": plan.label,
-            "windows": len(plan.recorded),
+            "windows": len(kept),
+            "left_out": len(left_out),
+            "left_out_windows": [plan.recorded[i].index for i in sorted(left_out)],
             "model": str(path),
             "seconds": round(time.time() - started, 3),
         }
-        rospy.loginfo(f"clfusion: {json.dumps(info)}")
+        _log("loginfo", f"clfusion: {json.dumps(info)}")
         if not self.settings.quiet:
             print(json.dumps(info), flush=True)
 
@@ -294,7 +327,15 @@ class ClassifierNode:
                 "received": dict(self.received),
                 "malformed": dict(self.malformed),
                 "outside_windows": self.windower.outside,
+                "late": self.windower.late,
             }
+
+
+def _log(level: str, text: str) -> None:
+    """``rospy.logwarn`` and its kin (rospy imported only here, in a running node)."""
+    import rospy
+
+    getattr(rospy, level)(text)
 
 
 def run(model: Any, args: Any, learning: Learning | None = None) -> int:
@@ -305,9 +346,9 @@ def run(model: Any, args: Any, learning: Learning | None = None) -> int:
     kinds(model)
     rospy.init_node(args.name, anonymous=False)
     settings = settings_for(model, args)
-    node = ClassifierNode(model, settings, learning)
+    node = ClassifierNode(model, settings, learning, clock=rospy.get_time)
     if learning is not None and learning.until is not None:
-        learning.until = time.time() + learning.until
+        learning.until = rospy.get_time() + learning.until
     for name, topic in settings.topics.items():
         cls = message_class(settings.formats[name])
         rospy.Subscriber(topic, cls, node.on_message, callback_args=name, queue_size=settings.queue)
