@@ -140,7 +140,7 @@ def test_ros_learn_adds_to_the_bundle_as_it_is_when_it_learns(bundle, capsys):
     from types import SimpleNamespace
 
     from clfusion.ros.node import ClassifierNode, Learning
-    from clfusion.ros.windows import Window
+    from clfusion.ros.windows import Window, domain_features
 
     path, eights, nines = bundle
     running = Model.load(path)  # what the node serves
@@ -151,9 +151,11 @@ def test_ros_learn_adds_to_the_bundle_as_it_is_when_it_learns(bundle, capsys):
         w = Window(i, 0.0)
         for x in X[i::3][:10]:
             w.add("pixels", x, 0)
+        w.features["pixels"] = domain_features(running, w, "pixels")  # as the node extracts
         windows.append(w)
     node = ClassifierNode.__new__(ClassifierNode)  # no subscriptions: only the learn path
     node.model, node.settings = running, SimpleNamespace(quiet=True)
+    node.domains = list(running.domains)
     node.learning = Learning("8", path, 3, None, windows, model_path=path)
     node._learn()
     learned = set(Model.load(path).learned_classes)
