@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from clfusion.cli.main import main
+from clfusion.core.files import partial_folder
 from clfusion.experiment import results
 from clfusion.experiment.resume import Checkpoint
 
@@ -95,12 +96,14 @@ def test_an_interrupted_bench_resumes_to_the_same_results(
         _interrupt_after(patch, k)
         with pytest.raises(Interrupted):
             main(_bench_args(digits_npz, cut, strategy))
-    assert not (cut / "results.json").exists() and (cut / ".checkpoint").is_dir()
+    # a killed run's folder: not there yet; its partial folder holds the checkpoint (issue 24)
+    assert not cut.exists() and (partial_folder(cut) / ".checkpoint").is_dir()
     assert main([*_bench_args(digits_npz, cut, strategy), "--resume"]) == 0
     resumed = json.loads((cut / "results.json").read_text())
     assert resumed["domains"] == ["zpixels", "voice"]
     assert comparable(resumed) == comparable(expected)
     assert not (cut / ".checkpoint").exists()  # a finished run leaves no checkpoint behind
+    assert not partial_folder(cut).exists()
     # experiences.csv is whole: the rows before the interruption kept, none twice
     assert (cut / "experiences.csv").read_text() == (whole / "experiences.csv").read_text()
 
@@ -176,7 +179,7 @@ def test_a_damaged_checkpoint_is_one_line_not_a_traceback(
         _interrupt_after(patch, 2)
         with pytest.raises(Interrupted):
             main(_bench_args(digits_npz, out, "fecam"))
-    state = out / ".checkpoint" / "state.json"
+    state = partial_folder(out) / ".checkpoint" / "state.json"
     state.write_text(state.read_text()[:-5])
     capsys.readouterr()
     assert main([*_bench_args(digits_npz, out, "fecam"), "--resume"]) == 1
@@ -242,14 +245,15 @@ def test_a_sigkilled_bench_resumes_to_the_same_results(unsorted_npz, tmp_path):
         out = tmp_path / f"killed{trial}"
         at = (int(rng.integers(0, 2)), int(rng.integers(1, 7)))
         proc = _clfusion(_bench_args(digits_npz, out, "exfecam", seeds=3), env)
-        _kill_at(proc, out / ".checkpoint", at, timeout=120)
-        assert not (out / "results.json").exists()
+        _kill_at(proc, partial_folder(out) / ".checkpoint", at, timeout=120)
+        assert not out.exists()
         resume = _bench_args(digits_npz, out, "exfecam", seeds=3) + ["--resume"]
         done = subprocess.run([sys.executable, "-m", "clfusion.cli", *resume], env=env)
         assert done.returncode == 0
         assert comparable(results.validate(out / "results.json")) == comparable(expected)
         # the killed run's temporary checkpoint folders went with the resume (issue 24)
         assert not [p.name for p in out.iterdir() if p.name.startswith("..checkpoint.")]
+        assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
 
 
 @pytest.mark.slow

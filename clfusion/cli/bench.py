@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from clfusion.cli import runfolder
 from clfusion.cli.parsing import add_stream_options, noise, param, ssl_config
 from clfusion.core import capabilities
 from clfusion.core.device import DEFAULT_DEVICE, use_device
@@ -141,19 +142,28 @@ def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str]
     if args.jobs > 1 and len(jobs) == 1:
         print(f"--jobs {args.jobs}: one run planned, so it runs in this process", file=sys.stderr)
     out = _bench_out(args, jobs, single)
+    stage = runfolder.stage(out, resume=args.resume, force=args.force)
     experiments: list[Experiment] = []
     for label, cls, params, _ in jobs:  # the first builds the source, the others share it
         shared = experiments[0].source if experiments else None
-        folder = out if single else out / label
+        folder = stage if single else stage / label
         experiments.append(_experiment(args, cls, params, folder, argv, options, shared))
     for exp, (*_, ablation) in zip(experiments, jobs, strict=True):
         if ablation is not None:
             exp.extra["ablation"] = ablation
     prepared = _prepare_once(args, experiments)
-    _write_config(out / "config.json", options)
-    tasks = [functools.partial(_run_one, exp, prepared, args.save_model) for exp in experiments]
+    _write_config(stage / "config.json", options)
+    tasks = [
+        functools.partial(
+            _run_one, exp, prepared, args.save_model, out / exp.out.relative_to(stage)
+        )
+        for exp in experiments
+    ]
     costs = [cls.relative_cost for _, cls, _, _ in jobs]
     results = parallel.run_all(tasks, costs, args.jobs)
+    if not single:
+        _write_comparison(stage, results[0]["benchmark"], args.seeds, results, _labels(jobs))
+    runfolder.finish(stage, out)  # config, results, tables, model: swapped in together
     _show(args, out, jobs, results, single)
     return 0
 
@@ -209,9 +219,10 @@ def _prepare_once(args: argparse.Namespace, experiments: list[Experiment]) -> An
     return prepared
 
 
-def _run_one(exp: Experiment, prepared: Any, save_model: bool) -> dict[str, Any]:
+def _run_one(exp: Experiment, prepared: Any, save_model: bool, shown: Path) -> dict[str, Any]:
     """One experiment (in this process or a ``--jobs`` worker); with ``--save-model`` the
-    last seed's strategy and a model bundle beside its results."""
+    last seed's strategy and a model bundle beside its results (``shown``: the folder they
+    will be in once the run's folder is swapped in)."""
     results = exp.run(prepared)
     if save_model:
         from clfusion.cli.model import save_bench_bundle
@@ -219,21 +230,25 @@ def _run_one(exp: Experiment, prepared: Any, save_model: bool) -> dict[str, Any]
         results.strategy.save(exp.out / "model.safetensors")
         bundle = save_bench_bundle(exp.strategy_cls, exp.params, exp.source, exp.pretrain, exp.out)
         if bundle is not None:
-            print(f"wrote the model bundle {bundle}", file=sys.stderr)
+            print(f"wrote the model bundle {shown / bundle.name}", file=sys.stderr)
     return results.data
 
 
 def _show(
     args: argparse.Namespace, out: Path, jobs: list, results: list[dict], single: bool
 ) -> None:
-    labels = [label for label, *_ in jobs]
+    labels = _labels(jobs)
     if single:
         print_table(results[0])
         print(f"\nwrote {out / 'results.json'}")
         return
     for label, result in zip(labels, results, strict=True):
         print(f"{label}: A_D {result['A_D']['mean']:.2f}", file=sys.stderr)
-    _write_comparison(out, results[0]["benchmark"], args.seeds, results, labels)
+    _print_comparison(out, results[0]["benchmark"], args.seeds, results, labels)
+
+
+def _labels(jobs: list) -> list[str]:
+    return [label for label, *_ in jobs]
 
 
 def _write_config(path: Path, options: dict[str, Any]) -> None:
@@ -278,11 +293,6 @@ def _bench_out(args: argparse.Namespace, jobs: list, single: bool) -> Path:
     tag = jobs[0][0] if single else ("all" if args.strategy.strip() == "all" else "compare")
     name = args.benchmark or ("folder" if args.data is not None else default_benchmark())
     out = args.out or Path("runs") / f"{name}-{tag}-{time.strftime('%Y%m%d-%H%M%S')}"
-    if not single and (out / "comparison.md").exists() and not (args.force or args.resume):
-        raise UsageError(
-            f"--out {out} already holds a run ({out / 'comparison.md'}); choose another folder "
-            "or pass --force to replace it"
-        )
     return out
 
 
@@ -335,7 +345,7 @@ def print_table(result: dict[str, Any]) -> None:
 def _write_comparison(
     out: Path, bench_name: str, n_seeds: int, results: list[dict], labels: list[str]
 ) -> None:
-    """comparison.md and the paper-style table of several runs."""
+    """comparison.md of several runs (into the run's folder before it is swapped in)."""
     from clfusion.experiment import comparison
 
     seeds = ", ".join(str(s) for s in range(n_seeds))
@@ -345,11 +355,19 @@ def _write_comparison(
         f"pre-training {protocol}\n\n"
     )
     atomic_write(out / "comparison.md", md + comparison.markdown(results, labels))
+
+
+def _print_comparison(
+    out: Path, bench_name: str, n_seeds: int, results: list[dict], labels: list[str]
+) -> None:
+    """The paper-style table of several runs."""
+    from clfusion.experiment import comparison
+
+    seeds = ", ".join(str(s) for s in range(n_seeds))
+    protocol = comparison.pretrain_line(results[0])
     print(f"\n{bench_name}, seeds [{seeds}] (mean ± std over seeds, percent)")
     print(f"pre-training {protocol}")
     print(comparison.text(results, labels))
     print(
         f"wrote {out}/<strategy>/results.json for {len(results)} runs and {out / 'comparison.md'}"
     )
-
-

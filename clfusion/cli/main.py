@@ -8,6 +8,7 @@ data); tracebacks are for bugs only.
 from __future__ import annotations
 
 import argparse
+import errno
 import sys
 from pathlib import Path
 from typing import Any
@@ -125,6 +126,37 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into head: not an error worth a traceback
         sys.stderr.close()
         return 1
+    except OSError as exc:  # the disk, not the data: full, read-only, not allowed, not there
+        print(f"clfusion: error: {os_error_line(exc)}", file=sys.stderr)
+        return 1
+
+
+#: what to do about the operating system's errors a command meets, by errno
+_ADVICE = {
+    errno.ENOSPC: "free some space or write elsewhere",
+    errno.EDQUOT: "free some space (the disk quota is used up) or write elsewhere",
+    errno.EROFS: "write elsewhere or make the file system writable",
+    errno.EACCES: "check the permissions of the file and its folder, or write elsewhere",
+    errno.EPERM: "check the permissions of the file and its folder, or write elsewhere",
+    errno.ENOENT: "check the path",
+    errno.ENOTDIR: "check the path: a part of it is a file, not a folder",
+    errno.EISDIR: "name a file, not a folder",
+    errno.EFBIG: "the file is over the file system's or this process's limit: write elsewhere",
+    errno.EIO: "the disk or the network file system failed: check it, or write elsewhere",
+}
+
+
+def os_error_line(exc: OSError) -> str:
+    """An ``OSError`` in one line: the path, what went wrong, what to do. Nothing was harmed
+    by it: every file is written beside its target and renamed over it only when whole."""
+    where = exc.filename if exc.filename is not None else None
+    if where is not None and exc.filename2 is not None:
+        where = f"{where} -> {exc.filename2}"
+    what = exc.strerror or str(exc) or type(exc).__name__
+    advice = _ADVICE.get(exc.errno) if exc.errno is not None else None
+    line = f"{where}: {what}" if where is not None else what
+    line = f"{line}; {advice}" if advice else line
+    return line.replace("\r", "\\r").replace("\n", "\\n")  # one line, whatever a path holds
 
 
 if __name__ == "__main__":

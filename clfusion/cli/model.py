@@ -69,11 +69,13 @@ def run(args: argparse.Namespace) -> int:
     from clfusion.model.model import Model
 
     if args.command == "fit":
-        checkpoint = _fit_checkpoint(args)
-        model = Model.fit(
+        from clfusion.experiment.plan import resolve_source
+
+        source = resolve_source(args.benchmark, args.data)[1]
+        checkpoint = _fit_checkpoint(args, source)
+        model = Model.fit_source(
             args.strategy,
-            benchmark=args.benchmark,
-            data=args.data,
+            source,
             params=dict(args.param),
             pretrain_protocol=args.pretrain,
             progress=not args.quiet,
@@ -95,15 +97,19 @@ def run(args: argparse.Namespace) -> int:
     return _predict(Model.load(args.model), args.data, args.out, args.domain)
 
 
-def _fit_checkpoint(args: argparse.Namespace) -> Any:
-    """``fit``'s checkpoint, beside the model folder (which is only swapped in at the end);
-    without ``--resume`` an old one is discarded and the fit starts afresh."""
+def _fit_checkpoint(args: argparse.Namespace, source: Any) -> Any:
+    """``fit``'s checkpoint, beside the model folder (which is only swapped in at the end),
+    bound to the data ``source`` it learns from; without ``--resume`` an old one is discarded
+    and the fit starts afresh. With ``--resume``, a checkpoint of other arguments or other
+    data is refused now, before any pre-training."""
     from clfusion.experiment.resume import Checkpoint, settings_of
 
     out = Path(args.out)
-    checkpoint = Checkpoint(out.with_name(f".{out.name}.checkpoint"), settings_of(args))
+    checkpoint = Checkpoint(out.with_name(f".{out.name}.checkpoint"), settings_of(args), source)
     if not args.resume:
         checkpoint.remove()
+    else:
+        checkpoint.load()
     return checkpoint
 
 

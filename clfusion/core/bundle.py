@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from clfusion.core.errors import DataError
-from clfusion.core.files import fsync_path, sweep_litter, temporary_sibling
+from clfusion.core.files import fsync_path, run_writer, sweep_litter, temporary_sibling
 
 FORMAT = 1
 MANIFEST = "manifest.json"
@@ -86,7 +86,7 @@ class BundleWriter:
     def _write(self, name: str, write: Callable[[Path], object]) -> None:
         target = self.tmp / name
         target.parent.mkdir(parents=True, exist_ok=True)
-        write(target)
+        run_writer(write, target, self.path / name)  # safetensors' disk errors as OSError
         self.files.append(name)
 
     def commit(self) -> Path:

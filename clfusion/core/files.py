@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import ctypes
 import os
 import re
 import secrets
 import shutil
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 
@@ -26,17 +27,55 @@ def atomic_write(path: str | Path, data: str | bytes | Callable[[Path], object])
     tmp = temporary_sibling(path, ".tmp")
     try:
         if callable(data):
-            data(tmp)
+            run_writer(data, tmp, path)
         else:
             tmp.write_bytes(data.encode("utf-8") if isinstance(data, str) else data)
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+    except OSError as exc:
+        discard(tmp)  # its own error (a read-only folder) never hides the real one
+        raise as_write_error(exc, tmp, path) from None
     except BaseException:
-        tmp.unlink(missing_ok=True)
+        discard(tmp)
         raise
     fsync_path(path.parent)
     return path
+
+
+def discard(tmp: Path) -> None:
+    """Remove a temporary file if it is there, quietly: a cleanup that fails (the folder is
+    read-only) must not replace the error that made the write fail."""
+    with suppress(OSError):
+        tmp.unlink(missing_ok=True)
+
+
+#: an OS error number inside another library's message (safetensors: ``Os { code: 28, ...``)
+_OS_CODE = re.compile(r"\bOs \{ code: (\d+)")
+
+
+def run_writer(write: Callable[[Path], object], tmp: Path, shown: Path | None = None) -> None:
+    """Call ``write(tmp)``; a writer that reports an OS error its own way (safetensors raises
+    ``SafetensorError("... IoError(Os { code: 28, ...")``) raises it as the ``OSError`` it is,
+    naming ``shown`` (the file the user asked for), so the CLI can say what it is in one line."""
+    try:
+        write(tmp)
+    except OSError:
+        raise
+    except Exception as exc:
+        found = _OS_CODE.search(str(exc))
+        if found is None:
+            raise
+        code = int(found.group(1))
+        raise OSError(code, os.strerror(code), str(shown or tmp)) from None
+
+
+def as_write_error(exc: OSError, tmp: Path, path: Path) -> OSError:
+    """``exc`` naming ``path`` (the file the user asked for) rather than the temporary file
+    ``tmp`` that was being written."""
+    if exc.errno is None or exc.filename not in (None, str(tmp), tmp):
+        return exc
+    return OSError(exc.errno, exc.strerror, str(path))
 
 
 def temporary_sibling(path: Path, suffix: str = "") -> Path:
@@ -79,6 +118,52 @@ def _alive(pid: int) -> bool:
     except (PermissionError, OverflowError, OSError):
         return True
     return True
+
+
+def partial_folder(path: Path) -> Path:
+    """``.NAME.partial`` beside ``path``: where a run writes its output folder until it is
+    complete (:func:`swap_folder`). A stable name, not a per-process one, so that a killed
+    run's partial folder (its checkpoint with it) is found again by ``--resume``; a run that
+    does not resume removes it."""
+    return path.with_name(f".{path.name}.partial")
+
+
+def exchange_paths(a: Path, b: Path) -> bool:
+    """Atomically swap two paths (Linux ``renameat2(RENAME_EXCHANGE)``); False where the OS or
+    the file system has no such call."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    rc = renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange)
+    return rc == 0
+
+
+def swap_folder(new: Path, path: Path) -> Path:
+    """Put the finished folder ``new`` in place of ``path`` as a whole and remove what
+    ``path`` held: readers (and a kill at any instant) see the old folder or the new one,
+    never a mix. The old one goes through a :func:`temporary_sibling` name, so a kill while
+    it is being removed leaves litter that :func:`sweep_litter` clears."""
+    new, path = Path(new), Path(path)
+    for folder in (new, *new.rglob("*")):
+        if folder.is_dir():
+            fsync_path(folder)
+    sweep_litter(path)
+    if not path.exists():
+        os.replace(new, path)
+    elif exchange_paths(new, path):  # new now holds the old folder
+        old = temporary_sibling(path)
+        os.replace(new, old)
+        shutil.rmtree(old, ignore_errors=True)
+    else:  # no atomic exchange: the old folder is moved aside for the shortest possible time
+        old = temporary_sibling(path)
+        os.replace(path, old)
+        os.replace(new, path)
+        shutil.rmtree(old, ignore_errors=True)
+    fsync_path(path.parent)
+    return path
 
 
 @contextmanager

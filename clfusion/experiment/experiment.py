@@ -247,7 +247,7 @@ class Experiment:
             if self.resume:
                 raise UsageError("--resume needs --out: the folder of the run to continue")
             return None
-        checkpoint = Checkpoint(self.out / CHECKPOINT, self.settings())
+        checkpoint = Checkpoint(self.out / CHECKPOINT, self.settings(), self.source)
         if self.resume and checkpoint.exists():
             self._loaded = checkpoint.load()  # other settings: one line now, before any work
         elif self.resume and (self.out / "results.json").exists():

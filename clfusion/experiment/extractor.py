@@ -12,7 +12,9 @@ import dataclasses
 import hashlib
 import json
 import os
+import sys
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -162,20 +164,54 @@ def pretrain(
     key = _cache_key(modality, tuple(X.shape[1:]), n_classes, seed, fingerprint(X, y))
     path = (cache or cache_root()) / "extractors" / f"{modality.name}-{key}.safetensors"
     # one process pre-trains; another asking for the same weights waits, then loads them
-    with file_lock(path.with_name(path.name + ".lock")):
+    with ExitStack() as held:
+        locked = _lock_cache(held, path)
         note = ""
-        if path.is_file():
+        if path.is_file():  # a read-only cache is still read (nobody can be writing it)
             note = _load_cached(blocks, path)
             if not note:
                 return Extractor(modality.name, blocks, from_cache=True, cache_key=key)
+        usable = locked is None
+        if locked is not None:
+            _warn_uncached(path, locked)
         start = time.perf_counter()
         acc = _train(modality, blocks, head, X, y, seed, progress)
         state = {k: v.contiguous() for k, v in blocks.state_dict().items()}
         meta = {"sha256": _state_digest(state)}
-        atomic_write(path, lambda tmp: save_file(state, str(tmp), metadata=meta))
+        if usable:
+            try:
+                atomic_write(path, lambda tmp: save_file(state, str(tmp), metadata=meta))
+            except OSError as exc:  # a full cache: the weights are in memory, go on uncached
+                _warn_uncached(path, exc)
     blocks.eval()
     seconds = time.perf_counter() - start
     return Extractor(modality.name, blocks, acc, seconds, cache_note=note, cache_key=key)
+
+
+#: the cache folders already warned about (a warning once per process, not per extractor)
+_WARNED: set[str] = set()
+
+
+def _lock_cache(held: ExitStack, path: Path) -> OSError | None:
+    """Take the cache entry's lock; the error where the cache cannot be written at all (a
+    read-only or full file system, no permission): the run then goes on uncached."""
+    try:
+        held.enter_context(file_lock(path.with_name(path.name + ".lock")))
+    except OSError as exc:
+        return exc
+    return None
+
+
+def _warn_uncached(path: Path, exc: OSError) -> None:
+    root = str(path.parent.parent)
+    if root in _WARNED:
+        return
+    _WARNED.add(root)
+    print(
+        f"clfusion: warning: the extractor cache {root} cannot be written "
+        f"({exc.strerror or exc}); running uncached (set CLFUSION_CACHE to a writable folder)",
+        file=sys.stderr,
+    )
 
 
 def _state_digest(state: dict[str, Any]) -> str:

@@ -10,7 +10,11 @@ what the evaluator has measured so far. Nothing else is needed: the stream's ord
 from ``default_rng(seed)`` and replayed, and the extractors come from the extractor cache.
 
 ``settings`` are the arguments that decide the outcome; a checkpoint written under other
-settings is refused, so ``--resume`` can never splice two different runs together.
+settings is refused, so ``--resume`` can never splice two different runs together. Nor onto
+other data: a checkpoint bound to its source (:meth:`Checkpoint.bind`) records the data's
+fingerprint (:mod:`clfusion.experiment.fingerprint`: every row's origin, label, group, split
+and file size and time, the checkpoint layout's schema and the clfusion version), and a resume
+on data that differs is refused in one line naming the first row that changed.
 """
 
 from __future__ import annotations
@@ -33,9 +37,20 @@ STRATEGY = "strategy.safetensors"
 class Checkpoint:
     """The checkpoint folder ``path`` of one run whose outcome ``settings`` decide."""
 
-    def __init__(self, path: Path, settings: dict[str, Any]) -> None:
+    def __init__(self, path: Path, settings: dict[str, Any], source: Any = None) -> None:
         self.path = Path(path)
         self.settings = strict(settings)
+        self.source: Any = None
+        self.fingerprint: dict[str, Any] | None = None
+        if source is not None:
+            self.bind(source)
+
+    def bind(self, source: Any) -> None:
+        """Record the fingerprint of the data (a :class:`~clfusion.core.source.Source`) the
+        run learns from: saved with every checkpoint, checked by :meth:`load`."""
+        from clfusion.experiment.fingerprint import source_fingerprint
+
+        self.source, self.fingerprint = source, source_fingerprint(source)
 
     def exists(self) -> bool:
         return self.path.is_dir()
@@ -50,8 +65,22 @@ class Checkpoint:
         saved = state.get("settings") if isinstance(state, dict) else None
         if saved != self.settings:
             raise UsageError(f"--resume: {self.path} {_difference(saved, self.settings)}")
+        self._check_data(state.get("data"))
         arrays = reader.arrays(STRATEGY)[0] if reader.has(STRATEGY) else {}
         return state["progress"], arrays
+
+    def _check_data(self, saved: Any) -> None:
+        """Refuse a checkpoint of other data (or another layout), naming what changed."""
+        if self.fingerprint is None:
+            return
+        from clfusion.experiment.fingerprint import difference
+
+        changed = difference(saved, self.fingerprint, self.source)
+        if changed is not None:
+            raise UsageError(
+                f"cannot resume from {self.path}: the data changed since the checkpoint: "
+                f"{changed}; start afresh without --resume"
+            )
 
     def save(self, progress: dict[str, Any], arrays: dict[str, np.ndarray] | None) -> None:
         """Replace the checkpoint by ``progress`` and the strategy's ``arrays``, atomically."""
@@ -59,6 +88,8 @@ class Checkpoint:
         try:
             # unsorted: dict order is stream order (domains), which the results keep
             state = {"settings": self.settings, "progress": strict(progress)}
+            if self.fingerprint is not None:
+                state["data"] = self.fingerprint
             writer.json(STATE, state, sort_keys=False)
             if arrays:
                 writer.arrays(STRATEGY, arrays)
