@@ -96,7 +96,8 @@ class BundleWriter:
             "versions": versions(),
             "files": {name: sha256(self.tmp / name) for name in sorted(self.files)},
         }
-        (self.tmp / MANIFEST).write_text(json.dumps(manifest, indent=1, sort_keys=True))
+        text = json.dumps(manifest, indent=1, sort_keys=True)
+        run_writer(lambda p: p.write_text(text), self.tmp / MANIFEST, self.path / MANIFEST)
         for name in [*self.files, MANIFEST]:
             fsync_path(self.tmp / name)
         for folder in sorted({(self.tmp / n).parent for n in self.files}, reverse=True):

@@ -50,8 +50,9 @@ def discard(tmp: Path) -> None:
         tmp.unlink(missing_ok=True)
 
 
-#: an OS error number inside another library's message (safetensors: ``Os { code: 28, ...``)
-_OS_CODE = re.compile(r"\bOs \{ code: (\d+)")
+#: an OS error number inside another library's message (safetensors: ``I/O error: No space
+#: left on device (os error 28)``, older ones ``IoError(Os { code: 28, ...``)
+_OS_CODE = re.compile(r"\bOs \{ code: (\d+)|\(os error (\d+)\)")
 
 
 def run_writer(write: Callable[[Path], object], tmp: Path, shown: Path | None = None) -> None:
@@ -60,13 +61,15 @@ def run_writer(write: Callable[[Path], object], tmp: Path, shown: Path | None = 
     naming ``shown`` (the file the user asked for), so the CLI can say what it is in one line."""
     try:
         write(tmp)
-    except OSError:
-        raise
+    except OSError as exc:  # a failed write() names no file: name the one asked for
+        if exc.filename is not None or exc.errno is None:
+            raise
+        raise OSError(exc.errno, exc.strerror, str(shown or tmp)) from None
     except Exception as exc:
         found = _OS_CODE.search(str(exc))
         if found is None:
             raise
-        code = int(found.group(1))
+        code = int(found.group(1) or found.group(2))
         raise OSError(code, os.strerror(code), str(shown or tmp)) from None
 
 

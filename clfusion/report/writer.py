@@ -166,6 +166,8 @@ def _draw_figures(runs: list[dict[str, Any]], out: Path) -> tuple[list[Path], li
             # as pluggy calls it: an implementation may take fewer arguments than the spec
             answer = impl.function(*[given[name] for name in impl.argnames])
             paths = [Path(p) for p in answer or []]
+        except OSError:  # the disk (full, read-only), not the plugin: every figure would fail
+            raise
         except Exception as exc:  # a third party's bug: name it, keep going
             reason = " ".join(str(exc).split())
             failures.append(
