@@ -166,3 +166,15 @@ def test_rows_of_tiny_values_are_unit_vectors_and_fetril_trains_on_them():
     strategy.end_experience("a")
     assert time.perf_counter() - start < 5
     assert strategy.predict(tiny, "a").shape == (8,)
+
+
+def test_a_config_file_that_is_not_utf8_is_one_line(tmp_path, capsys):
+    """``bench --config`` on a file of bytes that are not UTF-8 (found by the CLI fuzz,
+    ``tests/test_fuzz_cli.py``): a ``UnicodeDecodeError`` traceback before."""
+    from clfusion.cli.main import main
+
+    config = tmp_path / "config.json"
+    config.write_bytes(b'{"seeds": 1, "strategy": "fecam\x80"}')
+    assert main(["bench", "--config", str(config)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"clfusion: error: --config {config}: not UTF-8 text (byte 0x80 at 31)\n"

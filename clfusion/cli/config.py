@@ -26,6 +26,10 @@ def read(path: Path) -> dict[str, Any]:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise UsageError(f"--config {path}: cannot read it ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:  # found by the CLI fuzz: a traceback before
+        raise UsageError(
+            f"--config {path}: not UTF-8 text (byte {exc.object[exc.start]:#04x} at {exc.start})"
+        ) from None
     try:
         if path.suffix.lower() in (".yaml", ".yml"):
             import yaml
