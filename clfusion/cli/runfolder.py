@@ -8,6 +8,7 @@ several), so ``--resume`` continues in it; a run without ``--resume`` discards i
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
@@ -45,7 +46,9 @@ def stage(out: Path, *, resume: bool, force: bool) -> Path:
     written, so a bad option found later leaves nothing behind). An earlier run in ``out`` is
     refused without ``force`` or ``resume``, and a folder that is not a run's at all is never
     replaced (what a user keeps there would go with it)."""
-    out = Path(out)
+    out = _absolute(out)
+    if not out.name:
+        raise UsageError(f"--out {out} is the root folder, which a run cannot replace")
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} is a file, not a folder; choose another folder")
     sweep_litter(out)
@@ -73,4 +76,10 @@ def stage(out: Path, *, resume: bool, force: bool) -> Path:
 
 def finish(part: Path, out: Path) -> Path:
     """Swap the finished run in: ``out`` replaced as a whole (its old content removed)."""
-    return swap_folder(part, out)
+    return swap_folder(part, _absolute(out))
+
+
+def _absolute(out: Path) -> Path:
+    """``out`` with ``.`` and ``..`` resolved (``--out .`` names the current folder), links
+    kept: the partial folder goes beside the folder the user named."""
+    return Path(os.path.abspath(out))
