@@ -85,12 +85,14 @@ def run(args: argparse.Namespace) -> int:
     from clfusion.model.model import Model
 
     if args.command == "fit":
+        from clfusion.experiment.plan import resolve_source
+
         _check_overwrite(args.out, args.force or args.resume)
-        checkpoint = _fit_checkpoint(args)
-        model = Model.fit(
+        source = resolve_source(args.benchmark, args.data)[1]
+        checkpoint = _fit_checkpoint(args, source)
+        model = Model.fit_source(
             args.strategy,
-            benchmark=args.benchmark,
-            data=args.data,
+            source,
             params=dict(args.param),
             pretrain_protocol=args.pretrain,
             progress=not args.quiet,
@@ -127,15 +129,19 @@ def _check_overwrite(out: Path, force: bool) -> None:
         raise UsageError(f"{out} holds {what} already: pass --force to replace it")
 
 
-def _fit_checkpoint(args: argparse.Namespace) -> Any:
-    """``fit``'s checkpoint, beside the model folder (which is only swapped in at the end);
-    without ``--resume`` an old one is discarded and the fit starts afresh."""
+def _fit_checkpoint(args: argparse.Namespace, source: Any) -> Any:
+    """``fit``'s checkpoint, beside the model folder (which is only swapped in at the end),
+    bound to the data ``source`` it learns from; without ``--resume`` an old one is discarded
+    and the fit starts afresh. With ``--resume``, a checkpoint of other arguments or other
+    data is refused now, before any pre-training."""
     from clfusion.experiment.resume import Checkpoint, settings_of
 
     out = Path(args.out)
-    checkpoint = Checkpoint(out.with_name(f".{out.name}.checkpoint"), settings_of(args))
+    checkpoint = Checkpoint(out.with_name(f".{out.name}.checkpoint"), settings_of(args), source)
     if not args.resume:
         checkpoint.remove()
+    else:
+        checkpoint.load()
     return checkpoint
 
 

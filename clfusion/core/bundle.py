@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from clfusion.core.errors import DataError
-from clfusion.core.files import fsync_path, sweep_litter, temporary_sibling
+from clfusion.core.files import fsync_path, run_writer, sweep_litter, temporary_sibling
 
 FORMAT = 1
 MANIFEST = "manifest.json"
@@ -86,7 +86,7 @@ class BundleWriter:
     def _write(self, name: str, write: Callable[[Path], object]) -> None:
         target = self.tmp / name
         target.parent.mkdir(parents=True, exist_ok=True)
-        write(target)
+        run_writer(write, target, self.path / name)  # safetensors' disk errors as OSError
         self.files.append(name)
 
     def commit(self) -> Path:
@@ -96,7 +96,8 @@ class BundleWriter:
             "versions": versions(),
             "files": {name: sha256(self.tmp / name) for name in sorted(self.files)},
         }
-        (self.tmp / MANIFEST).write_text(json.dumps(manifest, indent=1, sort_keys=True))
+        text = json.dumps(manifest, indent=1, sort_keys=True)
+        run_writer(lambda p: p.write_text(text), self.tmp / MANIFEST, self.path / MANIFEST)
         for name in [*self.files, MANIFEST]:
             fsync_path(self.tmp / name)
         for folder in sorted({(self.tmp / n).parent for n in self.files}, reverse=True):
