@@ -338,7 +338,8 @@ def test_unknown_quantile_sets_the_operating_point(digits_npz, tmp_path):
     with np.load(digits_npz) as data:
         X, dom = data["X"], data["domain"]
     for d in ("pixels", "voice"):
-        assert all(tight.cuts[d][c] >= loose.cuts[d][c] for c in loose.cuts[d])
+        assert all(np.array_equal(tight.calibration[d][c], loose.calibration[d][c])
+                   for c in loose.calibration[d])  # fmt: skip
         rows = list(X[dom == d])
         assert tight.classify(d, rows)[2].sum() > loose.classify(d, rows)[2].sum()
     with pytest.raises(UsageError, match="unknown quantile"):
@@ -399,7 +400,9 @@ def test_learn_new_domain_pretrains_it_and_keeps_the_old_one(vision_only, fitted
     assert sorted(after) == sorted(before)
     for name, value in before.items():
         np.testing.assert_array_equal(after[name], value)
-    assert loaded.cuts["vision"] == Model.load(path).cuts["vision"]
+    again = Model.load(path).calibration["vision"]
+    assert sorted(loaded.calibration["vision"]) == sorted(again)
+    assert all(np.array_equal(v, again[c]) for c, v in loaded.calibration["vision"].items())
 
 
 def test_learn_new_domain_without_pretrain_rows_is_one_line(vision_only, tmp_path, capsys):

@@ -272,4 +272,8 @@ def test_a_sigkilled_fit_resumes_to_the_same_bundle(digits_npz, tmp_path):
     whole, resumed = Model.load(tmp_path / "m"), Model.load(out)
     a, b = whole.strategy.state_arrays(), resumed.strategy.state_arrays()
     assert sorted(a) == sorted(b) and all(np.array_equal(a[k], b[k]) for k in a)
-    assert whole.cuts == resumed.cuts and whole.classes == resumed.classes
+    assert whole.classes == resumed.classes and sorted(whole.calibration) == sorted(
+        resumed.calibration
+    )
+    for d, table in whole.calibration.items():
+        assert all(np.array_equal(v, resumed.calibration[d][c]) for c, v in table.items())

@@ -5,8 +5,18 @@ pre-training nor learning sees them); the rest is split as ``bench --pretrain di
 (held-out pre-training classes, train and test rows), a model is fitted on the train rows, saved
 and loaded back, and its test rows of learned classes (known) and every row of the removed
 classes (unknown) are classified. Writes JSON: per domain the accuracy on known rows, the AUROC
-of the best score separating known from unknown rows, the unknown flag's rate on each, and the
+separating known from unknown rows of the p-value (``auroc``, the score the flag is made of)
+and of the best class score (``auroc_best_score``), the unknown flag's rate on each, and the
 per-sample latency from raw sample to class; the bundle's size in all and per class-domain.
+``fused``: the same for observations of every domain at once (a grasp's trial in both
+domains; for av-digits, whose domains share no group, the i-th row of a class in one domain
+with the i-th of the same class in the other, cycling the shorter), judged by
+``Model.observation_unknown``.
+
+``--held-out DIR`` (av-digits only) adds real rows outside the vendored subset, read from the
+project's shared data folder: MNIST-5k images and FSDD recordings not vendored, of the learned
+classes (known), of the removed classes (unknown) and of the pre-training-only classes.
+``--unknown-classes`` names the removed classes (default: the last ``--unknown``).
 
     python tools/measure_model.py --benchmark av-digits --out perf/model-av-digits.json
 """
@@ -64,19 +74,91 @@ def _raw(modality, item):
     return item if isinstance(item, np.ndarray) else modality.load(Path(item))
 
 
-def measure(benchmark: str, n_unknown: int, quantile: float, latency_rows: int = 30) -> dict:
+def _rates(model, kscores: dict, nscores: dict, domain: str | None = None) -> dict:
+    """AUROC of the p-value and of the best score, and the flag's rates, from per-domain
+    score matrices of known and unknown rows (one domain, or all fused when ``domain`` is
+    None: observation ``i`` is row ``i`` of every domain)."""
     from sklearn.metrics import roc_auc_score
 
+    def judge(scores: dict) -> tuple[np.ndarray, np.ndarray]:
+        if domain is not None:
+            s = scores[domain]
+            return model.known_pvalue(domain, s), s.max(axis=1)
+        n = len(next(iter(scores.values())))
+        p = [model.observation_unknown({d: s[i : i + 1] for d, s in scores.items()})[0]
+             for i in range(n)]  # fmt: skip
+        return np.array(p), np.full(n, np.nan)
+
+    kp, kbest = judge(kscores)
+    np_, nbest = judge(nscores)
+    truth = np.r_[np.zeros(len(kp)), np.ones(len(np_))]
+    out = {
+        "known_rows": len(kp),
+        "unknown_rows": len(np_),
+        "auroc": float(roc_auc_score(truth, -np.r_[kp, np_])),
+        "unknown_rate_known": float(np.mean(kp < model.alpha)),
+        "unknown_rate_unknown": float(np.mean(np_ < model.alpha)),
+    }
+    if domain is not None:
+        out["auroc_best_score"] = float(roc_auc_score(truth, -np.r_[kbest, nbest]))
+    return out
+
+
+def _pairs(labels: dict, groups: dict) -> dict[str, np.ndarray]:
+    """Per domain the row of each observation: rows of one group across the domains where
+    every domain has one row per group, else the i-th row of a class in every domain
+    (cycling the shorter)."""
+    names = list(labels)
+    keyed = [dict(zip(groups[d], range(len(groups[d])), strict=True)) for d in names]
+    one_each = all(len(k) == len(groups[d]) for k, d in zip(keyed, names, strict=True))
+    common = set(keyed[0]).intersection(*keyed[1:]) - {"", None}
+    if one_each and common:
+        order = sorted(common, key=str)
+        return {d: np.array([k[g] for g in order]) for k, d in zip(keyed, names, strict=True)}
+    out: dict[str, list[int]] = {d: [] for d in names}
+    for c in sorted(set(labels[names[0]]).intersection(*(labels[d] for d in names[1:]))):
+        rows = {d: np.flatnonzero(np.asarray(labels[d]) == c) for d in names}
+        for i in range(max(len(r) for r in rows.values())):
+            for d in names:
+                out[d].append(int(rows[d][i % len(rows[d])]))
+    return {d: np.array(v, dtype=np.int64) for d, v in out.items()}
+
+
+def _fused(model, known: dict, novel: dict) -> dict:
+    """:func:`_rates` of observations paired by :func:`_pairs` from per-domain
+    ``(scores, labels, groups)``."""
+    kp = _pairs({d: v[1] for d, v in known.items()}, {d: v[2] for d, v in known.items()})
+    np_ = _pairs({d: v[1] for d, v in novel.items()}, {d: v[2] for d, v in novel.items()})
+    return _rates(
+        model,
+        {d: known[d][0][kp[d]] for d in known},
+        {d: novel[d][0][np_[d]] for d in novel},
+    )
+
+
+def measure(
+    benchmark: str,
+    n_unknown: int,
+    quantile: float,
+    latency_rows: int = 30,
+    unknown: list[str] | None = None,
+    held_out: Path | None = None,
+    cache: Path | None = None,
+) -> dict:
     from clfusion import Model
     from clfusion.core import registry
 
     source = registry.lookup("benchmarks", benchmark).build(None)
-    unknown = source.classes[-n_unknown:]
+    unknown = unknown or source.classes[-n_unknown:]
     known_source, held = _without(source, unknown)
     _declare_splits(known_source)
     start = time.perf_counter()
     model = Model.fit_source(
-        "exfecam", known_source, pretrain_protocol="disjoint", unknown_quantile=quantile
+        "exfecam",
+        known_source,
+        pretrain_protocol="disjoint",
+        unknown_quantile=quantile,
+        cache=cache,
     )
     fit_seconds = time.perf_counter() - start
     with tempfile.TemporaryDirectory() as tmp:
@@ -98,35 +180,102 @@ def measure(benchmark: str, n_unknown: int, quantile: float, latency_rows: int =
         "domains": {},
     }
     class_domains = 0
+    known_all, novel_all = {}, {}
     for d in known_source.domains:
         modality = registry.lookup("modalities", d.modality)
         test = np.flatnonzero(d.splits == "test")
         known_raw = [_raw(modality, d.items[i]) for i in test]
         novel_raw = [_raw(modality, item) for item in held[d.name]]
-        names, kscore, kflag, _ = model.classify(d.name, known_raw)
-        _, nscore, nflag, _ = model.classify(d.name, novel_raw)
+        names, _, _, kscores = model.classify(d.name, known_raw)
+        _, _, _, nscores = model.classify(d.name, novel_raw)
         truth = [known_source.classes[int(d.labels[i])] for i in test]
-        is_novel = np.r_[np.zeros(len(kscore)), np.ones(len(nscore))]
+        whole = next(x for x in source.domains if x.name == d.name)
+        novel_rows = [i for i, lab in enumerate(whole.labels) if source.classes[lab] in unknown]
+        known_all[d.name] = (kscores, truth, [str(d.groups[i]) for i in test])
+        novel_all[d.name] = (
+            nscores,
+            [source.classes[whole.labels[i]] for i in novel_rows],
+            [str(whole.groups[i]) for i in novel_rows],
+        )
         times = []
         for item in [d.items[i] for i in test[:latency_rows]]:
             t0 = time.perf_counter()
             model.classify(d.name, [_raw(modality, item)])
             times.append(time.perf_counter() - t0)
-        class_domains += len(model.cuts.get(d.name, {}))
+        class_domains += len(model.calibration.get(d.name, {}))
         result["domains"][d.name] = {
             "modality": d.modality,
-            "known_rows": len(kscore),
-            "unknown_rows": len(nscore),
             "accuracy_known": 100.0 * float(np.mean(np.array(names) == np.array(truth))),
-            "auroc": float(roc_auc_score(is_novel, -np.r_[kscore, nscore])),
-            "unknown_rate_known": float(np.mean(kflag)),
-            "unknown_rate_unknown": float(np.mean(nflag)),
+            **_rates(model, {d.name: kscores}, {d.name: nscores}, d.name),
             "latency_ms_median": 1000.0 * float(np.median(times)),
             "latency_includes_file_decoding": not isinstance(d.items[0], np.ndarray),
         }
+    result["fused"] = _fused(model, known_all, novel_all)
+    if held_out is not None:
+        result["held_out"] = held_out_rates(model, held_out, unknown)
     result["class_domains"] = class_domains
     result["bundle_bytes_per_class_domain"] = size / max(class_domains, 1)
     return result
+
+
+def _held_rows(shared: Path, vendored: set[str]) -> dict[str, list[tuple[Path | np.ndarray, str]]]:
+    """Per domain ``(raw or file, class)`` of real rows outside the vendored av-digits subset:
+    60 MNIST-5k images per digit (seeded draw) and every third FSDD take (by take number)."""
+    rng = np.random.default_rng(1)
+    table = np.loadtxt(shared / "mnist5k" / "mnist_5k.csv.gz", delimiter=",", dtype=np.int64)
+    vision = []
+    for digit in range(10):
+        rows = [
+            int(i)
+            for i in np.flatnonzero(table[:, -1] == digit)
+            if f"vision/{digit}_{i}.png" not in vendored
+        ]
+        for i in rng.permutation(rows)[:60]:
+            vision.append((table[i, :-1].reshape(28, 28).astype(np.uint8), str(digit)))
+    audio = []
+    for f in sorted((shared / "fsdd" / "recordings").glob("*.wav")):
+        digit, _, take = f.stem.split("_")
+        if f"audio/{f.name}" not in vendored and int(take) % 3 == 0:
+            audio.append((f, digit))
+    return {"vision": vision, "audio": audio}
+
+
+def held_out_rates(model, shared: Path, unknown: list[str]) -> dict:
+    """:func:`_rates` on real av-digits rows the repository does not hold (:func:`_held_rows`):
+    learned classes are known; the removed classes, and apart the pre-training-only classes,
+    are never-seen."""
+    import csv
+
+    from clfusion_benchmarks.av_digits import data_dir
+
+    from clfusion.core import registry
+
+    with open(data_dir() / "manifest.csv", newline="") as fh:
+        vendored = {r["path"] for r in csv.DictReader(fh)}
+    rows = _held_rows(shared, vendored)
+    learned = set(model.learned_classes)
+    out: dict = {"source": str(shared), "domains": {}}
+    scored = {}
+    for name, items in rows.items():
+        modality = registry.lookup("modalities", model.domains[name].modality)
+        raws = [_raw(modality, it) for it, _ in items]
+        labels = np.array([c for _, c in items])
+        _, _, _, scores = model.classify(name, raws)
+        scored[name] = (scores, labels)
+        known = np.isin(labels, sorted(learned))
+        entry = _rates(model, {name: scores[known]}, {name: scores[np.isin(labels, unknown)]}, name)
+        pre = np.isin(labels, model.pretrain_classes)
+        entry["pretrain_only"] = _rates(model, {name: scores[known]}, {name: scores[pre]}, name)
+        out["domains"][name] = entry
+    fused_known = {d: (s[np.isin(y, sorted(learned))], y[np.isin(y, sorted(learned))], None)
+                   for d, (s, y) in scored.items()}  # fmt: skip
+    fused_novel = {d: (s[np.isin(y, unknown)], y[np.isin(y, unknown)], None)
+                   for d, (s, y) in scored.items()}  # fmt: skip
+    for v in (fused_known, fused_novel):
+        for d, (s, y, _) in v.items():
+            v[d] = (s, list(y), [""] * len(y))
+    out["fused"] = _fused(model, fused_known, fused_novel)
+    return out
 
 
 def main() -> None:
@@ -134,12 +283,23 @@ def main() -> None:
     parser.add_argument("--benchmark", default="av-digits")
     parser.add_argument("--unknown", type=int, default=2, help="classes held out entirely")
     parser.add_argument("--unknown-quantile", type=float, default=0.95)
+    parser.add_argument("--unknown-classes", default="", help="comma-separated classes to remove")
+    parser.add_argument("--held-out", type=Path, default=None, help="shared data folder")
+    parser.add_argument("--cache", type=Path, default=None, help="extractor cache folder")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     import torch
 
     torch.set_num_threads(1)
-    result = measure(args.benchmark, args.unknown, args.unknown_quantile)
+    named = [c for c in args.unknown_classes.split(",") if c]
+    result = measure(
+        args.benchmark,
+        args.unknown,
+        args.unknown_quantile,
+        unknown=named,
+        held_out=args.held_out,
+        cache=args.cache,
+    )
     args.out.write_text(json.dumps(result, indent=2))
     print(json.dumps(result, indent=2))
 

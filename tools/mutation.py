@@ -24,8 +24,8 @@ from collections import Counter
 from pathlib import Path
 
 #: module -> the mutant names (fnmatch patterns) mutmut runs for it. The unknown flag is the
-#: cut calibration and the flag in ``Model`` and its twin in the ROS window predictor; the rest
-#: of model.py and windows.py is not in scope (their mutants are generated, never run here).
+#: calibration, the p-values and the flag in ``Model`` and its twin in the ROS window predictor;
+#: the rest of model.py and windows.py is not in scope (their mutants are generated, never run).
 MODULES = {
     "metrics": ["clfusion.experiment.metrics.*"],
     "stream": ["clfusion.experiment.stream.*"],
@@ -35,9 +35,13 @@ MODULES = {
     "resume": ["clfusion.experiment.resume.*"],
     "unknown": [
         "clfusion.experiment.fusion.x_unknown__mutmut_*",
+        "clfusion.experiment.fusion.x_class_pvalues__mutmut_*",
+        "clfusion.experiment.fusion.x_combine_pvalues__mutmut_*",
+        "clfusion.experiment.fusion.x_known_pvalue__mutmut_*",
+        "clfusion.model.model.xǁModelǁobservation_unknown__mutmut_*",
         "clfusion.model.model.xǁModelǁ_calibrate__mutmut_*",
         "clfusion.model.model.xǁModelǁclassify__mutmut_*",
-        "clfusion.model.model.xǁModelǁclass_cuts__mutmut_*",
+        "clfusion.model.model.xǁModelǁclass_pvalues__mutmut_*",
         "clfusion.ros.windows.x_predict_window__mutmut_*",
     ],
 }

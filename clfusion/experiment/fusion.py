@@ -1,4 +1,4 @@
-"""Fusing the domains' class scores, and the unknown rule: one function each, used by
+"""Fusing the domains' class scores, and the unknown rule (conformal p-values), used by
 ``bench``'s fused accuracy (:mod:`clfusion.experiment.evaluation`), ``predict``
 (:class:`clfusion.model.model.Model`) and ROS (:mod:`clfusion.ros.windows`).
 
@@ -45,9 +45,90 @@ def fuse(
     return np.mean(parts, axis=0)
 
 
-def unknown(scores: np.ndarray, cuts: np.ndarray) -> np.ndarray:
-    """Per row of ``scores`` ``(n, C)`` (or one row ``(C,)``), whether it is unknown: below
-    the cut of every class (``cuts`` ``(C,)``, ``-inf`` for a class without one), a
-    non-finite score counting as below (``docs/model.md``, "Unknown objects")."""
+#: fewest calibration scores a class needs to be judged (fewer: every finite score fits it)
+MIN_CALIBRATION = 3
+
+
+def standardise(scores: np.ndarray, cal: np.ndarray) -> np.ndarray:
+    """Scores on a class's own scale: minus its calibration scores' median, over their median
+    absolute deviation (1 where that is 0), so classes of wider or narrower spread compare."""
+    centre = float(np.median(cal))
+    spread = float(np.median(np.abs(cal - centre)))
+    return (scores - centre) / (spread if spread > 0 else 1.0)
+
+
+def class_pvalues(scores: np.ndarray, calibration: Sequence[np.ndarray | None]) -> np.ndarray:
+    """Per row and class, the conformal p-value of the row's score to that class ``(n, C)``.
+
+    ``calibration[j]`` holds class ``j``'s own rows' out-of-sample scores. Each class's scores
+    are put on its own scale (:func:`standardise`) and the classes' standardised calibration
+    scores pooled (``m`` of them); the p-value is ``(1 + k) / (m + 1)`` with ``k`` of the pooled
+    scores at most the row's standardised score: the share of the known classes' calibration
+    rows at least as far, on their own class's scale, from their class as the row is from
+    this one. Pooling makes ``alpha = 0.05`` reachable with a few rows per class (a class's
+    own 30 rows could flag only below their minimum). A class with fewer than
+    :data:`MIN_CALIBRATION` scores gives 1 to every finite score; a non-finite score (a class
+    the domain cannot score) gives NaN: no evidence (:func:`combine_pvalues` leaves it out)."""
     scores = np.asarray(scores, dtype=np.float64)
-    return np.all((scores < cuts) | ~np.isfinite(scores), axis=-1)
+    out = np.full(scores.shape, np.nan)
+    usable = [
+        j for j, cal in enumerate(calibration) if cal is not None and len(cal) >= MIN_CALIBRATION
+    ]
+    pooled = np.sort(
+        np.concatenate(
+            [np.zeros(0)] + [standardise(calibration[j], calibration[j]) for j in usable]
+        )
+    )
+    for j, cal in enumerate(calibration):
+        col = scores[..., j]
+        ok = np.isfinite(col)
+        if j not in usable:
+            out[..., j] = np.where(ok, 1.0, np.nan)
+            continue
+        z = standardise(np.where(ok, col, 0.0), np.asarray(cal, dtype=np.float64))
+        below = np.searchsorted(pooled, z, side="right")
+        out[..., j] = np.where(ok, (1.0 + below) / (len(pooled) + 1.0), np.nan)
+    return out
+
+
+def combine_pvalues(per_domain: Sequence[np.ndarray]) -> np.ndarray:
+    """Per observation and class, one p-value from the domains' (Fisher's method: ``-2 sum
+    log p`` against chi-square with ``2k`` degrees of freedom, ``k`` the domains that could
+    score the class; NaN where none could). One class must be typical in every domain at once,
+    so an object that looks like one class to one sensor and like another to the next is
+    rejected, which neither domain alone can see."""
+    stack = np.stack([np.asarray(p, dtype=np.float64) for p in per_domain])
+    have = np.isfinite(stack)
+    k = have.sum(axis=0)
+    half = -np.log(np.where(have, np.maximum(stack, 1e-300), 1.0)).sum(axis=0)  # T / 2
+    term = np.ones_like(half)
+    total = np.ones_like(half)
+    for i in range(1, int(k.max(initial=0))):  # sf of chi2(2k) at 2 * half, closed form
+        term = term * half / i
+        total = total + np.where(i < k, term, 0.0)
+    return np.where(k > 0, np.minimum(np.exp(-half) * total, 1.0), np.nan)
+
+
+def known_pvalue(pvalues: np.ndarray) -> np.ndarray:
+    """Per row, the largest class p-value (:func:`class_pvalues`): how typical the row is of
+    the class it fits best; 0 where no class could be scored."""
+    p = np.asarray(pvalues, dtype=np.float64)
+    return np.max(np.where(np.isfinite(p), p, 0.0), axis=-1)
+
+
+def unknown(pvalue: np.ndarray, alpha: float) -> np.ndarray:
+    """Whether a row is unknown: its :func:`known_pvalue` below ``alpha`` (``1 -
+    unknown_quantile``): at most ``alpha`` of a known class's rows are flagged
+    (``docs/model.md``, "Unknown objects")."""
+    return np.asarray(pvalue) < alpha
+
+
+def unknown_rows(
+    scores: np.ndarray, calibration: Sequence[np.ndarray | None], alpha: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """A strategy's per-class scores ``(n, C)`` (higher: closer; ``-distance`` for prototype
+    strategies) to each row's :func:`known_pvalue` and unknown flag, against per-class
+    calibration scores: the one test for a row far from every class, for whoever has scores
+    (``predict``, ROS, or a learner keeping far rows from being pseudo-labelled)."""
+    p = known_pvalue(class_pvalues(scores, calibration))
+    return p, unknown(p, alpha)

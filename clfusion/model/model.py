@@ -8,9 +8,11 @@ by the model's protocol); :meth:`Model.merge` adds two models' statistics. :meth
 writes a bundle (:mod:`clfusion.core.bundle`, layout in ``docs/model.md``) and :meth:`Model.load`
 reads one with every check first.
 
-Unknown objects: per domain and class, ``cut`` is the ``1 - unknown_quantile`` quantile of
-the class's own score over its training rows; a row whose score is below the cut of every
-class it could be is flagged unknown (:func:`clfusion.experiment.fusion.unknown`). A group's
+Unknown objects: per domain and class, the class's own out-of-sample scores over its
+training rows are kept (``calibration``); a row's conformal p-value to a class is the share of
+them at least as far, and a row whose best p-value is below ``1 - unknown_quantile`` is
+flagged unknown (:func:`clfusion.experiment.fusion.unknown_rows`); a group's or window's
+domains are judged together (:func:`clfusion.experiment.fusion.combine_pvalues`). A group's
 rows are fused by :func:`clfusion.experiment.fusion.fuse`, the rule of ``bench``'s fused
 accuracy and of ROS: each domain's scores rescaled per row to [0, 1] and averaged.
 """
@@ -36,13 +38,19 @@ from clfusion.model.reading import (
     check_description,
     json_object,
     load_part,
-    read_cuts,
+    read_calibration,
     restore_strategy,
 )
 from clfusion.model.rows import load_row, read_files, read_rows
 
 BATCH = 32
-PREDICT_COLUMNS = ("path", "domain", "group", "label", "prediction", "score", "unknown", "fused")
+#: folds of the unknown calibration: each scored by a learner of the other folds' rows (4/5 of
+#: them: scores close to the full model's; with 2 folds half-data learners scored far looser)
+CALIBRATION_FOLDS = 5
+PREDICT_COLUMNS = (
+    "path", "domain", "group", "label", "prediction", "score", "unknown", "p_known", "fused",
+    "fused_unknown",
+)  # fmt: skip
 
 
 @dataclass
@@ -52,8 +60,8 @@ class Model:
     strategy: Strategy
     classes: list[str]
     domains: dict[str, DomainPart]
-    #: per domain: ``(classes, cuts)`` of the unknown flag
-    cuts: dict[str, dict[int, float]] = field(default_factory=dict)
+    #: per domain and class: the class's own out-of-sample scores, sorted (the unknown test)
+    calibration: dict[str, dict[int, np.ndarray]] = field(default_factory=dict)
     history: list[dict[str, Any]] = field(default_factory=list)
     #: classes that only pre-trained the extractors (``disjoint``), never learned
     pretrain_classes: list[str] = field(default_factory=list)
@@ -245,7 +253,7 @@ class Model:
 
         Each domain is one experience: with a ``checkpoint``, the strategy's state is saved
         after each, and the domains a saved checkpoint holds are restored, not relearned (the
-        extractors come from the cache, the cuts are recomputed: both are deterministic)."""
+        extractors come from the cache, the calibration is recomputed: both are deterministic)."""
         done = self._resume(checkpoint)
         for i, (name, F, y) in enumerate(learned):
             if i < done:
@@ -259,7 +267,7 @@ class Model:
                 state = {"done": i + 1, "strategy": self.strategy.resume_state()}
                 checkpoint.save(state, self.strategy.state_arrays())
         for name, F, y in learned:
-            self.cuts.setdefault(name, {}).update(self._calibrate(name, F, y))
+            self.calibration.setdefault(name, {}).update(self._calibrate(name, F, y))
         return {
             "domains": {
                 name: {"rows": int(len(y)), "classes": sorted({self.classes[c] for c in y})}
@@ -278,15 +286,18 @@ class Model:
         self.strategy.restore_resume_state(state.get("strategy") or {})
         return int(state["done"])
 
-    def _calibrate(self, domain: str, F: np.ndarray, y: np.ndarray) -> dict[int, float]:
-        """Per class, the unknown cut from out-of-sample scores: two folds (alternate rows of
-        each class), each scored by a fresh learner of the same parameters fitted on the other
-        fold. In-sample scores would be optimistic (a prototype is closest to its own rows)."""
-        folds = np.zeros(len(y), dtype=bool)
+    def _calibrate(self, domain: str, F: np.ndarray, y: np.ndarray) -> dict[int, np.ndarray]:
+        """Per class, its rows' out-of-sample own-class scores, sorted: :data:`CALIBRATION_FOLDS`
+        folds (every fifth row of each class), each scored by a fresh learner of the same
+        parameters fitted on the other folds. In-sample scores would be optimistic (a
+        prototype is closest to its own rows)."""
+        fold = np.zeros(len(y), dtype=np.int64)
         for c in np.unique(y):
-            folds[np.flatnonzero(y == c)[1::2]] = True
+            mine = np.flatnonzero(y == c)
+            fold[mine] = np.arange(len(mine)) % CALIBRATION_FOLDS
         own = np.full(len(y), np.nan)
-        for held in (folds, ~folds):
+        for f in range(CALIBRATION_FOLDS):
+            held = fold == f
             fitted = ~held
             if not held.any() or not fitted.any():
                 continue
@@ -300,13 +311,7 @@ class Model:
             ok[ok] &= helper.classes_[cols[ok]] == y[held][ok]
             rows = np.flatnonzero(held)
             own[rows[ok]] = scores[np.flatnonzero(ok), cols[ok]]
-        cuts = {}
-        for c in np.unique(y):
-            mine = own[(y == c) & np.isfinite(own)]
-            cuts[int(c)] = (
-                float(np.quantile(mine, 1.0 - self.unknown_quantile)) if mine.size else -np.inf
-            )
-        return cuts
+        return {int(c): np.sort(own[(y == c) & np.isfinite(own)]) for c in np.unique(y)}
 
     def _check_domain(self, name: str, modality: str | None = None) -> None:
         if name not in self.domains:
@@ -340,10 +345,10 @@ class Model:
         self.strategy.merge(other.strategy)
         for name, part in other.domains.items():
             self.domains.setdefault(name, part)
-        for name, cuts in other.cuts.items():
-            for c, cut in cuts.items():
-                mine_cuts = self.cuts.setdefault(name, {})
-                mine_cuts[c] = min(cut, mine_cuts.get(c, cut))
+        for name, table in other.calibration.items():
+            mine = self.calibration.setdefault(name, {})
+            for c, cal in table.items():  # both models' out-of-sample scores of the class
+                mine[c] = np.sort(np.concatenate([mine.get(c, np.zeros(0)), cal]))
         self.history.append({"merge": len(other.history)})
         return self
 
@@ -369,14 +374,15 @@ class Model:
                 r = rows[i]
                 out[i] = {k: r[k] for k in ("path", "domain", "group", "label")}
                 out[i].update(prediction=label, score=float(score), unknown=int(unknown))
+                out[i]["p_known"] = float(self.known_pvalue(name, scores[None])[0])
         self._fuse(out, scores_of)
         return out
 
     def classify(
         self, domain: str, raws: list[np.ndarray], origins: list[str] | None = None
     ) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
-        """Decoded samples of ``domain`` to class names, best scores, unknown flags (far
-        from every class's cut) and every class's scores."""
+        """Decoded samples of ``domain`` to class names, best scores, unknown flags (p-value
+        to every class below ``1 - unknown_quantile``) and every class's scores."""
         self._check_domain(domain)
         origins = origins or [f"{domain} sample {i}" for i in range(len(raws))]
         F = self.domains[domain].features(raws, self.layers, origins)
@@ -384,23 +390,34 @@ class Model:
         classes = self.strategy.classes_
         best = np.argmax(scores, axis=1)
         names = [self.classes[int(classes[b])] for b in best]
-        unknown = fusion.unknown(scores, self.class_cuts(domain))
+        unknown = fusion.unknown(self.known_pvalue(domain, scores), self.alpha)
         return names, scores[np.arange(len(best)), best], unknown, scores
 
-    def class_cuts(self, domain: str) -> np.ndarray:
-        """The unknown cut of each learned class (``strategy.classes_`` order) in ``domain``,
-        ``-inf`` for a class without one (:func:`clfusion.experiment.fusion.unknown`)."""
-        cut = self.cuts.get(domain, {})
-        return np.array([cut.get(int(c), -np.inf) for c in self.strategy.classes_])
+    @property
+    def alpha(self) -> float:
+        """The p-value below which a row is unknown: ``1 - unknown_quantile``."""
+        return 1.0 - self.unknown_quantile
+
+    def class_pvalues(self, domain: str, scores: np.ndarray) -> np.ndarray:
+        """Per row and learned class (``strategy.classes_`` order) of ``domain``, the conformal
+        p-value of the row's scores (:func:`clfusion.experiment.fusion.class_pvalues`)."""
+        table = self.calibration.get(domain, {})
+        cal = [table.get(int(c)) for c in self.strategy.classes_]
+        return fusion.class_pvalues(scores, cal)
+
+    def known_pvalue(self, domain: str, scores: np.ndarray) -> np.ndarray:
+        """Per row, its best class p-value (:func:`clfusion.experiment.fusion.known_pvalue`)."""
+        return fusion.known_pvalue(self.class_pvalues(domain, scores))
 
     def _fuse(self, out: list[dict[str, Any]], scores_of: dict[int, np.ndarray]) -> None:
         """``fused``: per group with rows in several domains, the domains' scores of its rows
         fused by :func:`clfusion.experiment.fusion.fuse` (the rule of ``bench``'s fused
-        accuracy, over the domains the group has rows in); a row without such a group keeps
-        its own prediction."""
+        accuracy, over the domains the group has rows in), and ``fused_unknown`` by
+        :meth:`observation_unknown`; a row without such a group keeps its own prediction and
+        flag."""
         groups: dict[str, list[int]] = {}
         for i, r in enumerate(out):
-            r["fused"] = r["prediction"]
+            r["fused"], r["fused_unknown"] = r["prediction"], r["unknown"]
             if r["group"]:
                 groups.setdefault(r["group"], []).append(i)
         for members in groups.values():
@@ -412,8 +429,18 @@ class Model:
             parts = [np.stack(v) for v in per_domain.values()]
             fused = fusion.fuse(parts, [np.zeros(len(p), dtype=np.int64) for p in parts])[0]
             name = self.classes[int(self.strategy.classes_[int(np.argmax(fused))])]
+            _, flag = self.observation_unknown({d: np.stack(v) for d, v in per_domain.items()})
             for i in members:
-                out[i]["fused"] = name
+                out[i]["fused"], out[i]["fused_unknown"] = name, int(flag)
+
+    def observation_unknown(self, per_domain: dict[str, np.ndarray]) -> tuple[float, bool]:
+        """One observation's p-value and unknown flag from every domain that saw it (its rows'
+        scores ``(rows, C)`` per domain): each domain's rows' mean scores to class p-values,
+        combined per class over the domains (:func:`clfusion.experiment.fusion.combine_pvalues`),
+        the best class's against ``alpha``. ``predict``'s groups and ROS windows alike."""
+        parts = [self.class_pvalues(d, np.mean(s, axis=0)[None]) for d, s in per_domain.items()]
+        p = float(fusion.known_pvalue(fusion.combine_pvalues(parts))[0])
+        return p, bool(fusion.unknown(p, self.alpha))
 
     # -- saving and loading -----------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
@@ -444,14 +471,7 @@ class Model:
                 described.append(entry)
             meta = {"extractors": json.dumps(digests, sort_keys=True)}
             writer.arrays("strategy.safetensors", self.strategy.state_arrays(), meta)
-            cuts = {
-                name: {
-                    "classes": np.array(sorted(c), dtype=np.int64),
-                    "cuts": np.array([c[k] for k in sorted(c)], dtype=np.float64),
-                }
-                for name, c in self.cuts.items()
-            }
-            writer.arrays("unknown.safetensors", flatten_state(cuts))
+            writer.arrays("unknown.safetensors", flatten_state(calibration_state(self)))
             writer.json(
                 "model.json",
                 {
@@ -503,10 +523,10 @@ class Model:
                     "learned with"
                 )
             domains[part.name] = part
-        cuts = read_cuts(bundle)
-        model = cls(strategy, classes, domains, cuts, history)
+        model = cls(strategy, classes, domains, {}, history)
         model.pretrain_classes = info["pretrain_classes"]
         model.unknown_quantile = info["unknown_quantile"]
+        model.calibration = read_calibration(bundle, model.alpha)
         fitted = [h.get("pretrain") for h in history if isinstance(h, dict) and "fit" in h]
         model.pretrain_protocol = str(
             info.get("pretrain_protocol") or next(iter(fitted), None) or "disjoint"
@@ -550,6 +570,20 @@ class Model:
 # -- helpers --------------------------------------------------------------------------------
 
 
+def calibration_state(model: Model) -> dict[str, dict[str, np.ndarray]]:
+    """Per domain ``classes``, ``counts`` and ``scores`` (every class's calibration scores,
+    concatenated in class order) for ``unknown.safetensors``."""
+    out = {}
+    for name, table in model.calibration.items():
+        keys = sorted(table)
+        out[name] = {
+            "classes": np.array(keys, dtype=np.int64),
+            "counts": np.array([len(table[k]) for k in keys], dtype=np.int64),
+            "scores": np.concatenate([np.zeros(0)] + [table[k] for k in keys]).astype(np.float64),
+        }
+    return out
+
+
 def _strategy(spec: Any, params: dict[str, Any]) -> Strategy:
     """The strategy a model learns with, resolved as an experiment resolves it (a registered
     name, a class or an instance: nothing needs packaging), seeded by the one seed rule."""
@@ -562,5 +596,3 @@ def _strategy(spec: Any, params: dict[str, Any]) -> Strategy:
             "supports strategies over per-domain frozen features (exfecam, fecam, fetril)"
         )
     return cls.for_stream_seed(params, 0)
-
-

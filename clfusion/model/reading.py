@@ -111,20 +111,39 @@ def json_object(text: Any, where: Path) -> dict[str, Any]:
     return value
 
 
-def read_cuts(bundle: BundleReader) -> dict[str, dict[int, float]]:
-    """The unknown cuts per domain and class, from ``unknown.safetensors``."""
+def read_calibration(bundle: BundleReader, alpha: float) -> dict[str, dict[int, np.ndarray]]:
+    """Per domain and class the sorted calibration scores of the unknown test, from
+    ``unknown.safetensors``. A bundle saved before the p-values holds one cut per class
+    instead; it becomes ``ceil(1 / alpha)`` copies of the cut, whose p-value is below
+    ``alpha`` exactly where a score is below the cut: the flags it was saved with."""
     where = bundle.path / "unknown.safetensors"
     try:
-        cut_domains, _ = parse_state(bundle.arrays("unknown.safetensors")[0])
-        return {
-            name: {
-                int(c): float(v)
-                for c, v in zip(a["classes"].ravel(), a["cuts"].ravel(), strict=True)
+        domains, _ = parse_state(bundle.arrays("unknown.safetensors")[0])
+        out: dict[str, dict[int, np.ndarray]] = {}
+        for name, a in domains.items():
+            classes = a["classes"].ravel().astype(np.int64)
+            if "cuts" in a:  # the old form: one cut per class
+                copies = int(np.ceil(1.0 / alpha)) if alpha > 0 else 1
+                cuts = a["cuts"].ravel().astype(np.float64)
+                out[name] = {
+                    int(c): np.full(copies if np.isfinite(v) else 0, v)
+                    for c, v in zip(classes, cuts, strict=True)
+                }
+                continue
+            counts = a["counts"].ravel().astype(np.int64)
+            scores = a["scores"].ravel().astype(np.float64)
+            if len(counts) != len(classes) or (counts < 0).any() or counts.sum() != len(scores):
+                raise ValueError("counts do not match the classes and scores")
+            if not np.isfinite(scores).all():
+                raise ValueError("a calibration score is not finite")
+            ends = np.cumsum(counts)
+            out[name] = {
+                int(c): np.sort(scores[e - n : e])
+                for c, n, e in zip(classes, counts, ends, strict=True)
             }
-            for name, a in cut_domains.items()
-        }
+        return out
     except (KeyError, ValueError, TypeError) as exc:
-        raise DataError(f"{where}: not the model's unknown cuts ({exc})") from None
+        raise DataError(f"{where}: not the model's unknown calibration ({exc})") from None
 
 
 def load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:

@@ -136,10 +136,11 @@ def window_raws(modality: Any, samples: list[np.ndarray]) -> list[np.ndarray]:
 
 def predict_window(model: Any, window: Window, domains: list[str]) -> dict[str, Any]:
     """The JSON record of one window: per domain with samples the mean of its samples'
-    scores (flagged unknown by :func:`clfusion.experiment.fusion.unknown`), and the domains'
-    samples fused by :func:`clfusion.experiment.fusion.fuse`, as ``clfusion predict`` fuses
-    a group and ``bench`` its fused accuracy."""
-    per_domain, parts = {}, []
+    scores, its p-value and flag (:meth:`Model.known_pvalue`), and the domains' samples fused
+    by :func:`clfusion.experiment.fusion.fuse`, as ``clfusion predict`` fuses a group and
+    ``bench`` its fused accuracy; the window is unknown by every domain's p-values combined
+    (:meth:`Model.observation_unknown`, ``predict``'s ``fused_unknown``)."""
+    per_domain, parts, seen = {}, [], {}
     for name in domains:
         got = window.samples.get(name)
         if not got:
@@ -149,19 +150,23 @@ def predict_window(model: Any, window: Window, domains: list[str]) -> dict[str, 
         origins = [f"window {window.index} {name} sample {i}" for i in range(len(raws))]
         scores = model.classify(name, raws, origins)[3]
         mean = np.mean(scores, axis=0)
-        unknown = bool(fusion.unknown(mean, model.class_cuts(name)))
-        per_domain[name] = {"label": _best(model, mean), "unknown": unknown}
+        p = float(model.known_pvalue(name, mean[None])[0])
+        unknown = bool(fusion.unknown(p, model.alpha))
+        per_domain[name] = {"label": _best(model, mean), "unknown": unknown, "p_known": p}
         parts.append(scores)
+        seen[name] = scores
     if not parts:
         raise ValueError("window has no samples")
     fused = fusion.fuse(parts, [np.zeros(len(p), dtype=np.int64) for p in parts])[0]
     scored = any(np.isfinite(p).any() for p in parts)
     classes = model.strategy.classes_
+    p_known, unknown = model.observation_unknown(seen)
     return {
         "window": window.index,
         "label": _best(model, fused) if scored else None,
         "scores": {model.classes[int(c)]: finite(v) for c, v in zip(classes, fused, strict=True)},
-        "unknown": all(d["unknown"] for d in per_domain.values()),
+        "unknown": unknown,
+        "p_known": p_known,
         "domains": list(per_domain),
         "per_domain": per_domain,
         "samples": {d: len(window.samples.get(d, [])) for d in domains},
