@@ -78,7 +78,7 @@ def test_merge_equals_the_fit_on_the_union(digits, split):
     _same_as_union(merged, union, Xt)
     assert second.strategy.moments_.keys() == kept.keys()  # the other model is left as it was
     # every class is unknown-calibrated, as in the union's fit
-    assert set(merged.cuts["pixels"]) == set(range(len(merged.classes)))
+    assert set(merged.calibration["pixels"]) == set(range(len(merged.classes)))
 
 
 def test_cli_merges_three_models(digits, tmp_path):

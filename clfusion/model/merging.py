@@ -11,9 +11,10 @@ adds counts, means and scatter matrices exactly (Chan et al.), so the merged mod
 model fitted on the union of the rows; a strategy whose state cannot be added exactly refuses
 in one line, before anything changes.
 
-Unknown cuts: a class only one model learned keeps that model's cut (calibrated on that class's
-rows alone, as a fit on the union computes it); a class several models learned keeps the lowest
-of their cuts (the rows of neither model are kept, so the union's cut cannot be recomputed)."""
+Unknown calibration: a class only one model learned keeps that model's out-of-sample scores
+(calibrated on that class's rows alone, as a fit on the union computes them); a class several
+models learned pools theirs (each scored by a learner of its own model's other folds, not of
+the union's: the rows are not kept, so the union's calibration cannot be recomputed)."""
 
 from __future__ import annotations
 
@@ -87,10 +88,11 @@ def merge_models(models: list[Model]) -> Model:
             merged.strategy.merge(other.strategy, classes=index)
         for name, part in other.domains.items():
             merged.domains.setdefault(name, part)
-        for name, cuts in other.cuts.items():
-            mine = merged.cuts.setdefault(name, {})
-            for c, cut in cuts.items():
-                mine[index[c]] = min(cut, mine.get(index[c], cut))
+        for name, table in other.calibration.items():
+            mine = merged.calibration.setdefault(name, {})
+            for c, cal in table.items():  # both models' out-of-sample scores of the class
+                have = mine.get(index[c], np.zeros(0))
+                mine[index[c]] = np.sort(np.concatenate([have, cal]))
         for name in other.pretrain_classes:
             if name not in merged.pretrain_classes and name not in merged.learned_classes:
                 merged.pretrain_classes.append(name)

@@ -11,9 +11,11 @@ decoded samples as arrays (:mod:`clfusion.model.arrays`), in scikit-learn's mann
 :meth:`Model.save` writes a bundle (:mod:`clfusion.core.bundle`, layout in ``docs/bundle.md``)
 and :meth:`Model.load` reads one with every check first.
 
-Unknown objects: per domain and class, ``cut`` is the ``1 - unknown_quantile`` quantile of
-the class's own score over its training rows; a row whose score is below the cut of every
-class it could be is flagged unknown (:func:`clfusion.experiment.fusion.unknown`). A group's
+Unknown objects: per domain and class, the class's own out-of-sample scores over its
+training rows are kept (``calibration``); a row's conformal p-value to a class is the share of
+them at least as far, and a row whose best p-value is below ``1 - unknown_quantile`` is
+flagged unknown (:func:`clfusion.experiment.fusion.unknown_rows`); a group's or window's
+domains are judged together (:func:`clfusion.experiment.fusion.combine_pvalues`). A group's
 rows are fused by :func:`clfusion.experiment.fusion.fuse`, the rule of ``bench``'s fused
 accuracy and of ROS: each domain's scores rescaled per row to [0, 1] and averaged.
 """
@@ -33,6 +35,7 @@ from clfusion.core.bundle import BundleReader, BundleWriter
 from clfusion.core.errors import ClfusionError, DataError, UsageError
 from clfusion.core.strategy import Strategy, flatten_state
 from clfusion.experiment import fusion
+from clfusion.model.calibration import calibrate, calibration_state
 from clfusion.model.domain import DomainPart, fit_domain, held_classes, weights_digest
 from clfusion.model.reading import (
     STRATEGY_FILE,
@@ -40,7 +43,7 @@ from clfusion.model.reading import (
     check_description,
     json_object,
     load_part,
-    read_cuts,
+    read_calibration,
     restore_strategy,
 )
 from clfusion.model.rows import predict_folder
@@ -55,8 +58,8 @@ class Model:
     strategy: Strategy
     classes: list[str]
     domains: dict[str, DomainPart]
-    #: per domain: ``(classes, cuts)`` of the unknown flag
-    cuts: dict[str, dict[int, float]] = field(default_factory=dict)
+    #: per domain and class: the class's own out-of-sample scores, sorted (the unknown test)
+    calibration: dict[str, dict[int, np.ndarray]] = field(default_factory=dict)
     history: list[dict[str, Any]] = field(default_factory=list)
     #: classes that only pre-trained the extractors (``disjoint``), never learned
     pretrain_classes: list[str] = field(default_factory=list)
@@ -272,7 +275,7 @@ class Model:
 
         Each domain is one experience: with a ``checkpoint``, the strategy's state is saved
         after each, and the domains a saved checkpoint holds are restored, not relearned (the
-        extractors come from the cache, the cuts are recomputed: both are deterministic)."""
+        extractors come from the cache, the calibration is recomputed: both are deterministic)."""
         done = self._resume(checkpoint)
         for i, (name, F, y) in enumerate(learned):
             if i < done:
@@ -286,7 +289,7 @@ class Model:
                 state = {"done": i + 1, "strategy": self.strategy.resume_state()}
                 checkpoint.save(state, self.strategy.state_arrays())
         for name, F, y in learned:
-            self.cuts.setdefault(name, {}).update(self._calibrate(name, F, y))
+            self.calibration.setdefault(name, {}).update(self._calibrate(name, F, y))
         return {
             "domains": {
                 name: {"rows": int(len(y)), "classes": sorted({self.classes[c] for c in y})}
@@ -305,35 +308,10 @@ class Model:
         self.strategy.restore_resume_state(state.get("strategy") or {})
         return int(state["done"])
 
-    def _calibrate(self, domain: str, F: np.ndarray, y: np.ndarray) -> dict[int, float]:
-        """Per class, the unknown cut from out-of-sample scores: two folds (alternate rows of
-        each class), each scored by a fresh learner of the same parameters fitted on the other
-        fold. In-sample scores would be optimistic (a prototype is closest to its own rows)."""
-        folds = np.zeros(len(y), dtype=bool)
-        for c in np.unique(y):
-            folds[np.flatnonzero(y == c)[1::2]] = True
-        own = np.full(len(y), np.nan)
-        for held in (folds, ~folds):
-            fitted = ~held
-            if not held.any() or not fitted.any():
-                continue
-            helper = type(self.strategy).from_params(self.strategy.get_params())
-            for c in np.unique(y[fitted]):
-                helper.partial_fit(F[fitted & (y == c)], y[fitted & (y == c)], domain)
-            helper.end_experience(domain)
-            scores = helper.decision_function(F[held], domain)
-            cols = np.searchsorted(helper.classes_, y[held])
-            ok = cols < len(helper.classes_)
-            ok[ok] &= helper.classes_[cols[ok]] == y[held][ok]
-            rows = np.flatnonzero(held)
-            own[rows[ok]] = scores[np.flatnonzero(ok), cols[ok]]
-        cuts = {}
-        for c in np.unique(y):
-            mine = own[(y == c) & np.isfinite(own)]
-            cuts[int(c)] = (
-                float(np.quantile(mine, 1.0 - self.unknown_quantile)) if mine.size else -np.inf
-            )
-        return cuts
+    def _calibrate(self, domain: str, F: np.ndarray, y: np.ndarray) -> dict[int, np.ndarray]:
+        """Per class, its rows' out-of-sample own-class scores, sorted
+        (:func:`clfusion.model.calibration.calibrate`)."""
+        return calibrate(self.strategy, domain, F, y)
 
     def _check_domain(self, name: str, modality: str | None = None) -> None:
         if name not in self.domains:
@@ -377,9 +355,9 @@ class Model:
     def predict(self, X: Any, domain: str | None = None, *, return_unknown: bool = False) -> Any:
         """Class names of decoded samples (``X`` as :meth:`decision_function`): an array of
         ``n`` names, and with ``return_unknown`` also a boolean array, True for a sample far
-        from every class (:meth:`classify`; an observation of several domains is unknown where
-        every domain finds it so). A folder (``str`` or ``Path``) is the CLI's way in: one
-        record per row (:func:`clfusion.model.rows.predict_folder`)."""
+        from every class (:meth:`classify`; an observation of several domains is judged on all
+        of them at once, :meth:`observation_unknown`). A folder (``str`` or ``Path``) is the
+        CLI's way in: one record per row (:func:`clfusion.model.rows.predict_folder`)."""
         if isinstance(X, (str, os.PathLike)):
             if return_unknown:
                 raise UsageError(
@@ -413,15 +391,17 @@ class Model:
         if len(per) == 1:
             return per[0][3], per[0][2]
         fused = fusion.fuse([p[3] for p in per])
-        return fused, np.all([p[2] for p in per], axis=0)
+        parts = [self.class_pvalues(name, p[3]) for name, p in zip(samples, per, strict=True)]
+        known = fusion.known_pvalue(fusion.combine_pvalues(parts))
+        return fused, fusion.unknown(known, self.alpha)
 
     def classify(
         self, domain: str, raws: list[np.ndarray], origins: list[str] | None = None
     ) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
-        """One domain's decoded samples to class names, best scores, unknown flags (far
-        from every class's cut) and every class's scores (:attr:`classes_` order): the
-        per-domain call under :meth:`predict`, which ROS and the tools use; ``origins``
-        name each sample in an error."""
+        """One domain's decoded samples to class names, best scores, unknown flags (p-value
+        to every class below ``1 - unknown_quantile``) and every class's scores
+        (:attr:`classes_` order): the per-domain call under :meth:`predict`, which ROS and the
+        tools use; ``origins`` name each sample in an error."""
         self._check_domain(domain)
         origins = origins or [f"{domain} sample {i}" for i in range(len(raws))]
         F = self.domains[domain].features(raws, self.layers, origins)
@@ -429,14 +409,33 @@ class Model:
         classes = self.strategy.classes_
         best = np.argmax(scores, axis=1)
         names = [self.classes[int(classes[b])] for b in best]
-        unknown = fusion.unknown(scores, self.class_cuts(domain))
+        unknown = fusion.unknown(self.known_pvalue(domain, scores), self.alpha)
         return names, scores[np.arange(len(best)), best], unknown, scores
 
-    def class_cuts(self, domain: str) -> np.ndarray:
-        """The unknown cut of each learned class (``strategy.classes_`` order) in ``domain``,
-        ``-inf`` for a class without one (:func:`clfusion.experiment.fusion.unknown`)."""
-        cut = self.cuts.get(domain, {})
-        return np.array([cut.get(int(c), -np.inf) for c in self.strategy.classes_])
+    @property
+    def alpha(self) -> float:
+        """The p-value below which a row is unknown: ``1 - unknown_quantile``."""
+        return 1.0 - self.unknown_quantile
+
+    def class_pvalues(self, domain: str, scores: np.ndarray) -> np.ndarray:
+        """Per row and learned class (``strategy.classes_`` order) of ``domain``, the conformal
+        p-value of the row's scores (:func:`clfusion.experiment.fusion.class_pvalues`)."""
+        table = self.calibration.get(domain, {})
+        cal = [table.get(int(c)) for c in self.strategy.classes_]
+        return fusion.class_pvalues(scores, cal)
+
+    def known_pvalue(self, domain: str, scores: np.ndarray) -> np.ndarray:
+        """Per row, its best class p-value (:func:`clfusion.experiment.fusion.known_pvalue`)."""
+        return fusion.known_pvalue(self.class_pvalues(domain, scores))
+
+    def observation_unknown(self, per_domain: dict[str, np.ndarray]) -> tuple[float, bool]:
+        """One observation's p-value and unknown flag from every domain that saw it (its rows'
+        scores ``(rows, C)`` per domain): each domain's rows' mean scores to class p-values,
+        combined per class over the domains (:func:`clfusion.experiment.fusion.combine_pvalues`),
+        the best class's against ``alpha``. ``predict``'s groups and ROS windows alike."""
+        parts = [self.class_pvalues(d, np.mean(s, axis=0)[None]) for d, s in per_domain.items()]
+        p = float(fusion.known_pvalue(fusion.combine_pvalues(parts))[0])
+        return p, bool(fusion.unknown(p, self.alpha))
 
     # -- saving and loading -----------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
@@ -467,14 +466,7 @@ class Model:
                 described.append(entry)
             meta = {"extractors": json.dumps(digests, sort_keys=True)}
             writer.arrays("strategy.safetensors", self.strategy.state_arrays(), meta)
-            cuts = {
-                name: {
-                    "classes": np.array(sorted(c), dtype=np.int64),
-                    "cuts": np.array([c[k] for k in sorted(c)], dtype=np.float64),
-                }
-                for name, c in self.cuts.items()
-            }
-            writer.arrays("unknown.safetensors", flatten_state(cuts))
+            writer.arrays("unknown.safetensors", flatten_state(calibration_state(self)))
             writer.json(
                 "model.json",
                 {
@@ -526,10 +518,10 @@ class Model:
                     "learned with"
                 )
             domains[part.name] = part
-        cuts = read_cuts(bundle)
-        model = cls(strategy, classes, domains, cuts, history)
+        model = cls(strategy, classes, domains, {}, history)
         model.pretrain_classes = info["pretrain_classes"]
         model.unknown_quantile = info["unknown_quantile"]
+        model.calibration = read_calibration(bundle, model.alpha)
         fitted = [h.get("pretrain") for h in history if isinstance(h, dict) and "fit" in h]
         model.pretrain_protocol = str(
             info.get("pretrain_protocol") or next(iter(fitted), None) or "disjoint"

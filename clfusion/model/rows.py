@@ -15,7 +15,10 @@ if TYPE_CHECKING:
     from clfusion.model.model import Model
 
 #: the columns of a folder's predictions (:func:`predict_folder`, ``clfusion predict``)
-PREDICT_COLUMNS = ("path", "domain", "group", "label", "prediction", "score", "unknown", "fused")
+PREDICT_COLUMNS = (
+    "path", "domain", "group", "label", "prediction", "score", "unknown", "p_known", "fused",
+    "fused_unknown",
+)  # fmt: skip
 
 
 def load_row(modality: Any, row: dict[str, Any]) -> np.ndarray:
@@ -123,6 +126,7 @@ def predict_folder(model: Model, data: Path, domain: str | None = None) -> list[
             r = rows[i]
             out[i] = {k: r[k] for k in ("path", "domain", "group", "label")}
             out[i].update(prediction=label, score=float(score), unknown=int(unknown))
+            out[i]["p_known"] = float(model.known_pvalue(name, scores[None])[0])
     _fuse(model, out, scores_of)
     return out
 
@@ -130,13 +134,14 @@ def predict_folder(model: Model, data: Path, domain: str | None = None) -> list[
 def _fuse(model: Model, out: list[dict[str, Any]], scores_of: dict[int, np.ndarray]) -> None:
     """``fused``: per group with rows in several domains, the domains' scores of its rows
     fused by :func:`clfusion.experiment.fusion.fuse` (the rule of ``bench``'s fused
-    accuracy, over the domains the group has rows in); a row without such a group keeps
-    its own prediction."""
+    accuracy, over the domains the group has rows in), and ``fused_unknown`` by
+    :meth:`Model.observation_unknown`; a row without such a group keeps its own prediction and
+    flag."""
     from clfusion.experiment import fusion
 
     groups: dict[str, list[int]] = {}
     for i, r in enumerate(out):
-        r["fused"] = r["prediction"]
+        r["fused"], r["fused_unknown"] = r["prediction"], r["unknown"]
         if r["group"]:
             groups.setdefault(r["group"], []).append(i)
     for members in groups.values():
@@ -148,5 +153,6 @@ def _fuse(model: Model, out: list[dict[str, Any]], scores_of: dict[int, np.ndarr
         parts = [np.stack(v) for v in per_domain.values()]
         fused = fusion.fuse(parts, [np.zeros(len(p), dtype=np.int64) for p in parts])[0]
         name = model.classes[int(model.strategy.classes_[int(np.argmax(fused))])]
+        _, flag = model.observation_unknown({d: np.stack(v) for d, v in per_domain.items()})
         for i in members:
-            out[i]["fused"] = name
+            out[i]["fused"], out[i]["fused_unknown"] = name, int(flag)

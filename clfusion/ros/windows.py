@@ -297,14 +297,15 @@ def predict_window(
     model: Any, window: Window, domains: list[str], rates: dict[str, float] | None = None
 ) -> dict[str, Any]:
     """The JSON record of one window: per domain with samples the mean of its samples'
-    scores (flagged unknown by :func:`clfusion.experiment.fusion.unknown`), and the domains'
-    samples fused by :func:`clfusion.experiment.fusion.fuse`, as ``clfusion predict`` fuses
-    a group and ``bench`` its fused accuracy. The feature rows used are kept in
-    ``window.features`` (``ros learn`` learns them). ``rates``: a waveform domain's declared
-    sample rate."""
+    scores, its p-value and flag (:meth:`Model.known_pvalue`), and the domains' samples fused
+    by :func:`clfusion.experiment.fusion.fuse`, as ``clfusion predict`` fuses a group and
+    ``bench`` its fused accuracy; the window is unknown by every domain's p-values combined
+    (:meth:`Model.observation_unknown`, ``predict``'s ``fused_unknown``). The feature rows
+    used are kept in ``window.features`` (``ros learn`` learns them). ``rates``: a waveform
+    domain's declared sample rate."""
     if window.error is not None:
         raise ValueError(window.error)
-    per_domain, parts = {}, []
+    per_domain, parts, seen = {}, [], {}
     for name in domains:
         if not window.samples.get(name):
             continue
@@ -312,19 +313,23 @@ def predict_window(
         window.features[name] = F
         scores = _scores(model, window.samples[name], F, name)
         mean = np.mean(scores, axis=0)
-        unknown = bool(fusion.unknown(mean, model.class_cuts(name)))
-        per_domain[name] = {"label": _best(model, mean), "unknown": unknown}
+        p = float(model.known_pvalue(name, mean[None])[0])
+        unknown = bool(fusion.unknown(p, model.alpha))
+        per_domain[name] = {"label": _best(model, mean), "unknown": unknown, "p_known": p}
         parts.append(scores)
+        seen[name] = scores
     if not parts:
         raise ValueError("window has no samples")
     fused = fusion.fuse(parts, [np.zeros(len(p), dtype=np.int64) for p in parts])[0]
     scored = any(np.isfinite(p).any() for p in parts)
     classes = model.strategy.classes_
+    p_known, unknown = model.observation_unknown(seen)
     return {
         "window": window.index,
         "label": _best(model, fused) if scored else None,
         "scores": {model.classes[int(c)]: finite(v) for c, v in zip(classes, fused, strict=True)},
-        "unknown": all(d["unknown"] for d in per_domain.values()),
+        "unknown": unknown,
+        "p_known": p_known,
         "domains": list(per_domain),
         "per_domain": per_domain,
         "samples": {d: len(window.samples.get(d, [])) for d in domains},
