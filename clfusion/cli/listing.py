@@ -33,7 +33,7 @@ def _print_items(kind: str) -> None:
     origins = registry.origins(kind)
     print(f"{kind}:")
     for name, item in table.items():
-        print(f"  {name:<16} {item.description}  [{_where(origins[name])}]")
+        print(f"  {name:<16} {item.description}{_missing(item)}  [{_where(origins[name])}]")
     for note in registry.notes(kind):
         print(f"  note: {note}")
 
@@ -50,6 +50,20 @@ def _print_group(group: str, header: bool = True) -> None:
         print(f"  {entry.entry_point:<16} {hooks}  [{_where(entry)}]")
     if header and not entries:
         print("  (none installed)")
+
+
+def _missing(item: object) -> str:
+    """`` (needs ...)`` for an item whose declared module (``needs``, installed by the pip
+    extra ``extra``, as a logger declares them) cannot be imported here; found without
+    importing it, so listing stays fast and imports no optional package."""
+    from importlib.util import find_spec
+
+    needs = getattr(item, "needs", None)
+    if not needs or find_spec(needs) is not None:
+        return ""
+    extra = getattr(item, "extra", None)
+    how = f"pip install 'clfusion[{extra}]'" if extra else f"pip install {needs}"
+    return f" (not installed: needs {needs}, {how})"
 
 
 def _where(entry: registry.PluginInfo) -> str:

@@ -373,6 +373,13 @@ class Strategy(metaclass=_Checked):
         whose state is sufficient statistics can: by default a one-line ``UsageError``."""
         raise UsageError(f"strategy {self.name!r} models cannot be merged")
 
+    def rehearsal_rows(self) -> int | None:
+        """Rows of earlier experiences the strategy keeps to learn from again (a rehearsal
+        buffer), at the end of the stream; ``None`` for a rehearsal-free strategy (the
+        default). results.json records it as ``rehearsal_buffer``, so every comparison table
+        tells rehearsal and rehearsal-free results apart."""
+        return None
+
     def memory_bytes(self) -> int:
         """Bytes of learned state kept between experiences (the prototype memory)."""
         return int(sum(a.nbytes for a in self.state_arrays().values()))

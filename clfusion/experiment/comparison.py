@@ -123,7 +123,7 @@ def rows(results: list[dict[str, Any]], labels: list[str]) -> tuple[list[str], l
         + [f"A_T {d}" for d in doms]
         + ["A_D"]
         + [f"final {d}" for d in doms]
-        + ["fused", "forgetting", "memory MB", "s/seed"]
+        + ["fused", "forgetting", "rehearsal", "memory MB", "s/seed"]
     )
     out = []
     for label, r in zip(labels, results, strict=True):
@@ -133,10 +133,20 @@ def rows(results: list[dict[str, Any]], labels: list[str]) -> tuple[list[str], l
         cells += [fmt_ms(r.get("final", {}).get(d)) for d in doms]
         cells.append(fmt_ms(r.get("fused")))
         cells.append(fmt_ms(r.get("forgetting")))
+        cells.append(rehearsal_cell(r))
         cells.append(f"{r.get('memory_bytes', 0) / 1e6:.3f}")
         cells.append(fmt_ms(r.get("seconds")))
         out.append(cells)
     return header, out
+
+
+def rehearsal_cell(result: dict[str, Any]) -> str:
+    """``none`` for a rehearsal-free run, else the rows its buffer keeps; ``—`` for a file
+    written before ``rehearsal_buffer`` was recorded (unknown, not rehearsal-free)."""
+    if "rehearsal_buffer" not in result:
+        return "—"
+    rows = result["rehearsal_buffer"]
+    return "none" if rows is None else f"{int(rows)} rows"
 
 
 def markdown(results: list[dict[str, Any]], labels: list[str]) -> str:

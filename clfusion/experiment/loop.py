@@ -115,6 +115,7 @@ def run_seed(
         ssl_rows = _replay(stream, len(plan), measure, ctx, batch_size, progress, resume)
         ctx.call("clfusion_after_stream")
     result = measure.results()
+    result["rehearsal_buffer"] = _rehearsal(strategy)
     if hidden:
         result["ssl"] = ssl_seed_record(ssl, [d.name for d in domains], ssl_rows)
     ctx.call("clfusion_after_run", results=result)
@@ -204,6 +205,20 @@ def _learn(strategy: Any, exp: Experience, batch_size: int) -> list[dict]:
     return records
 
 
+def _rehearsal(strategy: Any) -> int | None:
+    """The rows the strategy's rehearsal buffer keeps at the end of the stream (``None``:
+    rehearsal-free, or a strategy written before :meth:`Strategy.rehearsal_rows`)."""
+    rows = getattr(strategy, "rehearsal_rows", None)
+    value = rows() if callable(rows) else None
+    return None if value is None else int(value)
+
+
+def _most_rows(per_seed: list[dict]) -> int | None:
+    """The largest rehearsal buffer over the seeds (``None`` when no seed kept rows)."""
+    rows = [r.get("rehearsal_buffer") for r in per_seed if r.get("rehearsal_buffer") is not None]
+    return max(rows) if rows else None
+
+
 def summarise(
     strategy_name: str, benchmark: str, params: dict, per_seed: list[dict], prepared: Prepared
 ) -> dict:
@@ -228,6 +243,7 @@ def summarise(
         "pretrain_overlap": prepared.pretrain.get("overlap"),
         "forgetting": metrics.mean_std([r["forgetting"] for r in per_seed]),
         "memory_bytes": int(max(r["memory_bytes"] for r in per_seed)),
+        "rehearsal_buffer": _most_rows(per_seed),
         "seconds": metrics.mean_std([r["seconds"] for r in per_seed]),
         "prepare_seconds": prepared.seconds,
         "per_seed": per_seed,

@@ -8,6 +8,9 @@ directions, for code that lives in the Avalanche world:
 * :func:`to_avalanche`: a clfusion stream (its prepared features and experience plan) as an
   Avalanche scenario, one train and one test experience per plan entry, each carrying its
   ``domain`` and ``classes_in_this_experience``;
+* :func:`experience_of`: one experience's rows (what a clfusion strategy is handed) as a
+  one-experience Avalanche stream item, so an Avalanche strategy trains on it through its own
+  training loop (the ``av-*`` strategies, :mod:`clfusion_strategies.common.avalanche`);
 * :func:`evaluate_on_avalanche`: a clfusion strategy learned and evaluated on an Avalanche
   benchmark (for instance one built from tensors with ``benchmark_from_datasets``), giving the
   accuracy matrix, a_t per domain and forgetting as :mod:`clfusion.experiment.metrics` defines them.
@@ -77,6 +80,44 @@ def _dataset(dom: DomainFeatures, split: str, classes: list[int]) -> Any:
     return make_avalanche_dataset(
         TensorDataset(X, y), data_attributes=[DataAttribute(y.tolist(), "targets")]
     )
+
+
+def experience_of(
+    X: np.ndarray, y: np.ndarray, *, index: int, history: list[list[int]], outputs: int
+) -> Any:
+    """The rows ``X, y`` as the ``index``-th training experience of a class-incremental
+    Avalanche stream, for an Avalanche strategy's ``train``.
+
+    The dataset is Avalanche's task-aware tensor classification dataset (task label 0: no task
+    identities), the one its own replay buffers build, so batches of rows and of a buffer
+    collate together. ``history`` is the classes of every experience so far, this one last;
+    ``classes_in_this_experience`` and ``current_experience`` come from it, and ``benchmark``
+    carries the ``n_classes_per_exp`` and ``classes_order`` that iCaRL reads. The stream's
+    future is unknown, so the classes not seen yet are counted as one last experience of the
+    remaining ``outputs`` classes: iCaRL sizes its class means by their sum, which is then the
+    head's fixed width whatever comes later."""
+    from types import SimpleNamespace
+
+    import torch
+
+    require_avalanche()
+    from avalanche.benchmarks.scenarios import benchmark_from_datasets
+    from avalanche.benchmarks.utils.classification_dataset import (
+        _make_taskaware_tensor_classification_dataset as tensor_dataset,
+    )
+
+    data = tensor_dataset(
+        torch.as_tensor(X, dtype=torch.float32), torch.as_tensor(y, dtype=torch.long), task_labels=0
+    )
+    exp = benchmark_from_datasets(train=[data]).train_stream[0]
+    seen = [c for classes in history for c in classes]
+    rest = [c for c in range(outputs) if c not in set(seen)]
+    exp.current_experience = index
+    exp.classes_in_this_experience = list(history[-1])
+    exp.benchmark = SimpleNamespace(
+        n_classes_per_exp=[len(c) for c in history] + [len(rest)], classes_order=seen + rest
+    )
+    return exp
 
 
 def arrays(dataset: Any) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,57 @@
+"""av-icarl: Avalanche's ``ICaRL`` (herded exemplars, distillation, nearest-mean prediction).
+
+iCaRL trains naive's feature network and a linear head with distillation from the previous
+network, keeps exemplars chosen by herding (``per_class`` rows per class seen: Avalanche's
+``fixed_memory`` split of ``memory_size`` over the classes), and predicts with the
+nearest-mean-of-exemplars classifier on the network's L2-normalised features.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from clfusion_strategies.common.avalanche import Learner, RehearsalStrategy, body
+
+from clfusion.core.hookspecs import hookimpl
+from clfusion.core.strategy import Strategy
+
+
+class AvICaRL(RehearsalStrategy):
+    """``avalanche.training.ICaRL``; ``per_class`` exemplars per class seen."""
+
+    name = "av-icarl"
+    description = "Avalanche iCaRL: herded exemplars, distillation, nearest-mean prediction"
+
+    def build(self, dim: int) -> Any:
+        import torch
+        from avalanche.training import ICaRL
+        from torch import nn
+
+        features = body(dim, self.hidden)
+        head = nn.Linear(self.hidden, self.outputs)
+        params = [*features.parameters(), *head.parameters()]
+        return ICaRL(
+            feature_extractor=features,
+            classifier=head,
+            optimizer=torch.optim.Adam(params, lr=self.lr),
+            memory_size=self.per_class,
+            buffer_transform=None,
+            fixed_memory=True,
+            **self.common(),
+        )
+
+    def _plugin(self, learner: Learner) -> Any:
+        from avalanche.training.supervised.icarl import _ICaRLPlugin
+
+        return next(p for p in learner.template.plugins if isinstance(p, _ICaRLPlugin))
+
+    def resize(self, learner: Learner) -> None:
+        self._plugin(learner).memory_size = self.per_class * learner.seen
+
+    def rows(self, learner: Learner) -> int:
+        return int(sum(len(x) for x in self._plugin(learner).x_memory))
+
+
+@hookimpl
+def clfusion_strategies() -> list[type[Strategy]]:
+    return [AvICaRL]

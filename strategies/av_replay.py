@@ -1,0 +1,52 @@
+"""av-replay: Avalanche's ``Replay`` (experience replay from a rehearsal buffer).
+
+Each experience is trained on its rows together with batches from a buffer of earlier rows
+(Avalanche's ``ReplayPlugin``, experience-balanced). The buffer holds ``per_class`` rows per
+class seen (:class:`~clfusion_strategies.common.avalanche.RehearsalStrategy`), and its size is
+recorded in results.json as ``rehearsal_buffer``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from clfusion_strategies.common.avalanche import Learner, RehearsalStrategy
+
+from clfusion.core.hookspecs import hookimpl
+from clfusion.core.strategy import Strategy
+
+
+class AvReplay(RehearsalStrategy):
+    """``avalanche.training.Replay``; ``per_class`` rows per class seen in the buffer."""
+
+    name = "av-replay"
+    description = "Avalanche Replay: rehearsal buffer of per_class rows per class"
+
+    def build(self, dim: int) -> Any:
+        from avalanche.training import Replay
+
+        model, optimizer, criterion = self.network(dim)
+        return Replay(
+            model=model,
+            optimizer=optimizer,
+            criterion=criterion,
+            mem_size=self.per_class,
+            **self.common(),
+        )
+
+    def _plugin(self, learner: Learner) -> Any:
+        from avalanche.training.plugins import ReplayPlugin
+
+        return next(p for p in learner.template.plugins if isinstance(p, ReplayPlugin))
+
+    def resize(self, learner: Learner) -> None:
+        plugin = self._plugin(learner)
+        plugin.mem_size = plugin.storage_policy.max_size = self.per_class * learner.seen
+
+    def rows(self, learner: Learner) -> int:
+        return len(self._plugin(learner).storage_policy.buffer)
+
+
+@hookimpl
+def clfusion_strategies() -> list[type[Strategy]]:
+    return [AvReplay]
