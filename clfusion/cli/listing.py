@@ -59,8 +59,13 @@ def _missing(item: object) -> str:
     from importlib.util import find_spec
 
     needs = getattr(item, "needs", None)
-    if not needs or find_spec(needs) is not None:
+    if not needs:
         return ""
+    try:
+        if find_spec(needs) is not None:
+            return ""
+    except (ImportError, ValueError):  # a broken or blocked install counts as missing
+        pass
     extra = getattr(item, "extra", None)
     how = f"pip install 'clfusion[{extra}]'" if extra else f"pip install {needs}"
     return f" (not installed: needs {needs}, {how})"

@@ -286,8 +286,15 @@ class AvalancheStrategy(Strategy):
         learner = self.learners_[domain]
         X = check_features(X, n_features=learner.dim)
         classes = learner.classes
-        with torch.no_grad(), _seeded(0):
-            out = self.scores(learner, torch.as_tensor(X, dtype=torch.float32))
+        try:
+            with torch.no_grad(), _seeded(0):
+                out = self.scores(learner, torch.as_tensor(X, dtype=torch.float32))
+        except torch.linalg.LinAlgError as exc:  # Avalanche's FeCAM on a negative feature
+            raise DataError(
+                f"{self.name} cannot score domain {domain!r}: Avalanche's pseudo-inverse failed "
+                f"({str(exc).splitlines()[0]}); its Tukey transform x ** beta is NaN on a "
+                "negative feature, and so is every covariance it enters"
+            ) from None
         values = out.detach().cpu().numpy().astype(np.float64)[:, classes]
         # a distance Avalanche could not compute (FeCAM's Tukey of a negative feature) is NaN;
         # it scores as a class that cannot be predicted, never as an arbitrary winner
