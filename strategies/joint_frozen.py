@@ -41,6 +41,10 @@ class JointFrozen(FusionNetStrategy):
         self.net_ = self.new_net()
         self.train_net(self.net_, [({dom: X}, y) for dom, (X, y) in self.store_.items()])
 
+    def rehearsal_rows(self) -> int:
+        """Every training row it keeps: the whole stream so far is its rehearsal buffer."""
+        return int(sum(len(y) for _, y in self.store_.values()))
+
     def domain_state(self) -> dict[str, dict[str, np.ndarray]]:
         domains = {dom: {"X": X, "y": y} for dom, (X, y) in self.store_.items()}
         for dom, fields in super().domain_state().items():

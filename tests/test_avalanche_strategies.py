@@ -243,3 +243,14 @@ def test_no_av_module_imports_avalanche_at_import_time():
         text = Path(module.__file__).read_text()
         top = [ln for ln in text.splitlines() if ln.startswith(("import ", "from "))]
         assert not any("avalanche" in ln and "common.avalanche" not in ln for ln in top), name
+
+
+def test_joint_frozen_counts_every_row_it_keeps_as_its_rehearsal_buffer(pixels, one_thread):
+    """The replay bound keeps the whole stream: results.json says so, beside the av-* ones."""
+    X, y = pixels
+    strategy = registry.strategies()["joint-frozen"].from_params({"hidden": 8, "epochs": 1})
+    test = _learn(strategy, X, y)
+    train = ~test
+    kept = train.sum() + (train & np.isin(y, (0, 1))).sum()  # a: classes 0-3, b: 0-1
+    assert strategy.rehearsal_rows() == kept
+    assert registry.strategies()["exfecam"]().rehearsal_rows() is None
