@@ -254,3 +254,16 @@ def test_joint_frozen_counts_every_row_it_keeps_as_its_rehearsal_buffer(pixels, 
     kept = train.sum() + (train & np.isin(y, (0, 1))).sum()  # a: classes 0-3, b: 0-1
     assert strategy.rehearsal_rows() == kept
     assert registry.strategies()["exfecam"]().rehearsal_rows() is None
+
+
+@pytest.mark.slow
+def test_tune_searches_a_declared_parameter(pixels, tmp_path):
+    X, y = pixels
+    data = tmp_path / "digits.npz"
+    np.savez(data, X=X, y=y, domain=np.array(["pixels"] * len(y)))
+    argv = ["tune", "--strategy", "av-ewc", "--data", str(data), "--trials", "2", "--seeds", "1"]
+    argv += ["--param", "ewc_lambda=1.0:1000.0:log", "--param", "epochs=1", "--param", "hidden=8"]
+    argv += ["--out", str(tmp_path / "tune")]
+    assert main(argv) == 0
+    best = json.loads((tmp_path / "tune" / "best_params.json").read_text())["params"]
+    assert 1.0 <= best["ewc_lambda"] <= 1000.0 and best["epochs"] == 1
