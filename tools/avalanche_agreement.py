@@ -20,19 +20,24 @@ from pathlib import Path
 import numpy as np
 
 from clfusion.core import registry
+from clfusion.core.errors import ClfusionError
 from clfusion.experiment.experiment import Experiment
 from clfusion.experiment.loop import run_seed
 
 NAMES = ("fecam", "av-fecam", "av-ncm")
 
 
-def _predictions(prepared, seed: int) -> dict[str, dict[str, np.ndarray]]:
-    """Each strategy's final predictions of every domain's test rows (``-1`` where it could
-    not score a row)."""
+def _predictions(prepared, seed: int, errors: dict[str, str]) -> dict[str, dict]:
+    """Each strategy's final predictions of every domain's test rows; a strategy that cannot
+    run on these features is left out, its one-line error kept in ``errors``."""
     out: dict[str, dict[str, np.ndarray]] = {}
     for name in NAMES:
         strategy = registry.strategies()[name].for_stream_seed({}, seed)
-        run_seed(strategy, prepared, seed, progress=False)
+        try:
+            run_seed(strategy, prepared, seed, progress=False)
+        except ClfusionError as exc:
+            errors[name] = str(exc)
+            continue
         out[name] = {d.name: strategy.predict(d.X["test"], d.name) for d in prepared.domains(1)}
     return out
 
@@ -42,22 +47,23 @@ def agreement(benchmark: str, seeds: int) -> dict:
     prepared = Experiment("fecam", benchmark, seeds=1, progress=False).prepare()
     domains = {d.name: d.y["test"] for d in prepared.domains(1)}
     table: dict[str, dict] = {}
+    errors: dict[str, str] = {}
     for seed in range(seeds):
-        preds = _predictions(prepared, seed)
+        preds = _predictions(prepared, seed, errors)
         for dom, y in domains.items():
             row = table.setdefault(dom, {"test_rows": 0, "accuracy": {}, "disagree": {}})
             row["test_rows"] += int(len(y))
-            for name in NAMES:
+            for name in preds:
                 right = int(np.sum(preds[name][dom] == y))
                 row["accuracy"][name] = row["accuracy"].get(name, 0) + right
-            for a, b in combinations(NAMES, 2):
+            for a, b in combinations(list(preds), 2):
                 key = f"{a} vs {b}"
                 row["disagree"][key] = row["disagree"].get(key, 0) + int(
                     np.sum(preds[a][dom] != preds[b][dom])
                 )
     for row in table.values():  # right answers summed over the seeds -> percent
         row["accuracy"] = {k: 100.0 * v / row["test_rows"] for k, v in row["accuracy"].items()}
-    return {"benchmark": benchmark, "seeds": list(range(seeds)), "domains": table}
+    return {"benchmark": benchmark, "seeds": list(range(seeds)), "domains": table, "errors": errors}
 
 
 def main() -> None:
