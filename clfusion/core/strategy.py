@@ -379,6 +379,13 @@ class Strategy(metaclass=_Checked):
             "sufficient statistics of the rows): fit one model on the union of the data"
         )
 
+    def rehearsal_rows(self) -> int | None:
+        """Rows of earlier experiences the strategy keeps to learn from again (a rehearsal
+        buffer), at the end of the stream; ``None`` for a rehearsal-free strategy (the
+        default). results.json records it as ``rehearsal_buffer``, so every comparison table
+        tells rehearsal and rehearsal-free results apart."""
+        return None
+
     def memory_bytes(self) -> int:
         """Bytes of learned state kept between experiences (the prototype memory)."""
         return int(sum(a.nbytes for a in self.state_arrays().values()))
