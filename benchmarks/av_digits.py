@@ -29,8 +29,9 @@ class AvDigitsBenchmark:
 
     name = "av-digits"
     description = (
-        "real MNIST digit images then FSDD spoken digits (vendored, 0-9); pre-training samples "
-        "are disjoint from the stream's but cover the same digit classes"
+        "real MNIST digit images then FSDD spoken digits (vendored, 0-9); by default 4 digits "
+        "pre-train only and the other 6 form the stream (--pretrain shared: pre-training rows "
+        "of the stream's own digits)"
     )
     needs_data = False
     #: the benchmark a run uses when none is named (``clfusion bench`` with no --benchmark)

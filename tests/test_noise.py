@@ -75,6 +75,8 @@ def grasp_vectors(tmp_path_factory) -> Path:
         (["--noise", "taxels=inf"], "--noise takes DOMAIN=SIGMA"),
         (["--noise", "taxels=0.1", "--noise", "encoders=0.1"], "may be given once"),
         (["--noise", "sonar=0.1"], "no domain 'sonar' in icub-grasp (domains: encoders, taxels)"),
+        (["--noise-on", "train"], "--noise-on needs --noise"),
+        (["--noise", "taxels=0.1", "--noise-on", "test"], "invalid choice: 'test'"),
     ],
 )
 def test_bad_noise_arguments_exit_2(capsys, extra: list[str], message: str) -> None:
@@ -102,6 +104,25 @@ def test_noise_has_sigma_in_units_of_the_prepared_input(grasp_vectors: Path) -> 
         np.testing.assert_array_equal(zero.domains(1)[1].X[split], c_tax.X[split])
     with pytest.raises(UsageError, match="no domain 'sonar'"):
         prepare(source, {1}, progress=False, noise=("sonar", 0.1))
+
+
+def test_noise_on_train_spares_the_test_rows_and_draws_the_same_training_noise(
+    grasp_vectors: Path,
+) -> None:
+    """``--noise-on train`` (the authors' code: noisy training rows, clean test rows)."""
+    source = load_npz(grasp_vectors)
+    clean = prepare(source, {1}, progress=False)
+    both = prepare(source, {1}, progress=False, noise=("taxels", 0.3, "both"))
+    train = prepare(source, {1}, progress=False, noise=("taxels", 0.3, "train"))
+    assert both.noise == {"domain": "taxels", "sigma": 0.3}  # the default's record unchanged
+    assert train.noise == {"domain": "taxels", "sigma": 0.3, "on": "train"}
+    assert any("train/unlabeled inputs" in n for n in train.notes)
+    c_tax, b_tax, t_tax = (p.domains(1)[1] for p in (clean, both, train))
+    np.testing.assert_array_equal(t_tax.X["test"], c_tax.X["test"])  # test rows clean
+    np.testing.assert_array_equal(t_tax.X["train"], b_tax.X["train"])  # same draws
+    assert not np.array_equal(t_tax.X["train"], c_tax.X["train"])
+    with pytest.raises(UsageError, match="--noise-on must be one of both, train"):
+        prepare(source, {1}, progress=False, noise=("taxels", 0.3, "test"))
 
 
 def test_fused_a_t_per_experience_of_the_later_domain(grasp_vectors: Path, one_thread) -> None:

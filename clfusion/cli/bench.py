@@ -80,6 +80,13 @@ def _what_options(bench: argparse.ArgumentParser) -> None:
         help="add Gaussian noise of std SIGMA (units of the prepared input, 0-1 for tactile) to "
         "DOMAIN's train and test inputs, not its pre-training inputs",
     )
+    bench.add_argument(
+        "--noise-on",
+        choices=("both", "train"),  # clfusion.experiment.prepare.NOISE_ON
+        default="both",
+        help="with --noise: both (train, unlabeled and test rows, default) or train (train and "
+        "unlabeled rows only, test rows clean: the authors' code)",
+    )
 
 
 def _how_options(bench: argparse.ArgumentParser) -> None:
@@ -181,7 +188,7 @@ def _experiment(
         batch_size=args.batch_size,
         ssl=ssl_config(args),
         pretrain=args.pretrain,
-        noise=args.noise[0] if args.noise else None,
+        noise=(*args.noise[0], args.noise_on) if args.noise else None,
         loggers=args.logger,
         out=folder,
         resume=args.resume,
@@ -265,6 +272,8 @@ def _check_bench_args(args: argparse.Namespace) -> None:
         raise UsageError(f"--jobs must be an integer of at least 1, got {args.jobs!r}")
     if len(args.noise) > 1:
         raise UsageError("--noise may be given once (one noisy domain per run)")
+    if args.noise_on != "both" and not args.noise:
+        raise UsageError("--noise-on needs --noise DOMAIN=SIGMA")
 
 
 def _bench_out(args: argparse.Namespace, jobs: list, single: bool) -> Path:

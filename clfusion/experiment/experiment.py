@@ -77,7 +77,7 @@ class Experiment:
         batch_size: int = 32,
         ssl: Any = None,
         pretrain: str = "disjoint",
-        noise: tuple[str, float] | None = None,
+        noise: tuple[Any, ...] | None = None,
         evaluator: type = Evaluator,
         loggers: Any = (),
         out: str | Path | None = None,

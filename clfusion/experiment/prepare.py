@@ -50,20 +50,32 @@ class Prepared:
 #: seed of the Gaussian input noise of :func:`prepare` (fixed: every stream seed and every
 #: strategy then sees the same noisy samples, so a clean and a noisy run differ only by noise)
 NOISE_SEED = 0
+#: which of a domain's stream rows ``--noise-on`` noises: ``both`` (train, unlabeled and test
+#: rows, the default) or ``train`` (train and unlabeled rows only: the authors' code noises the
+#: training rows and tests on clean ones)
+NOISE_ON = ("both", "train")
 
 
-def check_noise(source: Source, noise: tuple[str, float] | None) -> dict[str, Any] | None:
-    """Validate ``(domain, sigma)`` against the source; return results.json's ``noise``."""
+def check_noise(source: Source, noise: tuple[Any, ...] | None) -> dict[str, Any] | None:
+    """Validate ``(domain, sigma)`` or ``(domain, sigma, on)`` (:data:`NOISE_ON`) against the
+    source; return results.json's ``noise`` (``on`` recorded only when it is ``train``, so a
+    default run's record is what it always was)."""
     if noise is None:
         return None
-    domain, sigma = noise
+    domain, sigma, *rest = noise
+    on = rest[0] if rest else "both"
+    if on not in NOISE_ON:
+        raise UsageError(f"--noise-on must be one of {', '.join(NOISE_ON)}, got {on!r}")
     names = [d.name for d in source.domains]
     if domain not in names:
         known = ", ".join(names)
         raise UsageError(f"--noise: no domain {domain!r} in {source.name} (domains: {known})")
     if not (np.isfinite(sigma) and sigma >= 0):
         raise UsageError(f"--noise: sigma must be a finite number >= 0, got {sigma!r}")
-    return {"domain": domain, "sigma": float(sigma)}
+    record: dict[str, Any] = {"domain": domain, "sigma": float(sigma)}
+    if on != "both":
+        record["on"] = on
+    return record
 
 
 def prepare(
@@ -73,7 +85,7 @@ def prepare(
     pretrain_seed: int = 0,
     progress: bool = True,
     cache: Path | None = None,
-    noise: tuple[str, float] | None = None,
+    noise: tuple[Any, ...] | None = None,
     pretrain_protocol: str = "disjoint",
     keep_inputs: bool = False,
 ) -> Prepared:
@@ -87,7 +99,8 @@ def prepare(
 
     ``noise=(domain, sigma)`` adds Gaussian noise of std ``sigma`` (prepared-input units) to
     that domain's train, test and unlabeled inputs, never to its pre-training inputs (the
-    paper's noise experiment: a clean extractor, degraded sensor readings). ``keep_inputs``
+    paper's noise experiment: a clean extractor, degraded sensor readings);
+    ``(domain, sigma, "train")`` spares the test inputs, as the authors' code does. ``keep_inputs``
     also keeps the prepared inputs in ``DomainFeatures.inputs`` (for ``uses_inputs``).
     """
     start = time.perf_counter()
@@ -150,7 +163,8 @@ def _prepare_domain(
     inputs = {s: X_all[splits == s] for s in ("train", "test", "unlabeled")}
     noise = opts["noise"]
     if noise is not None and noise["domain"] == dom.name:
-        notes.append(_add_noise(inputs, noise["sigma"], dom.name, j))
+        on = ("train", "unlabeled") if noise.get("on") == "train" else tuple(inputs)
+        notes.append(_add_noise(inputs, noise["sigma"], dom.name, j, on))
     made = _features(dom, extractor, inputs, splits, layers, keep_inputs)
     return splits, extractor, made, notes
 
@@ -198,14 +212,20 @@ def _pretrain_domain(
     return X_all, extractor, notes
 
 
-def _add_noise(inputs: dict[str, np.ndarray], sigma: float, name: str, index: int) -> str:
-    """Add the run's seeded Gaussian noise to a domain's stream inputs, in place."""
+def _add_noise(
+    inputs: dict[str, np.ndarray], sigma: float, name: str, index: int, on: tuple[str, ...]
+) -> str:
+    """Add the run's seeded Gaussian noise to a domain's stream inputs of the splits ``on``,
+    in place. The draws are made for every split in the same order whatever ``on`` says, so a
+    training row gets the same noise under ``train`` as under ``both``."""
     rng = np.random.default_rng([NOISE_SEED, index])
     for split, arr in inputs.items():
-        inputs[split] = (arr + rng.normal(0.0, sigma, arr.shape)).astype(np.float32)
-    n_noisy = sum(len(a) for a in inputs.values())
+        draw = rng.normal(0.0, sigma, arr.shape)
+        if split in on:
+            inputs[split] = (arr + draw).astype(np.float32)
+    n_noisy = sum(len(inputs[s]) for s in on)
     return (
-        f"{name}: Gaussian noise sigma={sigma:g} added to {n_noisy} train/test/unlabeled inputs "
+        f"{name}: Gaussian noise sigma={sigma:g} added to {n_noisy} {'/'.join(on)} inputs "
         "(not to pre-training inputs)"
     )
 
