@@ -31,6 +31,15 @@ def _run(capsys, *argv: str) -> tuple[int, str, str]:
         (["bench", "--strategy", "exfecam", "--threads", "0"], "--threads must be an integer"),
         (["bench", "--strategy", "exfecam", "--experiences", "0"], "--experiences must be an"),
         (["bench", "--strategy", "exfecam", "--batch-size", "-1"], "--batch-size must be an"),
+        (
+            ["bench", "--strategy", "exfecam", "--classes-per-experience", "0"],
+            "--classes-per-experience must be an",
+        ),
+        (
+            ["bench", "--strategy", "exfecam", "--experiences", "2", "--classes-per-experience"]
+            + ["2"],
+            "not both",
+        ),
         (["bench", "--strategy", "exfecam", "--jobs", "0"], "--jobs must be an integer"),
         (["bench"], "bench needs --strategy (or 'strategy' in --config)"),
         (["frobnicate"], "invalid choice"),

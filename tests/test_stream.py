@@ -116,6 +116,23 @@ def test_plan_same_order_in_every_domain_and_seeded():
     assert experience_plan(doms, 10, 5, seed=2) != plan
 
 
+def test_classes_per_experience_gives_that_many_classes_in_the_same_order():
+    doms = _domains()
+    auto = experience_plan(doms, 10, None, seed=1)
+    plan = experience_plan(doms, 10, None, seed=1, classes_per_experience=2)
+    vision = [e.classes for e in plan if e.domain == "vision"]
+    audio = [e.classes for e in plan if e.domain == "audio"]
+    assert [len(c) for c in vision] == [2] * 5 and [len(c) for c in audio] == [2] * 4
+    # the same class order as the default plan: only the cut differs
+    assert sum(vision, []) == [c for e in auto if e.domain == "vision" for c in e.classes]
+    # no cap at 5 experiences, and a last, smaller experience where the classes do not divide
+    ones = experience_plan(doms, 10, None, seed=1, classes_per_experience=1)
+    assert len([e for e in ones if e.domain == "vision"]) == 10
+    threes = experience_plan(doms, 10, None, seed=1, classes_per_experience=3)
+    assert [len(e.classes) for e in threes if e.domain == "vision"] == [3, 3, 3, 1]
+    assert [e.index for e in threes] == list(range(len(threes)))
+
+
 def test_stream_yields_numpy_experiences_with_the_test_rows_seen_so_far():
     doms = _domains()
     plan = experience_plan(doms, 10, 5, seed=0)

@@ -185,6 +185,7 @@ def _experiment(
         params=params,
         seeds=args.seeds,
         experiences=args.experiences,
+        classes_per_experience=args.classes_per_experience,
         batch_size=args.batch_size,
         ssl=ssl_config(args),
         pretrain=args.pretrain,

@@ -91,6 +91,14 @@ def add_stream_options(cmd: argparse.ArgumentParser) -> None:
         default=None,
         help="experiences per domain (default: two classes each, at most 5)",
     )
+    cmd.add_argument(
+        "--classes-per-experience",
+        type=int,
+        default=None,
+        metavar="N",
+        help="instead of --experiences: experiences of N classes each, as many as the classes "
+        "allow (the last one smaller where they do not divide)",
+    )
     cmd.add_argument("--batch-size", type=int, default=32, help="training batch size")
     add_ssl_options(cmd)
     cmd.add_argument(

@@ -71,6 +71,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
         params=fixed,
         seeds=args.seeds,
         experiences=args.experiences,
+        classes_per_experience=args.classes_per_experience,
         batch_size=args.batch_size,
         ssl=ssl_config(args),
         pretrain=args.pretrain,
@@ -105,6 +106,7 @@ def _job(args: argparse.Namespace, exp: Experiment, space: dict, fixed: dict) ->
         trials=args.trials,
         seeds=args.seeds,
         experiences=args.experiences,
+        classes_per_experience=args.classes_per_experience,
         batch_size=args.batch_size,
         pretrain=args.pretrain,
         ssl={

@@ -74,6 +74,7 @@ class Experiment:
         params: dict[str, Any] | None = None,
         seeds: int = 3,
         experiences: int | None = None,
+        classes_per_experience: int | None = None,
         batch_size: int = 32,
         ssl: Any = None,
         pretrain: str = "disjoint",
@@ -90,7 +91,15 @@ class Experiment:
         tuning: bool = False,
         source: Any = None,
     ) -> None:
-        check_counts(seeds=seeds, experiences=experiences, batch_size=batch_size)
+        check_counts(
+            seeds=seeds,
+            experiences=experiences,
+            classes_per_experience=classes_per_experience,
+            batch_size=batch_size,
+        )
+        if experiences is not None and classes_per_experience is not None:
+            raise UsageError("give --experiences or --classes-per-experience, not both")
+        self.classes_per_experience = classes_per_experience
         self.strategy_cls, self.params = resolve_strategy(strategy, params)
         self.benchmark, self.source = resolve_source(benchmark, data, source)
         self.data = Path(data).resolve() if data is not None else None
@@ -146,6 +155,12 @@ class Experiment:
             "noise": self.noise_record,
             "split": self.split,
             "threads": self.threads,
+            # only when given: the settings of a run made without it stay what they were
+            **(
+                {"classes_per_experience": self.classes_per_experience}
+                if self.classes_per_experience is not None
+                else {}
+            ),
         }
 
     def strategy_for(self, seed: int) -> Any:
@@ -207,6 +222,7 @@ class Experiment:
             hooks=self.hooks,
             evaluator=self.evaluator,
             n_experiences=self.experiences,
+            classes_per_experience=self.classes_per_experience,
             batch_size=self.batch_size,
             run_info=info,
             out=self.out,

@@ -75,6 +75,7 @@ def run_seed(
     hooks: Hooks | None = None,
     evaluator: type = Evaluator,
     n_experiences: int | None = None,
+    classes_per_experience: int | None = None,
     batch_size: int = 32,
     run_info: dict | None = None,
     out: Path | None = None,
@@ -105,7 +106,13 @@ def run_seed(
     exactly what an uninterrupted one would.
     """
     domains, hidden = _seed_domains(strategy, prepared, seed, ssl)
-    plan = experience_plan(domains, prepared.n_classes, n_experiences, seed)
+    plan = experience_plan(
+        domains,
+        prepared.n_classes,
+        n_experiences,
+        seed,
+        classes_per_experience=classes_per_experience,
+    )
     ctx = SeedRun(hooks or Hooks(), dict(run_info or {}, seed=seed), out, strategy)
     routing = ssl.unlabeled if hidden else "pool"
     stream = experiences(domains, plan, seed, hidden=hidden, routing=routing)

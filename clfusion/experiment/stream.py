@@ -223,15 +223,30 @@ MAX_AUTO_EXPERIENCES = 5
 
 
 def experience_plan(
-    domains: list[DomainFeatures], n_classes: int, n_experiences: int | None, seed: int
+    domains: list[DomainFeatures],
+    n_classes: int,
+    n_experiences: int | None,
+    seed: int,
+    *,
+    classes_per_experience: int | None = None,
 ) -> list[ExperienceInfo]:
     """Seeded class order, the same in every domain, split into ``n_experiences`` per domain
     (a domain lacking some classes gets smaller experiences). ``None`` gives two classes per
-    experience, as the paper's streams have, and at most :data:`MAX_AUTO_EXPERIENCES`."""
+    experience, as the paper's streams have, and at most :data:`MAX_AUTO_EXPERIENCES`.
+    ``classes_per_experience`` (``--classes-per-experience``, instead of ``n_experiences``)
+    gives experiences of exactly that many classes in stream order, the last one smaller where
+    the classes do not divide: the paper's shape (10 classes, 2 each, 5 experiences) with no
+    cap on their number."""
     order = np.random.default_rng(seed).permutation(n_classes)
     plan: list[ExperienceInfo] = []
     for dom in domains:
         present = [int(c) for c in order if c in set(dom.classes.tolist())]
+        if classes_per_experience:
+            step = classes_per_experience
+            chunks = [present[i : i + step] for i in range(0, len(present), step)]
+            for j, chunk in enumerate(chunks):
+                plan.append(ExperienceInfo(len(plan), dom.name, j, chunk))
+            continue
         count = n_experiences or max(1, min(MAX_AUTO_EXPERIENCES, len(present) // 2))
         chunks = [list(map(int, c)) for c in np.array_split(present, min(count, len(present)))]
         for j, chunk in enumerate(chunks):

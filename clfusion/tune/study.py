@@ -95,6 +95,7 @@ class TuneJob:
     #: torch/BLAS threads in all, shared among the workers
     # (:func:`~clfusion.core.threads.per_worker`)
     threads: int = DEFAULT_THREADS
+    classes_per_experience: int | None = None
 
     def settings(self) -> dict[str, Any]:
         """What makes two runs the same study (stored with it, checked on resume)."""
@@ -113,6 +114,11 @@ class TuneJob:
             # would compare trials on different features
             "threads": self.threads,
             "validation": {"fraction": VALIDATION_FRACTION, "seed": VALIDATION_SEED},
+            **(
+                {"classes_per_experience": self.classes_per_experience}
+                if self.classes_per_experience is not None
+                else {}
+            ),
         }
 
     def ssl_config(self) -> SSLConfig:
@@ -172,6 +178,7 @@ def experiment(job: TuneJob, params: dict[str, Any], source: Any = None) -> Any:
         params=params,
         seeds=job.seeds,
         experiences=job.experiences,
+        classes_per_experience=job.classes_per_experience,
         batch_size=job.batch_size,
         ssl=job.ssl_config(),
         pretrain=job.pretrain,
