@@ -15,15 +15,19 @@ summary. Three update modes:
 * ``paper``: the paper's rule: a new class stores the batch prototype, a seen class averages the
   stored prototype with the batch's (mean and processed covariance), giving recent batches more
   weight.
-* ``authors``: the paper's rule with the choices of the authors' code as the issue states them:
-  features L2-normalised before any statistic, no Tukey transform, the published shrinkage
-  applied once with gamma2 = 0 (``cov + gamma1 * V1 * I``), normalisation and pseudo-inverse
-  as FeCAM. The authors' exFeCAM code is not public in any source we could search, and the
-  paper gives no numbers for its batch size, pseudo-labelling threshold or buffer size (the
-  threshold was tuned with Optuna), so this mode fixes only those stated choices: batch size
-  is the runner's ``--batch-size`` and ``threshold``/``buffer_per_class`` stay parameters.
-  ``beta``, ``gamma2``, ``shrinkage`` and ``floor`` are fixed by the mode and must be left
-  unset.
+* ``authors``: the procedure of the authors' published code (github.com/nilay121/
+  Multimodal-Fusion-using-CL, ``train_test.py`` and ``utility.py``; docs/strategies.md cites
+  each rule): rows L2-normalised before any statistic, no Tukey transform; a new class stores
+  the mean and the covariance of its first batch (of at least two rows) shrunk once with
+  gamma2 = 0 (``utility.shrink_cov``: ``cov + gamma1 * V1 * I``), normalised and
+  pseudo-inverted; a seen class only averages its mean with the batch's, the covariance stays
+  the first batch's (``prototype_training`` updates ``cov_mat`` but never ``shrink_cov_mat``);
+  the mean is not re-normalised. Pseudo-labelling as :mod:`~clfusion_strategies.common.authors`:
+  a buffer of one random row per labeled batch, at most 6 a class; buffer row i paired with
+  unlabeled row i; threshold 0.6 (their ``random`` protocol; pass ``threshold=0.55`` for
+  ``--ssl unseen``, their ``unique``); the accepted rows of a class update its mean once, when
+  the experience ends. ``beta``, ``gamma2``, ``shrinkage`` and ``floor`` are fixed by the mode
+  and must be left unset.
 
 Covariance estimate (``exact``/``paper``):
 :func:`~clfusion_strategies.common.prototypes.shrink_definite`
@@ -67,6 +71,13 @@ from numbers import Real
 from typing import Any
 
 import numpy as np
+from clfusion_strategies.common.authors import (
+    AUTHORS_BUFFER,
+    AUTHORS_THRESHOLD,
+    PseudoMeans,
+    paired_pseudo_labels,
+    remember_one,
+)
 from clfusion_strategies.common.prototypes import (
     PrototypeScorer,
     RunningMoments,
@@ -174,9 +185,11 @@ class ExFeCAM(Strategy):
             official code uses 1 and 1).
         floor: smallest eigenvalue kept, relative to the mean variance.
         shrinkage: ``oas`` (blend towards the identity by the OAS intensity) or ``fixed``.
-        threshold: cosine similarity at or above which an unlabeled feature is pseudo-labeled.
+        threshold: cosine similarity at or above which an unlabeled feature is pseudo-labeled
+            (default 0.8; 0.6 in ``authors`` mode).
         buffer_per_class: labeled features per class of the current experience kept for
-            pseudo-labelling (0 turns pseudo-labelling off: every unlabeled row is rejected).
+            pseudo-labelling (0 turns pseudo-labelling off: every unlabeled row is rejected;
+            default 10, 6 in ``authors`` mode).
         seed: seed of the buffer's reservoir sampling.
     """
 
@@ -190,8 +203,8 @@ class ExFeCAM(Strategy):
         "gamma2": NON_NEGATIVE,
         "floor": NON_NEGATIVE,
         "shrinkage": Options(SHRINKAGES),
-        "threshold": Interval(Real, -1, 1, doc="is a cosine similarity in [-1, 1]"),
-        "buffer_per_class": Interval(int, 0, None),
+        "threshold": Interval(Real, -1, 1, none=True, doc="is a cosine similarity in [-1, 1]"),
+        "buffer_per_class": Interval(int, 0, None, none=True),
         "gate": Interval(Real, 0, 1, none=True, doc="is a quantile in [0, 1] (0: off)"),
         "seed": SEED,
     }
@@ -222,8 +235,8 @@ class ExFeCAM(Strategy):
         gamma2: float = 1.0,
         floor: float = 1e-4,
         shrinkage: str = "oas",
-        threshold: float = 0.8,
-        buffer_per_class: int = 10,
+        threshold: float | None = None,
+        buffer_per_class: int | None = None,
         gate: float | None = None,
         seed: int = 0,
     ) -> None:
@@ -251,6 +264,25 @@ class ExFeCAM(Strategy):
         #: the gate's per-class limits for the current experience (``_gate_limits``)
         self._limits: tuple[list[tuple[str, int]], dict[int, float]] | None = None
         self._rng = np.random.default_rng(seed)
+        # ``authors`` mode: the experience's pseudo-labeled sums, how many unlabeled rows it
+        # has been offered (their pairing index), classes whose covariance awaits two rows
+        self._pseudo = PseudoMeans()
+        self._offered = 0
+        self._pending: set[tuple[str, int]] = set()
+
+    @property
+    def cosine_threshold(self) -> float:
+        """The threshold in force: ``threshold``, else 0.6 in ``authors`` mode, else 0.8."""
+        if self.threshold is not None:
+            return float(self.threshold)
+        return AUTHORS_THRESHOLD["random"] if self.mode == "authors" else 0.8
+
+    @property
+    def buffer_size(self) -> int:
+        """The buffer in force: ``buffer_per_class``, else 6 in ``authors`` mode, else 10."""
+        if self.buffer_per_class is not None:
+            return int(self.buffer_per_class)
+        return AUTHORS_BUFFER if self.mode == "authors" else 10
 
     @property
     def gate_quantile(self) -> float:
@@ -318,8 +350,12 @@ class ExFeCAM(Strategy):
     def _remember(self, X: np.ndarray, y: np.ndarray, domain: str) -> None:
         """Reservoir-sample labeled rows into the buffer (Vitter's algorithm R per class), so
         every labeled row of the experience is equally likely to be a reference, whatever the
-        batching, without holding more than ``buffer_per_class`` rows per class."""
-        k = self.buffer_per_class
+        batching, without holding more than ``buffer_per_class`` rows per class; ``authors``
+        mode: their one random row per batch (:func:`remember_one`)."""
+        k = self.buffer_size
+        if self.mode == "authors":
+            remember_one(self.buffer_, X, y, domain, k, self._rng)
+            return
         if k == 0:
             return
         for row, cls in zip(X, y, strict=True):
@@ -343,17 +379,34 @@ class ExFeCAM(Strategy):
         pseudo = np.full(X.shape[0], -1, dtype=np.int64)
         if not keys:
             return pseudo
+        if self.mode == "authors":
+            return self._authors_unlabeled(X, domain, keys, pseudo)
         refs = np.concatenate([self.buffer_[key] for key in keys])
         ref_labels = np.concatenate([np.full(len(self.buffer_[key]), key[1]) for key in keys])
         sims = l2_normalize(X) @ l2_normalize(refs).T  # (n, m): every pair at once
         best = np.argmax(sims, axis=1)
         candidate = ref_labels[best]
-        take = sims[np.arange(X.shape[0]), best] >= self.threshold
+        take = sims[np.arange(X.shape[0]), best] >= self.cosine_threshold
         if self.gate_quantile > 0 and take.any():
             take &= self._passes_gate(X, candidate, domain, keys)
         pseudo[take] = candidate[take]
         if take.any():
             self._learn(self._features(X[take]), pseudo[take], domain)
+        return pseudo
+
+    def _authors_unlabeled(
+        self, X: np.ndarray, domain: str, keys: list[tuple[str, int]], pseudo: np.ndarray
+    ) -> np.ndarray:
+        """The authors' rule: each buffered class takes the rows whose paired buffer row is
+        similar enough (a row taken by two classes is returned with the later one, and counts
+        for both); their sums wait for :meth:`end_experience`."""
+        refs = {key[1]: self.buffer_[key] for key in keys}
+        taken = paired_pseudo_labels(X, refs, self._offered, self.cosine_threshold)
+        self._offered += len(X)
+        rows = self._features(X)
+        for cls, mask in taken.items():
+            self._pseudo.add((domain, cls), rows[mask])
+            pseudo[mask] = cls
         return pseudo
 
     def _passes_gate(
@@ -397,6 +450,8 @@ class ExFeCAM(Strategy):
             rows = Xt[y == cls]
             if self.mode == "exact":
                 self.moments_.setdefault(key, RunningMoments(rows.shape[1])).update(rows)
+            elif self.mode == "authors":
+                self._learn_authors(key, rows)
             else:
                 mean_b = rows.mean(axis=0)
                 cov_b = self._process(sample_covariance(rows), rows.shape[0], mean_b)
@@ -406,6 +461,20 @@ class ExFeCAM(Strategy):
                 else:
                     self.paper_[key] = (mean_b, cov_b)
             self._dirty.add(key)
+
+    def _learn_authors(self, key: tuple[str, int], rows: np.ndarray) -> None:
+        """``prototype_training``: a new class's first batch sets the mean and the shrunk
+        covariance (a batch of one row leaves the covariance to the next batch); later
+        batches average the mean only."""
+        mean_b = rows.mean(axis=0)
+        if key not in self.paper_ or (key in self._pending and len(rows) >= 2):
+            mean = mean_b if key not in self.paper_ else (self.paper_[key][0] + mean_b) / 2
+            self.paper_[key] = (mean, self._process(sample_covariance(rows), len(rows)))
+            self._pending.discard(key)
+            if len(rows) < 2:
+                self._pending.add(key)
+        else:
+            self.paper_[key] = ((self.paper_[key][0] + mean_b) / 2, self.paper_[key][1])
 
     def _dim(self, domain: str) -> int | None:
         store = self.moments_ if self.mode == "exact" else self.paper_
@@ -430,6 +499,8 @@ class ExFeCAM(Strategy):
         self.buffer_.clear()
         self._buffer_seen.clear()
         self._limits = None
+        self._dirty.update(self._pseudo.apply(self.paper_))
+        self._offered = 0
         self.finalise()
 
     def finalise(self) -> None:

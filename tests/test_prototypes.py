@@ -333,19 +333,104 @@ def test_fecam_prediction_mid_experience_keeps_the_rows():
     np.testing.assert_allclose(split.decision_function(X, "d"), whole.decision_function(X, "d"))
 
 
-def test_authors_mode_uses_l2_rows_no_tukey_and_gamma2_zero_once():
+def test_authors_mode_uses_l2_rows_no_tukey_and_keeps_the_first_batchs_covariance():
+    """train_test.py ``prototype_training``: a new class stores its first batch's mean and
+    ``shrink_cov`` (gamma2 = 0) covariance; a seen class averages the mean only (the shrunk
+    covariance is never updated); the mean of L2 rows is not re-normalised."""
     X, y = _blobs(classes=1, n_per_class=30)
     model = ExFeCAM(mode="authors")
-    model.partial_fit(X[:12], y[:12], "d")
-    model.partial_fit(X[12:], y[12:], "d")
+    for part in (slice(0, 12), slice(12, 20), slice(20, 30)):
+        model.partial_fit(X[part], y[part], "d")
     rows = [
-        X[:12] / np.linalg.norm(X[:12], axis=1, keepdims=True),
-        X[12:] / np.linalg.norm(X[12:], axis=1, keepdims=True),
+        X[p] / np.linalg.norm(X[p], axis=1, keepdims=True)
+        for p in (slice(0, 12), slice(12, 20), slice(20, 30))
     ]
-    covs = [normalize_cov(shrink_published(np.cov(r, rowvar=False), 1.0, 0.0)) for r in rows]
+    first = normalize_cov(shrink_published(np.cov(rows[0], rowvar=False), 1.0, 0.0))
     mean, cov = model.prototype("d", 0)
-    np.testing.assert_allclose(mean, (rows[0].mean(0) + rows[1].mean(0)) / 2)
-    np.testing.assert_allclose(cov, (covs[0] + covs[1]) / 2)
+    np.testing.assert_allclose(cov, first)  # the first batch's, not an average
+    expected = ((rows[0].mean(0) + rows[1].mean(0)) / 2 + rows[2].mean(0)) / 2
+    np.testing.assert_allclose(mean, expected)
+    assert np.linalg.norm(mean) < 1 - 1e-3  # not re-normalised
+    model.end_experience("d")
+    np.testing.assert_allclose(model.scorer_.means["d"][0], expected)
+    # a class whose first batch holds one row takes its covariance from the next batch
+    lone = ExFeCAM(mode="authors")
+    lone.partial_fit(X[:1], y[:1], "d")
+    lone.partial_fit(X[1:13], y[1:13], "d")
+    _, cov = lone.prototype("d", 0)
+    np.testing.assert_allclose(
+        cov,
+        normalize_cov(
+            shrink_published(
+                np.cov(X[1:13] / np.linalg.norm(X[1:13], axis=1, keepdims=True), rowvar=False),
+                1.0,
+                0.0,
+            )
+        ),
+    )
+
+
+def test_authors_mode_defaults_threshold_and_buffer_and_keeps_one_row_per_batch():
+    """train_test.py ``train_phase``: threshold 0.6 (``random``), a buffer of one random row
+    per labeled batch, ``len <= 5`` before the append: at most 6 rows a class."""
+    model = ExFeCAM(mode="authors")
+    assert model.cosine_threshold == 0.6 and model.buffer_size == 6
+    assert ExFeCAM().cosine_threshold == 0.8 and ExFeCAM().buffer_size == 10
+    assert ExFeCAM(mode="authors", threshold=0.55).cosine_threshold == 0.55
+    X, y = _blobs(classes=2, n_per_class=40)
+    order = np.random.default_rng(0).permutation(len(y))
+    held = 0
+    for start in range(0, len(y), 8):
+        idx = order[start : start + 8]
+        model.partial_fit(X[idx], y[idx], "d")
+        now = sum(len(b) for b in model.buffer_.values())
+        assert now - held in (0, 1)  # at most one row a batch
+        held = now
+        for (_, cls), buf in model.buffer_.items():
+            assert len(buf) <= 6
+            for row in buf:  # each a row of its own class, as given
+                assert any(np.array_equal(row, r) for r in X[y == cls])
+    assert (
+        sum(len(b) for b in model.buffer_.values()) <= 10
+        and max(len(b) for b in model.buffer_.values()) == 6
+    )
+
+
+def test_authors_pseudo_labels_pair_row_i_with_buffer_row_i_and_move_only_the_means():
+    """train_test.py ``unlabelledPrediction``: ``CosineSimilarity(dim=1)`` of the buffer and an
+    unshuffled batch of its size compares row i with row i; accepted rows update the mean once
+    at the end of the experience, the covariance stays."""
+    X, y = _blobs(classes=2, n_per_class=30)
+    model = ExFeCAM(mode="authors", threshold=0.999)
+    model.partial_fit(X, y, "d")
+    buf = {key[1]: b.copy() for key, b in model.buffer_.items()}
+    ((cls, ref),) = buf.items()  # one batch: one buffered row
+    assert len(ref) == 1
+    before_mean, before_cov = (a.copy() for a in model.prototype("d", cls))
+    # a batch whose rows 0 and 2 equal the buffered row (every row pairs with it: m = 1)
+    far = -np.abs(ref[0])[None] + 0.0
+    far[0, 0] = 5.0
+    U = np.vstack([ref, far, 3 * ref])
+    pseudo = model.partial_fit_unlabeled(U, "d")
+    assert pseudo.tolist() == [cls, -1, cls]
+    np.testing.assert_array_equal(model.prototype("d", cls)[0], before_mean)  # not yet
+    model.end_experience("d")
+    mean, cov = model.prototype("d", cls)
+    taken = U[[0, 2]] / np.linalg.norm(U[[0, 2]], axis=1, keepdims=True)
+    np.testing.assert_allclose(mean, (before_mean + taken.mean(0)) / 2)
+    np.testing.assert_array_equal(cov, before_cov)
+
+
+def test_authors_pairing_is_by_index_not_every_pair():
+    from clfusion_strategies.common.authors import paired_pseudo_labels
+
+    a, b = np.array([1.0, 0.0]), np.array([0.0, 1.0])
+    refs = {7: np.array([a, b])}
+    # unlabeled rows b, a: each is the other buffer row; every-pair matching would take both
+    assert paired_pseudo_labels(np.array([b, a]), refs, 0, 0.9)[7].tolist() == [False, False]
+    assert paired_pseudo_labels(np.array([a, b]), refs, 0, 0.9)[7].tolist() == [True, True]
+    # the experience's running index carries the pairing across batches
+    assert paired_pseudo_labels(np.array([b, a]), refs, 1, 0.9)[7].tolist() == [True, True]
 
 
 @pytest.mark.parametrize("rows, form", [(12, "factor"), (200, "packed")])
