@@ -78,6 +78,7 @@ from clfusion_strategies.common.authors import (
     paired_pseudo_labels,
     remember_one,
 )
+from clfusion_strategies.common.gate import calibrated_limit, distance_gate
 from clfusion_strategies.common.prototypes import (
     PrototypeScorer,
     RunningMoments,
@@ -113,7 +114,7 @@ from clfusion.core.strategy import (
 
 MODES = ("exact", "paper", "authors")
 #: the pseudo-label gate's quantile in ``exact`` mode (see the module docstring)
-DEFAULT_GATE = 0.9
+DEFAULT_GATE = 0.25
 SHRINKAGES = ("oas", "fixed")
 #: parameters ``mode="authors"`` fixes, with the defaults they must keep
 AUTHORS_FIXED = {"beta": 0.5, "gamma2": 1.0, "shrinkage": "oas", "floor": 1e-4}
@@ -417,10 +418,7 @@ class ExFeCAM(Strategy):
         limits = self._gate_limits(keys)
         self.finalise()  # mid-experience, on purpose: the gate needs the current prototypes
         dist, cls = self.scorer_.distances(self._features(X), domain)
-        nearest = cls[np.argmin(dist, axis=1)]
-        column = np.searchsorted(cls, candidate)
-        mine = dist[np.arange(len(X)), column]
-        return (nearest == candidate) & (mine <= np.array([limits[int(c)] for c in candidate]))
+        return distance_gate(dist, cls, candidate, limits)
 
     def _gate_limits(self, keys: list[tuple[str, int]]) -> dict[int, float]:
         """Per buffered class, the gate quantile of its buffered rows' distances to the
@@ -438,7 +436,7 @@ class ExFeCAM(Strategy):
                     inverse = self._inverse(self._process(rest.covariance(), rest.n, rest.mean))
                     held_out.append(mahalanobis(half, rest.mean[None], inverse[None])[:, 0])
             found = np.concatenate(held_out) if held_out else np.zeros(0)
-            limits[key[1]] = float(np.quantile(found, self.gate_quantile)) if found.size else 0.0
+            limits[key[1]] = calibrated_limit(found, self.gate_quantile)
         self._limits = (keys, limits)
         return limits
 

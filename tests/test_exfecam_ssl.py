@@ -114,7 +114,7 @@ def test_buffer_is_a_bounded_seeded_reservoir_and_is_not_saved(tmp_path):
     from clfusion.core.strategy import load_strategy
 
     loaded = load_strategy(path, registry.strategies())
-    assert loaded.buffer_ == {} and loaded.threshold == 0.8
+    assert loaded.buffer_ == {} and loaded.cosine_threshold == 0.8
 
 
 def test_no_buffer_means_no_pseudo_labels():
@@ -209,6 +209,44 @@ def test_gate_rejects_rows_of_classes_outside_the_buffer():
     assert (own >= 0).mean() > 0.5 and (own[own >= 0] == truth[~foreign][own >= 0]).all()
 
 
+def test_default_gate_rejects_every_row_of_a_class_not_learned_yet():
+    """Under ``pool`` routing the rows of classes still to come are offered. They lie far from
+    every learned class but are cosine-similar to the buffer (all-positive features): the
+    paper's rule alone takes them, the default gate none, while rows of the classes being
+    learned still pass."""
+    rng = np.random.default_rng(5)
+    centres = 1.0 + 2.0 * rng.random(size=(6, 8))
+    X, y = _clusters(rng, centres, 60)
+    pool, truth = _clusters(rng, centres, 40)
+    outcome = {}
+    for gate in (0, None):
+        model = ExFeCAM(threshold=0.5, gate=gate)
+        model.partial_fit(X[y < 2], y[y < 2], "d")
+        model.end_experience("d")
+        model.partial_fit(X[(y >= 2) & (y < 4)], y[(y >= 2) & (y < 4)], "d")
+        outcome[gate] = model.partial_fit_unlabeled(pool, "d")
+    future, current = truth >= 4, (truth >= 2) & (truth < 4)
+    assert (outcome[0][future] >= 0).mean() > 0.5  # the cosine rule alone takes them
+    pseudo = outcome[None]
+    assert (pseudo[future] == -1).all() and (pseudo[truth < 2] == -1).all()
+    taken = pseudo[current] >= 0
+    assert taken.any() and (pseudo[current][taken] == truth[current][taken]).all()
+
+
+def test_distance_gate_needs_the_nearest_class_and_a_distance_within_its_limit():
+    from clfusion_strategies.common.gate import calibrated_limit, distance_gate
+
+    dist = np.array([[1.0, 5.0], [4.0, 3.0], [2.0, 9.0], [0.5, 0.4]])
+    classes = np.array([3, 8])
+    candidate = np.array([3, 3, 3, 8])
+    limits = {3: 1.5, 8: 0.3}
+    # row 0 nearest 3 within 1.5; row 1 nearest 8; row 2 beyond 3's limit; row 3 beyond 8's
+    assert distance_gate(dist, classes, candidate, limits).tolist() == [True, False, False, False]
+    assert distance_gate(dist, classes, candidate, {8: 1.0}).tolist() == [False] * 3 + [True]
+    assert calibrated_limit(np.array([1.0, 2.0, 3.0, 4.0, 5.0]), 0.25) == 2.0
+    assert calibrated_limit(np.zeros(0), 0.5) == 0.0
+
+
 def test_gate_rejects_a_row_nearer_an_earlier_class():
     """A class learned in an earlier experience has no buffered rows, but its prototype
     still claims its rows: they are not pseudo-labeled as a current class."""
@@ -226,7 +264,7 @@ def test_gate_rejects_a_row_nearer_an_earlier_class():
 
 
 def test_the_threshold_still_rejects_when_the_gate_is_on():
-    """The gate (on by default, 0.9) adds checks to the cosine rule, it does not replace it. A
+    """The gate (on by default, 0.25) adds checks to the cosine rule, it does not replace it. A
     row at class 0's prototype (distance 0: nearest prototype, within every gate limit) but
     less cosine-similar to every buffered row than the threshold is rejected; a threshold
     just below its similarity takes it."""
@@ -240,7 +278,7 @@ def test_the_threshold_still_rejects_when_the_gate_is_on():
     outcome = {}
     for threshold in (best - 1e-6, (best + 1.0) / 2):
         model = ExFeCAM(threshold=threshold, buffer_per_class=10)
-        assert model.gate_quantile == 0.9
+        assert model.gate_quantile == 0.25
         model.partial_fit(X, y, "d")  # every row buffered (10 per class)
         outcome[threshold] = model.partial_fit_unlabeled(at_mean, "d").tolist()
     assert list(outcome.values()) == [[0], [-1]]
@@ -272,4 +310,4 @@ def test_moments_without_rows_equal_the_moments_of_the_rest():
 def test_bad_gate(params, message):
     with pytest.raises(UsageError, match=message.replace("[", r"\[").replace("]", r"\]")):
         ExFeCAM(**params)
-    assert ExFeCAM(mode="paper").gate_quantile == 0 and ExFeCAM().gate_quantile == 0.9
+    assert ExFeCAM(mode="paper").gate_quantile == 0 and ExFeCAM().gate_quantile == 0.25

@@ -169,6 +169,7 @@ def test_experience_routing_offers_each_experience_its_own_rows_and_counts(digit
         assert exp["offered"] == per_class * len(plan["classes"])
         if 0 not in plan["classes"]:
             assert exp["correct"] == 0
+        assert exp["unknown"] == 0  # only rows of the experience's own, known, classes
     assert 0 < ssl["correct"] < ssl["accepted"]
     assert ssl["pseudo_label_accuracy"] == pytest.approx(100 * ssl["correct"] / ssl["accepted"])
 
@@ -182,6 +183,15 @@ def test_pool_offers_the_whole_pool_at_every_experience(digits_npz):
     pool = {"pixels": 10 * 7, "voice": 10 * 10}
     for exp in result["ssl"]["per_experience"]:
         assert exp["offered"] == pool[exp["domain"]]
+    # the accepted rows of classes not learned yet in the domain are counted: some while
+    # classes are still to come, none once every class of the domain has been learned
+    plans = {p["index"]: p for p in result["plan"]}
+    for exp in result["ssl"]["per_experience"]:
+        later = [p for p in result["plan"] if p["domain"] == exp["domain"]]
+        learned = {c for p in later if p["index"] <= exp["index"] for c in p["classes"]}
+        assert (exp["unknown"] > 0) == (len(learned) < 10), (plans[exp["index"]], exp)
+        assert exp["unknown"] <= exp["accepted"] - exp["correct"]
+    assert result["ssl"]["unknown"] == sum(e["unknown"] for e in result["ssl"]["per_experience"])
 
 
 def _permuted_hidden(monkeypatch, seed: int = 5) -> None:

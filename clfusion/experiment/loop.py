@@ -203,8 +203,9 @@ def _learn(strategy: Any, exp: Experience, batch_size: int) -> list[dict]:
     records = []
     if exp.unlabeled is not None:
         rows = np.arange(len(exp.unlabeled))
+        known = {c for e in exp.test[exp.domain].experiences for c in e.classes}
         counts = offer_unlabeled(
-            strategy, exp.unlabeled, rows, exp.unlabeled_hidden, exp.domain, batch_size
+            strategy, exp.unlabeled, rows, exp.unlabeled_hidden, exp.domain, batch_size, known
         )
         records.append({"index": exp.index, "domain": exp.domain, **counts})
     strategy.end_experience(exp.domain)

@@ -27,8 +27,9 @@ The protocol transforms the splits *after* :func:`clfusion.experiment.stream.ass
 after
 feature extraction: selected ``train`` rows move to ``unlabeled``, keeping their labels hidden
 in the returned features. Hidden labels are read in two places only: :func:`route` (to build
-the ``experience`` and ``mixed`` streams; ``pool`` never reads them) and :func:`score` (to
-count how many pseudo-labels were right). The strategy never receives them. The split is
+the ``experience`` and ``mixed`` streams; ``pool`` never reads them) and :func:`score` with
+:func:`unknown_accepted` (to count how many pseudo-labels were right, and how many went to rows
+of classes not learned yet). The strategy never receives them. The split is
 redone for every stream seed (the seed picks which rows lose their labels), while the
 extractor, the test set and the labeled/unlabeled sizes do not depend on it.
 """
@@ -240,6 +241,14 @@ def score(pseudo: np.ndarray, hidden: np.ndarray) -> tuple[int, int]:
     return int(taken.sum()), int((pseudo[taken] == hidden[taken]).sum())
 
 
+def unknown_accepted(pseudo: np.ndarray, hidden: np.ndarray, known: set[int]) -> int:
+    """How many accepted rows are of no class learned so far in the domain (``known``; a row
+    the data declares unlabeled, hidden -1, counts too): part of :func:`score`'s reading of
+    the hidden labels, for the report only."""
+    taken = pseudo >= 0
+    return int((~np.isin(hidden[taken], sorted(known))).sum())
+
+
 def offer_unlabeled(
     strategy: object,
     X: np.ndarray,
@@ -247,15 +256,19 @@ def offer_unlabeled(
     hidden: np.ndarray,
     domain: str,
     batch_size: int,
+    known: set[int] | None = None,
 ) -> dict[str, int]:
     """Give the routed unlabeled ``rows`` to the strategy in batches and count the outcome.
 
     The strategy receives features only and answers each batch with a pseudo-label per row, -1
     for a rejected row; :func:`score` compares them with the hidden labels afterwards.
+    ``known``: the classes learned in the domain so far (this experience's included); with it
+    the counts also hold ``unknown``, the accepted rows of any other class (under ``pool``
+    the rows of classes still to come are offered too, and must be rejected).
     """
     from clfusion.core.errors import ClfusionError
 
-    accepted = correct = 0
+    accepted = correct = unknown = 0
     for b in range(0, len(rows), batch_size):
         idx = rows[b : b + batch_size]
         pseudo = np.asarray(strategy.partial_fit_unlabeled(X[idx], domain))
@@ -268,7 +281,9 @@ def offer_unlabeled(
         took, right = score(pseudo, hidden[idx])
         accepted += took
         correct += right
-    return {"offered": int(len(rows)), "accepted": accepted, "correct": correct}
+        unknown += unknown_accepted(pseudo, hidden[idx], known) if known is not None else 0
+    counts = {"offered": int(len(rows)), "accepted": accepted, "correct": correct}
+    return {**counts, "unknown": unknown} if known is not None else counts
 
 
 def _percent(num: float, den: float) -> float:
@@ -281,7 +296,13 @@ def seed_record(config: SSLConfig, names: list[str], per_experience: list[dict])
     offered = sum(e["offered"] for e in per_experience)
     accepted = sum(e["accepted"] for e in per_experience)
     correct = sum(e["correct"] for e in per_experience)
+    unknown = (
+        {"unknown": sum(e["unknown"] for e in per_experience)}
+        if per_experience and all("unknown" in e for e in per_experience)
+        else {}
+    )
     return {
+        **unknown,
         **config.as_dict(names),
         "per_experience": per_experience,
         "offered": offered,
@@ -311,6 +332,11 @@ def summary(per_seed: list[dict]) -> dict:
         "offered": mean_std([r["offered"] for r in records]),
         "accepted": mean_std([r["accepted"] for r in records]),
         "correct": mean_std([r["correct"] for r in records]),
+        **(
+            {"unknown": mean_std([r["unknown"] for r in records])}
+            if all("unknown" in r for r in records)
+            else {}
+        ),
         "accepted_percent": mean_std([r["accepted_percent"] for r in records]),
         "pseudo_label_accuracy": (
             mean_std(acc) if acc else {"mean": float("nan"), "std": float("nan")}
