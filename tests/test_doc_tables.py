@@ -94,3 +94,25 @@ def test_a_block_is_rendered_from_the_files_and_a_changed_file_makes_it_stale(st
 def test_a_bad_marker_is_one_clear_error(stored, spec, message):
     with pytest.raises(ValueError, match=message):
         _tool().render(spec, stored)
+
+
+def test_ssl_columns_come_from_the_results_ssl_counts(stored, tmp_path):
+    tool = _tool()
+    root = tmp_path / "root"
+    shutil.copytree(stored, root)
+    folder = root / "docs" / "results" / "digits"
+    spec = "docs/results/digits rows=fecam,fetril columns=strategy,A_D,accepted,right%,unknown"
+    plain = tool.render(spec, root).splitlines()
+    assert plain[0] == "| strategy | A_D | accepted | right% | unknown |"
+    assert plain[2].endswith("| — | — | — |")  # a run without SSL
+    result = json.loads((folder / "fetril.json").read_text())
+    result["ssl"] = {
+        "protocol": "random",
+        "accepted": {"mean": 62.333, "std": 6.81},
+        "unknown": {"mean": 0.0, "std": 0.0},
+        "pooled_pseudo_label_accuracy": 99.4152,
+    }
+    (folder / "fetril.json").write_text(json.dumps(result))
+    lines = tool.render(spec, root).splitlines()
+    assert lines[3].endswith("| 62.3 ± 6.8 | 99.4 | 0.0 ± 0.0 |")
+    assert lines[2] == plain[2]

@@ -11,6 +11,10 @@ comparison table (:func:`clfusion.experiment.comparison.markdown`) of the result
 folder: one row per ``LABEL.json`` (a copy of a run's results.json, validated against the shipped
 schema), labelled by the file's stem. ``rows=`` picks and orders the rows (default: every file,
 sorted by name); ``columns=`` picks and orders the columns by their header (default: all).
+Besides the comparison table's columns, ``columns=`` may name the semi-supervised counts of
+``results.json``'s ``ssl`` (:data:`EXTRA`): ``accepted`` (pseudo-labels kept a seed, mean ±
+std), ``right%`` (pooled over seeds) and ``unknown`` (accepted rows of classes not learned
+yet, a seed); a run without SSL shows ``—``.
 
     python tools/doc_tables.py            # rewrite the blocks in place
     python tools/doc_tables.py --check    # exit 1 naming every block that is out of date
@@ -47,6 +51,32 @@ def _options(spec: str) -> tuple[str, dict[str, list[str]]]:
     return folder, options
 
 
+def _ssl_count(name: str):
+    """A cell of ``ssl[name]`` (mean ± std over seeds), ``—`` without it."""
+
+    def cell(result: dict) -> str:
+        value = result.get("ssl", {}).get(name)
+        return comparison.fmt_ms(value, digits=1) if isinstance(value, dict) else "—"
+
+    return cell
+
+
+def _ssl_right(result: dict) -> str:
+    ssl = result.get("ssl", {})
+    value = ssl.get("pooled_pseudo_label_accuracy")
+    return (
+        "—" if value is None or ssl.get("protocol") == "none" or value != value else f"{value:.1f}"
+    )
+
+
+#: the columns a block may ask for beyond the comparison table's, and how each cell is made
+EXTRA = {
+    "accepted": _ssl_count("accepted"),
+    "right%": _ssl_right,
+    "unknown": _ssl_count("unknown"),
+}
+
+
 def _select(header: list[str], body: list[list[str]], columns: list[str] | None) -> str:
     """The markdown of the chosen columns, in the chosen order."""
     if columns:
@@ -73,6 +103,9 @@ def render(spec: str, root: Path = ROOT) -> str:
         raise ValueError(f"{folder}: no results file for rows {unknown}")
     runs = [results.validate(files[label]) for label in labels]
     header, body = comparison.rows(runs, labels)
+    extra = [c for c in options.get("columns") or [] if c in EXTRA and c not in header]
+    header = header + extra
+    body = [cells + [EXTRA[c](run) for c in extra] for cells, run in zip(body, runs, strict=True)]
     return _select(header, body, options.get("columns"))
 
 
