@@ -75,6 +75,8 @@ def test_a_block_is_rendered_from_the_files_and_a_changed_file_makes_it_stale(st
     a_d = json.loads((stored / "docs/results/digits/fetril.json").read_text())["A_D"]
     assert lines[6] == f"| fetril | {a_d['mean']:.2f} ± {a_d['std']:.2f} |"
     assert tool.regenerate(new, stored) == new  # stable
+    spaced = tool.render("docs/results/digits rows=fecam columns=strategy,final_pixels", stored)
+    assert spaced.splitlines()[0] == "| strategy | final pixels |"
     path = stored / "docs/results/digits/fetril.json"
     result = json.loads(path.read_text())
     result["A_D"]["mean"] = result["A_D"]["mean"] - 7.5
@@ -116,3 +118,17 @@ def test_ssl_columns_come_from_the_results_ssl_counts(stored, tmp_path):
     lines = tool.render(spec, root).splitlines()
     assert lines[3].endswith("| 62.3 ± 6.8 | 99.4 | 0.0 ± 0.0 |")
     assert lines[2] == plain[2]
+
+
+def test_doc_figures_draws_from_the_stored_files_only(stored):
+    spec = importlib.util.spec_from_file_location("doc_figures", ROOT / "tools" / "doc_figures.py")
+    figures = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(figures)
+    made = "matrix-fecam.png"  # the accuracy-matrix plugin's figure of the fecam row
+    out = figures.draw("docs/results/digits", ["fecam", "fetril", "absent"], made, "f.png", stored)
+    assert out == stored / "f.png" and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert out.stat().st_size > 10_000  # drawn, not an empty canvas
+    with pytest.raises(ValueError, match="none of the rows"):
+        figures.draw("docs/results/digits", ["absent"], made, "g.png", stored)
+    for entry in figures.FIGURES:  # the docs' figures name stored folders
+        assert (ROOT / entry[0]).is_dir() and (ROOT / entry[3]).exists()

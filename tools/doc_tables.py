@@ -78,12 +78,14 @@ EXTRA = {
 
 
 def _select(header: list[str], body: list[list[str]], columns: list[str] | None) -> str:
-    """The markdown of the chosen columns, in the chosen order."""
+    """The markdown of the chosen columns, in the chosen order (a marker names a header with
+    spaces by ``_`` in their place: ``final_vision`` for ``final vision``)."""
     if columns:
-        missing = [c for c in columns if c not in header]
+        names = [h.replace(" ", "_") for h in header]
+        missing = [c for c in columns if c.replace(" ", "_") not in names]
         if missing:
             raise ValueError(f"no column {missing} in a table with columns {header}")
-        index = [header.index(c) for c in columns]
+        index = [names.index(c.replace(" ", "_")) for c in columns]
         header = [header[i] for i in index]
         body = [[row[i] for i in index] for row in body]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
