@@ -118,6 +118,19 @@ def test_ssl_columns_come_from_the_results_ssl_counts(stored, tmp_path):
     lines = tool.render(spec, root).splitlines()
     assert lines[3].endswith("| 62.3 ± 6.8 | 99.4 | 0.0 ± 0.0 |")
     assert lines[2] == plain[2]
+    delta = tool.render(
+        "docs/results/digits rows=fecam,fetril base=fecam columns=strategy,dA_D", root
+    )
+    a_d = {
+        n: json.loads((folder / f"{n}.json").read_text())["A_D"]["mean"]
+        for n in ("fecam", "fetril")
+    }
+    assert delta.splitlines()[2:] == [
+        "| fecam | +0.00 |",
+        f"| fetril | {a_d['fetril'] - a_d['fecam']:+.2f} |",
+    ]
+    with pytest.raises(ValueError, match="needs base="):
+        tool.render("docs/results/digits columns=strategy,dA_D", root)
 
 
 def test_doc_figures_draws_from_the_stored_files_only(stored):

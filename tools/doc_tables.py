@@ -14,7 +14,8 @@ sorted by name); ``columns=`` picks and orders the columns by their header (defa
 Besides the comparison table's columns, ``columns=`` may name the semi-supervised counts of
 ``results.json``'s ``ssl`` (:data:`EXTRA`): ``accepted`` (pseudo-labels kept a seed, mean ±
 std), ``right%`` (pooled over seeds) and ``unknown`` (accepted rows of classes not learned
-yet, a seed); a run without SSL shows ``—``.
+yet, a seed); a run without SSL shows ``—``. With ``base=LABEL`` the column ``dA_D`` is each
+row's A_D minus that row's (means over seeds), the change a setting makes.
 
     python tools/doc_tables.py            # rewrite the blocks in place
     python tools/doc_tables.py --check    # exit 1 naming every block that is out of date
@@ -45,8 +46,10 @@ def _options(spec: str) -> tuple[str, dict[str, list[str]]]:
     options = {}
     for item in rest:
         key, sep, value = item.partition("=")
-        if not sep or key not in ("rows", "columns"):
-            raise ValueError(f"results-table option {item!r}: expected rows=... or columns=...")
+        if not sep or key not in ("rows", "columns", "base"):
+            raise ValueError(
+                f"results-table option {item!r}: expected rows=..., columns=... or base=..."
+            )
         options[key] = [v for v in value.split(",") if v]
     return folder, options
 
@@ -108,6 +111,16 @@ def render(spec: str, root: Path = ROOT) -> str:
     extra = [c for c in options.get("columns") or [] if c in EXTRA and c not in header]
     header = header + extra
     body = [cells + [EXTRA[c](run) for c in extra] for cells, run in zip(body, runs, strict=True)]
+    if "dA_D" in (options.get("columns") or []):
+        base = (options.get("base") or [""])[0]
+        if base not in files:
+            raise ValueError(f"{folder}: column dA_D needs base=LABEL of a stored row")
+        ref = results.validate(files[base])["A_D"]["mean"]
+        header = header + ["dA_D"]
+        body = [
+            cells + [f"{run['A_D']['mean'] - ref:+.2f}"]
+            for cells, run in zip(body, runs, strict=True)
+        ]
     return _select(header, body, options.get("columns"))
 
 
