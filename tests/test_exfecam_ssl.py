@@ -260,7 +260,10 @@ def test_gate_rejects_a_row_nearer_an_earlier_class():
     pool, truth = _clusters(rng, centres, 30)
     pseudo = model.partial_fit_unlabeled(pool, "d")
     assert (pseudo[truth == 0] == -1).all()
-    assert (pseudo[truth > 0] >= 0).mean() > 0.5
+    # the default gate (the 0.25 quantile of held-out distances) still takes a share of the
+    # current classes' rows, and labels them right
+    taken = pseudo[truth > 0] >= 0
+    assert taken.mean() > 0.2 and (pseudo[truth > 0][taken] == truth[truth > 0][taken]).all()
 
 
 def test_the_threshold_still_rejects_when_the_gate_is_on():
