@@ -113,7 +113,9 @@ from clfusion.core.strategy import (
 )
 
 MODES = ("exact", "paper", "authors")
-#: the pseudo-label gate's quantile in ``exact`` mode (see the module docstring)
+#: the pseudo-label gate's quantile in ``exact`` mode (see the module docstring; 0.9 before:
+#: on av-digits under ``pool`` it let rows of classes not learned yet in, 0.25 none,
+#: docs/experiments.md)
 DEFAULT_GATE = 0.25
 SHRINKAGES = ("oas", "fixed")
 #: parameters ``mode="authors"`` fixes, with the defaults they must keep
@@ -287,8 +289,8 @@ class ExFeCAM(Strategy):
 
     @property
     def gate_quantile(self) -> float:
-        """The gate in force: ``gate``, or by default 0.9 in ``exact`` mode and off (0)
-        otherwise."""
+        """The gate in force: ``gate``, or by default :data:`DEFAULT_GATE` (0.25) in ``exact``
+        mode and off (0) otherwise."""
         if self.gate is not None:
             return float(self.gate)
         return DEFAULT_GATE if self.mode == "exact" else 0.0

@@ -12,8 +12,7 @@ machine is free.
 
 The thread count is part of a run's record (``results.json``'s ``threads``) and of the
 extractor cache key: floating-point sums are split differently across threads, so pre-training
-gives different weights, and so features, with another count (av-digits, 3 seeds: A_D 94.12
-with one thread, 96.25 with two).
+gives different weights, and so features, with another count, and so other accuracies.
 """
 
 from __future__ import annotations
