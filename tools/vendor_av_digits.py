@@ -83,10 +83,11 @@ Two domains over the classes 0-9, listed in `manifest.csv` (the clfusion manifes
 - audio: Free Spoken Digit Dataset recordings copied unchanged.
   Pre-training only: speakers {pre_speakers}, takes 0-9.
   Stream: speakers {stream_speakers}, takes 0-9 train and 10-14 test.
-  Stream speakers never pre-train, so the audio extractor is tested on voices it has not
-  heard.
-
-Pre-training samples are disjoint from the stream's, but the classes are the same digits.
+  The declared pre-training rows are disjoint from the stream's, but the classes are the
+  same digits. Under clfusion's default `--pretrain disjoint` 4 digits are held out and every
+  row of them pre-trains, the stream speakers' included: the audio extractor has then heard
+  the stream's voices (on other digits). Under `--pretrain shared` only the declared rows
+  pre-train, and the stream speakers' voices are new to it.
 
 Made by `tools/vendor_av_digits.py` from the project's `shared/data`; running it again
 reproduces these files. Licences and attribution: `LICENSE.md`.
