@@ -106,9 +106,25 @@ def test_constant_features_learned_in_batches(batch, one_thread):
     assert exfecam(*data, batch=batch) >= nearest_class_mean(*data) - SLACK
 
 
+@pytest.mark.parametrize("value", [0.3, 1e3])
 @pytest.mark.parametrize("share", [0.5, 0.95])
-def test_any_share_of_constant_features(share, one_thread):
-    data = constant_features(0.3, share=share)
+def test_any_share_of_constant_features(share, value, one_thread):
+    data = constant_features(value, share=share)
+    assert exfecam(*data) >= nearest_class_mean(*data) - SLACK
+
+
+def test_constants_of_different_values_side_by_side(one_thread):
+    """Each dead column its own constant, from 1e-3 to 1e3: no single scale to judge by."""
+    Xtr, ytr, Xte, yte = constant_features(0.0)
+    dead = int(round(0.8 * Xtr.shape[1]))
+    values = np.logspace(-3, 3, dead)
+    Xtr[:, :dead], Xte[:, :dead] = values, values
+    data = (Xtr, ytr, Xte, yte)
+    assert exfecam(*data) >= nearest_class_mean(*data) - SLACK
+
+
+def test_fewer_rows_than_dimensions_with_constants(one_thread):
+    data = constant_features(0.3, train=3)
     assert exfecam(*data) >= nearest_class_mean(*data) - SLACK
 
 
