@@ -11,6 +11,11 @@ comparison table (:func:`clfusion.experiment.comparison.markdown`) of the result
 folder: one row per ``LABEL.json`` (a copy of a run's results.json, validated against the shipped
 schema), labelled by the file's stem. ``rows=`` picks and orders the rows (default: every file,
 sorted by name); ``columns=`` picks and orders the columns by their header (default: all).
+Besides the comparison table's columns, ``columns=`` may name the semi-supervised counts of
+``results.json``'s ``ssl`` (:data:`EXTRA`): ``accepted`` (pseudo-labels kept a seed, mean ±
+std), ``right%`` (pooled over seeds) and ``unknown`` (accepted rows of classes not learned
+yet, a seed); a run without SSL shows ``—``. With ``base=LABEL`` the column ``dA_D`` is each
+row's A_D minus that row's (means over seeds), the change a setting makes.
 
     python tools/doc_tables.py            # rewrite the blocks in place
     python tools/doc_tables.py --check    # exit 1 naming every block that is out of date
@@ -41,19 +46,49 @@ def _options(spec: str) -> tuple[str, dict[str, list[str]]]:
     options = {}
     for item in rest:
         key, sep, value = item.partition("=")
-        if not sep or key not in ("rows", "columns"):
-            raise ValueError(f"results-table option {item!r}: expected rows=... or columns=...")
+        if not sep or key not in ("rows", "columns", "base"):
+            raise ValueError(
+                f"results-table option {item!r}: expected rows=..., columns=... or base=..."
+            )
         options[key] = [v for v in value.split(",") if v]
     return folder, options
 
 
+def _ssl_count(name: str):
+    """A cell of ``ssl[name]`` (mean ± std over seeds), ``—`` without it."""
+
+    def cell(result: dict) -> str:
+        value = result.get("ssl", {}).get(name)
+        return comparison.fmt_ms(value, digits=1) if isinstance(value, dict) else "—"
+
+    return cell
+
+
+def _ssl_right(result: dict) -> str:
+    ssl = result.get("ssl", {})
+    value = ssl.get("pooled_pseudo_label_accuracy")
+    return (
+        "—" if value is None or ssl.get("protocol") == "none" or value != value else f"{value:.1f}"
+    )
+
+
+#: the columns a block may ask for beyond the comparison table's, and how each cell is made
+EXTRA = {
+    "accepted": _ssl_count("accepted"),
+    "right%": _ssl_right,
+    "unknown": _ssl_count("unknown"),
+}
+
+
 def _select(header: list[str], body: list[list[str]], columns: list[str] | None) -> str:
-    """The markdown of the chosen columns, in the chosen order."""
+    """The markdown of the chosen columns, in the chosen order (a marker names a header with
+    spaces by ``_`` in their place: ``final_vision`` for ``final vision``)."""
     if columns:
-        missing = [c for c in columns if c not in header]
+        names = [h.replace(" ", "_") for h in header]
+        missing = [c for c in columns if c.replace(" ", "_") not in names]
         if missing:
             raise ValueError(f"no column {missing} in a table with columns {header}")
-        index = [header.index(c) for c in columns]
+        index = [names.index(c.replace(" ", "_")) for c in columns]
         header = [header[i] for i in index]
         body = [[row[i] for i in index] for row in body]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -73,6 +108,19 @@ def render(spec: str, root: Path = ROOT) -> str:
         raise ValueError(f"{folder}: no results file for rows {unknown}")
     runs = [results.validate(files[label]) for label in labels]
     header, body = comparison.rows(runs, labels)
+    extra = [c for c in options.get("columns") or [] if c in EXTRA and c not in header]
+    header = header + extra
+    body = [cells + [EXTRA[c](run) for c in extra] for cells, run in zip(body, runs, strict=True)]
+    if "dA_D" in (options.get("columns") or []):
+        base = (options.get("base") or [""])[0]
+        if base not in files:
+            raise ValueError(f"{folder}: column dA_D needs base=LABEL of a stored row")
+        ref = results.validate(files[base])["A_D"]["mean"]
+        header = header + ["dA_D"]
+        body = [
+            cells + [f"{run['A_D']['mean'] - ref:+.2f}"]
+            for cells, run in zip(body, runs, strict=True)
+        ]
     return _select(header, body, options.get("columns"))
 
 

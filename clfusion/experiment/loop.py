@@ -76,6 +76,7 @@ def run_seed(
     evaluator: type = Evaluator,
     metrics: dict[str, type] | None = None,
     n_experiences: int | None = None,
+    classes_per_experience: int | None = None,
     batch_size: int = 32,
     run_info: dict | None = None,
     out: Path | None = None,
@@ -108,7 +109,13 @@ def run_seed(
     exactly what an uninterrupted one would.
     """
     domains, hidden = _seed_domains(strategy, prepared, seed, ssl)
-    plan = experience_plan(domains, prepared.n_classes, n_experiences, seed)
+    plan = experience_plan(
+        domains,
+        prepared.n_classes,
+        n_experiences,
+        seed,
+        classes_per_experience=classes_per_experience,
+    )
     ctx = SeedRun(hooks or Hooks(), dict(run_info or {}, seed=seed), out, strategy)
     routing = ssl.unlabeled if hidden else "pool"
     stream = experiences(domains, plan, seed, hidden=hidden, routing=routing)
@@ -203,8 +210,9 @@ def _learn(strategy: Any, exp: Experience, batch_size: int) -> list[dict]:
     records = []
     if exp.unlabeled is not None:
         rows = np.arange(len(exp.unlabeled))
+        known = {c for e in exp.test[exp.domain].experiences for c in e.classes}
         counts = offer_unlabeled(
-            strategy, exp.unlabeled, rows, exp.unlabeled_hidden, exp.domain, batch_size
+            strategy, exp.unlabeled, rows, exp.unlabeled_hidden, exp.domain, batch_size, known
         )
         records.append({"index": exp.index, "domain": exp.domain, **counts})
     strategy.end_experience(exp.domain)
