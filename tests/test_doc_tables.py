@@ -145,3 +145,17 @@ def test_doc_figures_draws_from_the_stored_files_only(stored):
         figures.draw("docs/results/digits", ["absent"], made, "g.png", stored)
     for entry in figures.FIGURES:  # the docs' figures name stored folders
         assert (ROOT / entry[0]).is_dir() and (ROOT / entry[3]).exists()
+
+
+def test_bwt_of_a_file_without_metrics_is_computed_as_the_metric_computes_it(stored):
+    """A schema-1 results file (no ``metrics``) gets the table's BWT from its stored per-seed
+    accuracy matrices and plans: the same numbers the ``bwt`` metric plugin records."""
+    from clfusion.experiment import comparison
+
+    result = json.loads((stored / "docs/results/digits/fecam.json").read_text())
+    recorded = result["metrics"]["bwt"]["value"]
+    assert recorded["mean"] is not None and recorded["mean"] < 0  # fecam forgets some
+    older = {k: v for k, v in result.items() if k != "metrics"}
+    computed = comparison.bwt_of(older)
+    assert computed["mean"] == pytest.approx(recorded["mean"], abs=1e-9)
+    assert computed["std"] == pytest.approx(recorded["std"], abs=1e-9)

@@ -30,6 +30,7 @@ import re
 import sys
 from pathlib import Path
 
+from clfusion.core.formatting import mean_std
 from clfusion.experiment import comparison, results
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -59,7 +60,7 @@ def _ssl_count(name: str):
 
     def cell(result: dict) -> str:
         value = result.get("ssl", {}).get(name)
-        return comparison.fmt_ms(value, digits=1) if isinstance(value, dict) else "—"
+        return mean_std(value, count=True) if isinstance(value, dict) else "—"
 
     return cell
 

@@ -114,7 +114,7 @@ def rows(results: list[dict[str, Any]], labels: list[str]) -> tuple[list[str], l
         + [f"A_T {d}" for d in doms]
         + ["A_D"]
         + [f"final {d}" for d in doms]
-        + ["fused", "forgetting", "rehearsal", "memory MB", "s/seed"]
+        + ["fused", "forgetting", "BWT", "rehearsal", "memory MB", "s/seed"]
     )
     out = []
     for label, r in zip(labels, results, strict=True):
@@ -124,11 +124,37 @@ def rows(results: list[dict[str, Any]], labels: list[str]) -> tuple[list[str], l
         cells += [mean_std(r.get("final", {}).get(d)) for d in doms]
         cells.append(mean_std(r.get("fused")))
         cells.append(mean_std(r.get("forgetting")))
+        cells.append(mean_std(bwt_of(r)))
         cells.append(rehearsal_cell(r))
         cells.append(f"{r.get('memory_bytes', 0) / 1e6:.3f}")
         cells.append(mean_std(r.get("seconds")))
         out.append(cells)
     return header, out
+
+
+def bwt_of(result: dict[str, Any]) -> dict[str, Any] | None:
+    """Backward transfer over seeds: the ``bwt`` metric's value where results.json has it
+    (schema 2), else computed the same way from each seed's stored accuracy matrix and plan
+    (a schema-1 file): per domain over its own experiences, averaged over domains
+    (:func:`clfusion.experiment.metrics.backward_transfer`)."""
+    import numpy as np
+
+    from clfusion.experiment import metrics
+
+    stored = (result.get("metrics") or {}).get("bwt")
+    if stored is not None:
+        return stored.get("value")
+    values = []
+    for seed in result.get("per_seed", []):
+        R = np.array([[np.nan if v is None else v for v in row] for row in seed["matrix"]])
+        domains = [e["domain"] for e in seed["plan"]][: len(R)]
+        per = []
+        for d in dict.fromkeys(domains):
+            idx = [i for i, e in enumerate(domains) if e == d]
+            per.append(metrics.backward_transfer(R[np.ix_(idx, idx)]))
+        values.append(metrics.finite_mean(np.array(per)))
+    defined = [v for v in values if np.isfinite(v)]
+    return metrics.mean_std(defined) if defined else None
 
 
 def rehearsal_cell(result: dict[str, Any]) -> str:
