@@ -116,7 +116,7 @@ def test_ssl_columns_come_from_the_results_ssl_counts(stored, tmp_path):
     }
     (folder / "fetril.json").write_text(json.dumps(result))
     lines = tool.render(spec, root).splitlines()
-    assert lines[3].endswith("| 62.3 ± 6.8 | 99.4 | 0.0 ± 0.0 |")
+    assert lines[3].endswith("| 62 ± 7 | 99.4 | 0 ± 0 |")  # counts: whole numbers
     assert lines[2] == plain[2]
     delta = tool.render(
         "docs/results/digits rows=fecam,fetril base=fecam columns=strategy,dA_D", root
