@@ -22,6 +22,7 @@ class AvAGEM(RehearsalStrategy):
 
     name = "av-agem"
     description = "Avalanche A-GEM: gradient projection against a memory of per_class rows"
+    plugin_name = "AGEMPlugin"
     own_constraints: ClassVar[dict[str, Any]] = {
         "per_class": POSITIVE_INT,
         "sample_size": POSITIVE_INT,
@@ -54,11 +55,6 @@ class AvAGEM(RehearsalStrategy):
             sample_size=self.sample_size,
             **self.common(),
         )
-
-    def _plugin(self, learner: Learner) -> Any:
-        from avalanche.training.plugins import AGEMPlugin
-
-        return next(p for p in learner.template.plugins if isinstance(p, AGEMPlugin))
 
     def resize(self, learner: Learner) -> None:
         self._plugin(learner).patterns_per_experience = self.per_class * len(learner.history[-1])

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from clfusion_strategies.common.avalanche import Learner, RehearsalStrategy
+from clfusion_strategies.common.avalanche import RehearsalStrategy
 
 from clfusion.core.hookspecs import hookimpl
 from clfusion.core.strategy import Strategy
@@ -20,6 +20,7 @@ class AvGDumb(RehearsalStrategy):
 
     name = "av-gdumb"
     description = "Avalanche GDumb: retrained from scratch on a class-balanced buffer"
+    plugin_name = "GDumbPlugin"
 
     def build(self, dim: int) -> Any:
         from avalanche.training import GDumb
@@ -32,18 +33,6 @@ class AvGDumb(RehearsalStrategy):
             mem_size=self.per_class,
             **self.common(),
         )
-
-    def _plugin(self, learner: Learner) -> Any:
-        from avalanche.training.plugins import GDumbPlugin
-
-        return next(p for p in learner.template.plugins if isinstance(p, GDumbPlugin))
-
-    def resize(self, learner: Learner) -> None:
-        plugin = self._plugin(learner)
-        plugin.mem_size = plugin.storage_policy.max_size = self.per_class * learner.seen
-
-    def rows(self, learner: Learner) -> int:
-        return len(self._plugin(learner).storage_policy.buffer)
 
 
 @hookimpl

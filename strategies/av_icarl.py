@@ -21,6 +21,7 @@ class AvICaRL(RehearsalStrategy):
 
     name = "av-icarl"
     description = "Avalanche iCaRL: herded exemplars, distillation, nearest-mean prediction"
+    plugin_name = "_ICaRLPlugin"
 
     def build(self, dim: int) -> Any:
         import torch
@@ -39,11 +40,6 @@ class AvICaRL(RehearsalStrategy):
             fixed_memory=True,
             **self.common(),
         )
-
-    def _plugin(self, learner: Learner) -> Any:
-        from avalanche.training.supervised.icarl import _ICaRLPlugin
-
-        return next(p for p in learner.template.plugins if isinstance(p, _ICaRLPlugin))
 
     def resize(self, learner: Learner) -> None:
         self._plugin(learner).memory_size = self.per_class * learner.seen

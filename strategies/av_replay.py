@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from clfusion_strategies.common.avalanche import Learner, RehearsalStrategy
+from clfusion_strategies.common.avalanche import RehearsalStrategy
 
 from clfusion.core.hookspecs import hookimpl
 from clfusion.core.strategy import Strategy
@@ -21,6 +21,7 @@ class AvReplay(RehearsalStrategy):
 
     name = "av-replay"
     description = "Avalanche Replay: rehearsal buffer of per_class rows per class"
+    plugin_name = "ReplayPlugin"
 
     def build(self, dim: int) -> Any:
         from avalanche.training import Replay
@@ -33,18 +34,6 @@ class AvReplay(RehearsalStrategy):
             mem_size=self.per_class,
             **self.common(),
         )
-
-    def _plugin(self, learner: Learner) -> Any:
-        from avalanche.training.plugins import ReplayPlugin
-
-        return next(p for p in learner.template.plugins if isinstance(p, ReplayPlugin))
-
-    def resize(self, learner: Learner) -> None:
-        plugin = self._plugin(learner)
-        plugin.mem_size = plugin.storage_policy.max_size = self.per_class * learner.seen
-
-    def rows(self, learner: Learner) -> int:
-        return len(self._plugin(learner).storage_policy.buffer)
 
 
 @hookimpl

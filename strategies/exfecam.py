@@ -114,9 +114,8 @@ from clfusion.core.strategy import (
 )
 
 MODES = ("exact", "paper", "authors")
-#: the pseudo-label gate's quantile in ``exact`` mode (see the module docstring; 0.9 before:
-#: on av-digits under ``pool`` it let rows of classes not learned yet in, 0.25 none,
-#: docs/experiments.md)
+#: the pseudo-label gate's quantile in ``exact`` mode (module docstring; 0.9 before: on av-digits
+#: under ``pool`` it let rows of classes not learned yet in, 0.25 none, docs/experiments.md)
 DEFAULT_GATE = 0.25
 SHRINKAGES = ("oas", "fixed")
 #: parameters ``mode="authors"`` fixes, with the defaults they must keep

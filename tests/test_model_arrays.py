@@ -100,8 +100,13 @@ def test_a_mapping_of_domains_is_fused_per_observation(digits):
     ]
     np.testing.assert_allclose(fused, fusion.fuse(parts))
     names, unknown = model.predict(pair, return_unknown=True)
-    alone = [model.predict(v, d, return_unknown=True)[1] for d, v in pair.items()]
-    assert (unknown == (alone[0] & alone[1])).all()
+    # an observation is judged on both domains at once, as a predict group or a ROS window
+    left, right = parts
+    judged = [
+        model.observation_unknown({"left": left[i : i + 1], "right": right[i : i + 1]})[1]
+        for i in range(len(left))
+    ]
+    assert unknown.tolist() == judged
     assert model.score(pair, yt) >= max(model.score(v, yt, d) for d, v in pair.items()) - 0.02
     with pytest.raises(DataError, match="as many in every domain, got left 10, right 9"):
         model.predict({"left": Xt[:10, :32], "right": Xt[:9, 32:]})

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -306,7 +307,24 @@ def test_results_of_schema_2_are_validated_and_version_1_files_still_fit_their_o
         results.validate({**data, "schema_version": 1})  # per_seed entries: no metrics then
 
 
-def test_the_docs_metric_example_installs_and_measures_as_written(tmp_path, fresh_registry):
+@pytest.fixture
+def own_mypkg(monkeypatch):
+    """The docs' examples all call their package ``mypkg``: one imported by another test is
+    set aside for this test's, and this test's is dropped after it."""
+
+    def ours() -> list[str]:
+        return [m for m in sys.modules if m == "mypkg" or m.startswith("mypkg.")]
+
+    for name in ours():
+        monkeypatch.delitem(sys.modules, name)
+    yield
+    for name in ours():
+        del sys.modules[name]
+
+
+def test_the_docs_metric_example_installs_and_measures_as_written(
+    tmp_path, fresh_registry, own_mypkg
+):
     from test_plugin_examples import doc_example
 
     entry_points, modules = doc_example("clfusion.metrics")

@@ -109,20 +109,13 @@ def run_seed(
     exactly what an uninterrupted one would.
     """
     domains, hidden = _seed_domains(strategy, prepared, seed, ssl)
-    plan = experience_plan(
-        domains,
-        prepared.n_classes,
-        n_experiences,
-        seed,
-        classes_per_experience=classes_per_experience,
-    )
+    n, per = prepared.n_classes, classes_per_experience
+    plan = experience_plan(domains, n, n_experiences, seed, classes_per_experience=per)
     ctx = SeedRun(hooks or Hooks(), dict(run_info or {}, seed=seed), out, strategy)
     routing = ssl.unlabeled if hidden else "pool"
     stream = experiences(domains, plan, seed, hidden=hidden, routing=routing)
     chosen = {} if metrics is None else {"metrics": metrics}  # an evaluator of old may lack it
-    measure = evaluator(
-        ctx.run, domains, plan, prepared.n_classes, seed, hook=ctx.hooks.hook, **chosen
-    )
+    measure = evaluator(ctx.run, domains, plan, n, seed, hook=ctx.hooks.hook, **chosen)
     resume = _restore(strategy, measure, resumed, checkpoint)
     with ctx.hooks.registered(measure):
         ssl_rows = _replay(stream, len(plan), measure, ctx, batch_size, progress, resume)

@@ -461,13 +461,23 @@ class RehearsalStrategy(AvalancheStrategy):
         self.per_class = per_class
         super().__init__(layers, hidden, epochs, lr, minibatch, seed, outputs)
 
+    #: the class name of the Avalanche plugin that holds the buffer (``ReplayPlugin``, ...)
+    plugin_name: ClassVar[str] = ""
+
+    def _plugin(self, learner: Learner) -> Any:
+        """The domain's template's buffer plugin (:attr:`plugin_name`)."""
+        plugins = learner.template.plugins
+        return next(p for p in plugins if type(p).__name__ == self.plugin_name)
+
     def resize(self, learner: Learner) -> None:
-        """Set the template's buffer size from ``per_class`` and the classes seen."""
-        raise NotImplementedError
+        """Set the buffer size from ``per_class`` and the classes seen: by default a plugin
+        with a storage policy (Replay's and GDumb's), whose total is ``mem_size``."""
+        plugin = self._plugin(learner)
+        plugin.mem_size = plugin.storage_policy.max_size = self.per_class * learner.seen
 
     def rows(self, learner: Learner) -> int:
-        """Rows the domain's buffer holds now."""
-        raise NotImplementedError
+        """Rows the domain's buffer holds now (by default its storage policy's buffer)."""
+        return len(self._plugin(learner).storage_policy.buffer)
 
     def before_train(self, learner: Learner) -> None:
         self.resize(learner)
