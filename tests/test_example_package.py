@@ -138,7 +138,8 @@ def test_uninstalled_it_is_gone(venv, digits_npz, tmp_path):
     removed = _run([sys.executable, "-m", "pip", "--python", str(venv), "uninstall", "-y", "-q",
                     "clfusion-ncm"])  # fmt: skip
     assert removed.returncode == 0, removed.stderr
-    assert "ncm" not in _clfusion(venv, "list").stdout.split("loggers:")[0]
+    listed = _clfusion(venv, "list").stdout.split("loggers:")[0].splitlines()
+    assert not [line for line in listed if line.split()[:1] == ["ncm"]]  # av-ncm stays
     ran = _clfusion(venv, "bench", "--strategy", "ncm", "--data", str(digits_npz), "--out",
                     str(tmp_path / "o"))  # fmt: skip
     assert ran.returncode == 2 and "unknown strategy 'ncm'" in ran.stderr

@@ -192,6 +192,9 @@ def test_wandb_offline_runs_hold_the_runs_numbers(logged):
 @pytest.mark.slow  # starts W&B's service process
 def test_wandb_refusing_to_start_is_one_line(digits_npz, tmp_path, capsys, monkeypatch):
     """Online without an API key, W&B refuses the run: one line naming both ways out."""
+    import wandb
+
+    wandb.teardown()  # the settings of an earlier (offline) test's W&B service are process-wide
     monkeypatch.delenv("WANDB_API_KEY", raising=False)
     monkeypatch.setenv("WANDB_MODE", "online")
     monkeypatch.setenv("NETRC", str(tmp_path / "no-netrc"))

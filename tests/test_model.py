@@ -85,8 +85,11 @@ def test_fresh_process_predicts_as_the_model_in_memory(fitted, tmp_path):
     assert [r["fused"] for r in got] == [r["fused"] for r in expected]
     assert list(got[0]) == ["path", "domain", "group", "label", "prediction", "score"] + [
         "unknown",
+        "p_known",
         "fused",
+        "fused_unknown",
     ]
+    assert [float(r["p_known"]) for r in got] == pytest.approx([r["p_known"] for r in expected])
     assert "accuracy vision" in done.stderr and "unknown rate, unknown classes" in done.stderr
     known = [r for r in expected if r["label"] in KNOWN]
     assert np.mean([r["prediction"] == r["label"] for r in known]) > 0.8

@@ -58,10 +58,13 @@ def test_every_strategy_scores_the_same_after_loading_in_a_fresh_process(
         keep_rows = full["y"] < 4
         np.savez(tmp_path / "digits.npz", **{k: full[k][keep_rows] for k in full.files})
     data = tmp_path / "digits.npz"
-    argv = ["bench", "--strategy", "all", "--data", str(data), "--seeds", "1"]
+    # clfusion's own strategies: Avalanche's are saved, loaded and compared one by one in
+    # tests/test_avalanche_strategies.py (av-fecam cannot score these negative features)
+    own = [n for n in registry.strategies() if not n.startswith("av-")]
+    argv = ["bench", "--strategy", ",".join(own), "--data", str(data), "--seeds", "1"]
     argv += ["--experiences", "2", "--quiet", "--save-model", "--out", str(tmp_path / "bench")]
     assert main(argv) == 0, capsys.readouterr().err
-    names = sorted(registry.strategies())
+    names = sorted(own)
     assert sorted(trained) == names and len(names) >= 6
     # the test rows the runner scored (the features modality: the same for every k), as
     # each strategy sees them: fused observations for a strategy that fuses domains
