@@ -214,11 +214,13 @@ def test_a_third_party_figure_plugin_sees_labelled_runs(tmp_path, capsys, monkey
 # -- the real av-digits benchmark --------------------------------------------------------
 @pytest.fixture(scope="module")
 def av_digits_runs(tmp_path_factory):
-    """Every registered strategy on av-digits (one seed) and the exFeCAM ILFR ablation."""
+    """Every registered strategy on av-digits (one seed; two at once, each in its own
+    one-thread process: ``--jobs``' path end to end, and half the wall time on CI's 2 cores)
+    and the exFeCAM ILFR ablation."""
     root = tmp_path_factory.mktemp("av")
     outputs = {}
     for name, argv in {
-        "all": ["--strategy", "all", "--seeds", "1"],
+        "all": ["--strategy", "all", "--seeds", "1", "--jobs", "2", "--threads", "1"],
         "ablation": ["--strategy", "exfecam", "--ablate-layers", "1,2", "--seeds", "1"],
     }.items():
         code = main(["bench", *argv, "--quiet", "--out", str(root / name)])

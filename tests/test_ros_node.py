@@ -352,3 +352,57 @@ def test_bag_commands_without_rosbags_say_which_extra_to_install(tmp_path, comma
     err = done.stderr.strip()
     assert len(err.splitlines()) == 1 and "pip install 'clfusion[ros]'" in err, err
     assert not (tmp_path / "out").exists()
+
+
+# -- ros export of a waveform domain ----------------------------------------------------------
+
+
+def _bag_of_chunks(path: Path, wave: np.ndarray, rate: int, chunk: int) -> None:
+    """A ROS 1 bag as ``ros record`` writes one: the finger closing, ``wave`` published on
+    ``/clfusion/mic`` in ``Float32MultiArray`` chunks at ``rate`` Hz, the finger opening."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    f32, arr = "std_msgs/msg/Float32", "std_msgs/msg/Float32MultiArray"
+    layout = store.types["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0)
+    with Writer(path) as writer:
+        act = writer.add_connection("/clfusion/actuation", f32, typestore=store)
+        mic = writer.add_connection("/clfusion/mic", arr, typestore=store)
+
+        def at(seconds: float) -> int:
+            return int((100 + seconds) * 1e9)
+
+        writer.write(act, at(0), store.serialize_ros1(store.types[f32](data=1.0), f32))
+        for k, start in enumerate(range(0, len(wave), chunk)):
+            msg = store.types[arr](layout=layout, data=wave[start : start + chunk])
+            writer.write(mic, at(0.01 + k * chunk / rate), store.serialize_ros1(msg, arr))
+        end = at(0.02 + len(wave) / rate)
+        writer.write(act, end, store.serialize_ros1(store.types[f32](data=0.0), f32))
+
+
+def test_export_writes_a_waveform_domain_as_one_wav_per_window(tmp_path, capsys):
+    """A bag of 16 kHz chunks exported with ``--modality mic=audio --audio-rate 16000``: one
+    WAV for the grasp, which the audio modality loads as the node's joined, resampled chunks;
+    without ``--modality`` the chunks are readings (a tactile CSV)."""
+    from clfusion.cli.main import main
+    from clfusion.core import registry
+    from clfusion.ros.windows import waveform
+
+    audio = registry.lookup("modalities", "audio")
+    rng = np.random.default_rng(0)
+    wave = (0.3 * np.sin(np.arange(8000) / 7.0) + 0.01 * rng.normal(size=8000)).astype(np.float32)
+    bag = tmp_path / "mic.bag"
+    _bag_of_chunks(bag, wave, 16000, 800)
+    argv = ["ros", "export", str(bag), "--label", "hum", "--modality", "mic=audio"]
+    assert main([*argv, "--audio-rate", "16000", "--out", str(tmp_path / "out")]) == 0
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert info["windows"] == 1 and info["rows"] == 1 and info["malformed"] == 0
+    manifest = (tmp_path / "out" / "manifest.csv").read_text().splitlines()
+    assert manifest[1].startswith("mic/w0000.wav,hum,audio,w0000,,mic"), manifest
+    chunks = [wave[i : i + 800] for i in range(0, len(wave), 800)]
+    want = waveform(audio, chunks, 16000)
+    np.testing.assert_allclose(audio.load(tmp_path / "out" / "mic" / "w0000.wav"), want, atol=1e-6)
+    assert len(want) == 4000  # half a second at the modality's 8 kHz
+    assert main(["ros", "export", str(bag), "--label", "hum", "--out", str(tmp_path / "t")]) == 0
+    assert (tmp_path / "t" / "mic" / "w0000.csv").is_file()

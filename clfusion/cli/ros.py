@@ -232,7 +232,13 @@ def _add_export(rsub: Any) -> None:
         default=[],
         metavar="DOMAIN=MODALITY",
         help="modality of a domain in the manifest (default: the one installed modality that "
-        "takes the domain's readings or frames: tactile, vision)",
+        "takes the domain's readings or frames: tactile, vision; audio: written as WAV)",
+    )
+    export.add_argument(
+        "--audio-rate",
+        type=_positive,
+        default=None,
+        help="samples per second of waveform domains' chunks (Hz; default the modality's own)",
     )
 
 

@@ -133,11 +133,13 @@ def domain_of(topic: str, names: dict[str, str]) -> str:
 
 def modality_for(domain: str, kind: str, named: dict[str, str]) -> str:
     """The manifest's modality of a domain whose messages carry ``kind``: ``--modality
-    DOMAIN=NAME`` (a modality of that kind), else the one installed modality of that kind."""
+    DOMAIN=NAME`` (a modality of that kind; a waveform modality for ``Float32MultiArray``
+    readings, which carry its chunks), else the one installed modality of that kind."""
     from clfusion.core import registry
 
     if domain in named:
-        if decode.kind(registry.lookup("modalities", named[domain])) != kind:
+        takes = decode.kind(registry.lookup("modalities", named[domain]))
+        if takes != kind and (takes, kind) != ("waveform", "readings"):
             raise UsageError(f"--modality {domain}={named[domain]}: it does not take {kind}")
         return named[domain]
     found = sorted(n for n, m in registry.modalities().items() if decode.kind(m) == kind)
@@ -187,7 +189,8 @@ def export(args: Any) -> int:
     tmp = out.with_name(f".{out.name}.{os.getpid()}.partial")
     shutil.rmtree(tmp, ignore_errors=True)
     try:
-        rows = write_windows(tmp, named, modality_of)
+        rates = {d: args.audio_rate for d in modality_of} if args.audio_rate else {}
+        rows = write_windows(tmp, named, modality_of, rates)
         os.rename(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -213,14 +216,18 @@ def _add_sample(
 ) -> bool:
     """Add one sample message, timed as the node times it (its ``header.stamp``, else its
     recording time); ``False`` when it is malformed (a readings domain's channel count is
-    that of its first reading)."""
+    that of its first reading; a waveform domain's messages are chunks of any length)."""
+    from clfusion.core import registry
+
     modality_of, width = seen
     kind, fmt = SAMPLE_TYPES[conn.msgtype]
     domain = domain_of(conn.topic, args.domain)
     if domain not in modality_of:
         modality_of[domain] = modality_for(domain, kind, getattr(args, "modality", {}))
     try:
-        if kind == "readings":
+        if decode.kind(registry.lookup("modalities", modality_of[domain])) == "waveform":
+            value = decode.chunk(msg)
+        elif kind == "readings":
             n = len(str(msg.data).split(",")) if fmt == "csv" else len(msg.data)
             value = decode.reading(fmt, msg, width.setdefault(domain, n))
         else:

@@ -360,12 +360,16 @@ def _best(model: Any, scores: np.ndarray) -> str | None:
 
 
 def write_windows(
-    folder: Path, windows: list[tuple[Window, str, str]], modality_of: dict[str, str]
+    folder: Path,
+    windows: list[tuple[Window, str, str]],
+    modality_of: dict[str, str],
+    rates: dict[str, float] | None = None,
 ) -> int:
     """Write ``(window, label, group)`` triples into ``folder`` (created): per window and
-    domain the readings of a ``takes_readings`` modality as one CSV (``DOMAIN/GROUP.csv``),
-    else one PNG per frame, and ``manifest.csv``
-    (split empty, so ``fit`` carves pre-training rows and ``learn`` learns
+    domain the readings of a ``takes_readings`` modality as one CSV (``DOMAIN/GROUP.csv``), a
+    ``takes_waveform`` domain's chunks as one WAV at the modality's rate (``DOMAIN/GROUP.wav``;
+    ``rates``: the chunks' declared rate, default the modality's), else one PNG per frame, and
+    ``manifest.csv`` (split empty, so ``fit`` carves pre-training rows and ``learn`` learns
     them; ``unlabeled`` without a label). Returns the rows written."""
     import cv2
 
@@ -377,9 +381,15 @@ def write_windows(
             (folder / domain).mkdir(parents=True, exist_ok=True)
             modality = modality_of[domain]
             split = "" if label else "unlabeled"
-            if capabilities.has(registry.lookup("modalities", modality), "takes_readings"):
+            plugin = registry.lookup("modalities", modality)
+            if capabilities.has(plugin, "takes_readings"):
                 rel = f"{domain}/{group}.csv"
                 (folder / rel).write_text(_series_csv(np.stack(samples)))
+                rows.append((rel, label, modality, group, split, domain))
+                continue
+            if capabilities.has(plugin, "takes_waveform"):
+                rel = f"{domain}/{group}.wav"
+                _write_wav(folder / rel, plugin, samples, (rates or {}).get(domain))
                 rows.append((rel, label, modality, group, split, domain))
                 continue
             for i, image in enumerate(samples):
@@ -401,6 +411,15 @@ def write_windows(
 
 #: channel order of an RGB(A) frame as OpenCV writes it (BGR(A))
 _BGR = {3: [2, 1, 0], 4: [2, 1, 0, 3]}
+
+
+def _write_wav(path: Path, modality: Any, chunks: list[np.ndarray], rate: float | None) -> None:
+    """A waveform domain's chunks as the float WAV the node would classify: joined and
+    resampled to the modality's own rate (:func:`waveform`), so ``load`` reads them back
+    unchanged."""
+    import soundfile as sf
+
+    sf.write(str(path), waveform(modality, chunks, rate), int(modality.sample_rate), "FLOAT")
 
 
 def _series_csv(series: np.ndarray) -> str:
