@@ -145,13 +145,35 @@ def measure(
     held_out: Path | None = None,
     cache: Path | None = None,
 ) -> dict:
-    from clfusion import Model
+    """Fit without the ``unknown`` classes, save, load back, and measure (module docstring)."""
     from clfusion.core import registry
 
     source = registry.lookup("benchmarks", benchmark).build(None)
     unknown = unknown or source.classes[-n_unknown:]
     known_source, held = _without(source, unknown)
     _declare_splits(known_source)
+    model, result = _fit_saved(known_source, quantile, cache)
+    result = {"benchmark": benchmark, "unknown_classes": unknown, **result}
+    known_all, novel_all = {}, {}
+    for d in known_source.domains:
+        known_all[d.name], novel_all[d.name], entry = _domain(
+            model, source, known_source, d, held[d.name], unknown, latency_rows
+        )
+        result["domains"][d.name] = entry
+    result["fused"] = _fused(model, known_all, novel_all)
+    if held_out is not None:
+        result["held_out"] = held_out_rates(model, held_out, unknown)
+    class_domains = sum(len(model.calibration.get(d, {})) for d in result["domains"])
+    result["class_domains"] = class_domains
+    result["bundle_bytes_per_class_domain"] = result["bundle_bytes"] / max(class_domains, 1)
+    return result
+
+
+def _fit_saved(known_source, quantile: float, cache: Path | None):
+    """The exfecam model of ``known_source``, saved and loaded back, with what the result
+    says of it: sizes, fit time, classes."""
+    from clfusion import Model
+
     start = time.perf_counter()
     model = Model.fit_source(
         "exfecam",
@@ -166,9 +188,7 @@ def measure(
         size = sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
         extractor_bytes = sum(f.stat().st_size for f in path.rglob("extractor.safetensors"))
         model = Model.load(path)
-    result = {
-        "benchmark": benchmark,
-        "unknown_classes": unknown,
+    return model, {
         "unknown_quantile": quantile,
         "pretrain_only_classes": model.pretrain_classes,
         "learned_classes": sorted(
@@ -179,43 +199,47 @@ def measure(
         "extractor_bytes": extractor_bytes,
         "domains": {},
     }
-    class_domains = 0
-    known_all, novel_all = {}, {}
-    for d in known_source.domains:
-        modality = registry.lookup("modalities", d.modality)
-        test = np.flatnonzero(d.splits == "test")
-        known_raw = [_raw(modality, d.items[i]) for i in test]
-        novel_raw = [_raw(modality, item) for item in held[d.name]]
-        names, _, _, kscores = model.classify(d.name, known_raw)
-        _, _, _, nscores = model.classify(d.name, novel_raw)
-        truth = [known_source.classes[int(d.labels[i])] for i in test]
-        whole = next(x for x in source.domains if x.name == d.name)
-        novel_rows = [i for i, lab in enumerate(whole.labels) if source.classes[lab] in unknown]
-        known_all[d.name] = (kscores, truth, [str(d.groups[i]) for i in test])
-        novel_all[d.name] = (
-            nscores,
-            [source.classes[whole.labels[i]] for i in novel_rows],
-            [str(whole.groups[i]) for i in novel_rows],
-        )
-        times = []
-        for item in [d.items[i] for i in test[:latency_rows]]:
-            t0 = time.perf_counter()
-            model.classify(d.name, [_raw(modality, item)])
-            times.append(time.perf_counter() - t0)
-        class_domains += len(model.calibration.get(d.name, {}))
-        result["domains"][d.name] = {
-            "modality": d.modality,
-            "accuracy_known": 100.0 * float(np.mean(np.array(names) == np.array(truth))),
-            **_rates(model, {d.name: kscores}, {d.name: nscores}, d.name),
-            "latency_ms_median": 1000.0 * float(np.median(times)),
-            "latency_includes_file_decoding": not isinstance(d.items[0], np.ndarray),
-        }
-    result["fused"] = _fused(model, known_all, novel_all)
-    if held_out is not None:
-        result["held_out"] = held_out_rates(model, held_out, unknown)
-    result["class_domains"] = class_domains
-    result["bundle_bytes_per_class_domain"] = size / max(class_domains, 1)
-    return result
+
+
+def _domain(model, source, known_source, d, novel_items, unknown, latency_rows: int):
+    """One domain's known and never-seen ``(scores, labels, groups)`` and its result entry."""
+    from clfusion.core import registry
+    from clfusion.model.calibration import SCALES, choose_scale
+
+    modality = registry.lookup("modalities", d.modality)
+    test = np.flatnonzero(d.splits == "test")
+    names, _, _, kscores = model.classify(d.name, [_raw(modality, d.items[i]) for i in test])
+    _, _, _, nscores = model.classify(d.name, [_raw(modality, item) for item in novel_items])
+    truth = [known_source.classes[int(d.labels[i])] for i in test]
+    whole = next(x for x in source.domains if x.name == d.name)
+    novel_rows = [i for i, lab in enumerate(whole.labels) if source.classes[lab] in unknown]
+    known = (kscores, truth, [str(d.groups[i]) for i in test])
+    novel = (
+        nscores,
+        [source.classes[whole.labels[i]] for i in novel_rows],
+        [str(whole.groups[i]) for i in novel_rows],
+    )
+    evidence = model.scale_evidence.get(d.name)
+    entry = {
+        "modality": d.modality,
+        "accuracy_known": 100.0 * float(np.mean(np.array(names) == np.array(truth))),
+        **_rates(model, {d.name: kscores}, {d.name: nscores}, d.name),
+        "scale": SCALES[0] if choose_scale(evidence) else SCALES[1],
+        "scale_evidence": None if evidence is None else [float(v) for v in evidence],
+        "latency_ms_median": _latency(model, modality, d, test[:latency_rows]),
+        "latency_includes_file_decoding": not isinstance(d.items[0], np.ndarray),
+    }
+    return known, novel, entry
+
+
+def _latency(model, modality, d, rows) -> float:
+    """Median milliseconds of ``Model.classify`` on one raw sample (load to class)."""
+    times = []
+    for item in [d.items[i] for i in rows]:
+        t0 = time.perf_counter()
+        model.classify(d.name, [_raw(modality, item)])
+        times.append(time.perf_counter() - t0)
+    return 1000.0 * float(np.median(times))
 
 
 def _held_rows(shared: Path, vendored: set[str]) -> dict[str, list[tuple[Path | np.ndarray, str]]]:

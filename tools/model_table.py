@@ -24,8 +24,8 @@ SOURCES = ("av-digits", "icub-grasp", "icub-grasp-objects")
 START, END = "<!-- model-table -->", "<!-- /model-table -->"
 HEADER = (
     "| benchmark, rows | domain | accuracy known | AUROC (p-value) | AUROC (best score) "
-    "| known rows flagged | never-seen rows flagged | rows known / never-seen |\n"
-    "| --- | --- | --- | --- | --- | --- | --- | --- |"
+    "| known rows flagged | never-seen rows flagged | rows known / never-seen | p-value scale |\n"
+    "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"
 )
 
 
@@ -43,8 +43,18 @@ def _line(where: str, domain: str, entry: dict) -> str:
         f"| {where} | {domain} | {'' if acc is None else f'{acc:.1f}%'} | "
         f"{_auc(entry['auroc'])} | {_auc(entry.get('auroc_best_score'))} | "
         f"{_pct(entry['unknown_rate_known'])} | {_pct(entry['unknown_rate_unknown'])} | "
-        f"{entry['known_rows']} / {entry['unknown_rows']} |"
+        f"{entry['known_rows']} / {entry['unknown_rows']} | {_scale(entry)} |"
     )
+
+
+def _scale(entry: dict) -> str:
+    """The domain's chosen p-value scale and its class-held-out AUROCs (class / pooled)."""
+    evidence = entry.get("scale_evidence")
+    if not entry.get("scale"):
+        return ""
+    if not evidence:
+        return entry["scale"]
+    return f"{entry['scale']} ({evidence[0]:.3f} / {evidence[1]:.3f})"
 
 
 def render(perf: Path = ROOT / "perf") -> str:

@@ -57,7 +57,9 @@ def standardise(scores: np.ndarray, cal: np.ndarray) -> np.ndarray:
     return (scores - centre) / (spread if spread > 0 else 1.0)
 
 
-def class_pvalues(scores: np.ndarray, calibration: Sequence[np.ndarray | None]) -> np.ndarray:
+def class_pvalues(
+    scores: np.ndarray, calibration: Sequence[np.ndarray | None], per_class: bool = True
+) -> np.ndarray:
     """Per row and class, the conformal p-value of the row's score to that class ``(n, C)``.
 
     ``calibration[j]`` holds class ``j``'s own rows' out-of-sample scores. Each class's scores
@@ -68,16 +70,18 @@ def class_pvalues(scores: np.ndarray, calibration: Sequence[np.ndarray | None]) 
     this one. Pooling makes ``alpha = 0.05`` reachable with a few rows per class (a class's
     own 30 rows could flag only below their minimum). A class with fewer than
     :data:`MIN_CALIBRATION` scores gives 1 to every finite score; a non-finite score (a class
-    the domain cannot score) gives NaN: no evidence (:func:`combine_pvalues` leaves it out)."""
+    the domain cannot score) gives NaN: no evidence (:func:`combine_pvalues` leaves it out).
+    With ``per_class`` False the scores are pooled as they are (no class scale): the p-value is
+    then the share of calibration rows whose own-class score is at most the row's, which ranks
+    rows as the raw score does (:func:`clfusion.model.calibration.choose_scale` picks)."""
     scores = np.asarray(scores, dtype=np.float64)
     out = np.full(scores.shape, np.nan)
     usable = [
         j for j, cal in enumerate(calibration) if cal is not None and len(cal) >= MIN_CALIBRATION
     ]
+    scale = standardise if per_class else _as_is
     pooled = np.sort(
-        np.concatenate(
-            [np.zeros(0)] + [standardise(calibration[j], calibration[j]) for j in usable]
-        )
+        np.concatenate([np.zeros(0)] + [scale(calibration[j], calibration[j]) for j in usable])
     )
     for j, cal in enumerate(calibration):
         col = scores[..., j]
@@ -85,10 +89,15 @@ def class_pvalues(scores: np.ndarray, calibration: Sequence[np.ndarray | None]) 
         if j not in usable:
             out[..., j] = np.where(ok, 1.0, np.nan)
             continue
-        z = standardise(np.where(ok, col, 0.0), np.asarray(cal, dtype=np.float64))
+        z = scale(np.where(ok, col, 0.0), np.asarray(cal, dtype=np.float64))
         below = np.searchsorted(pooled, z, side="right")
         out[..., j] = np.where(ok, (1.0 + below) / (len(pooled) + 1.0), np.nan)
     return out
+
+
+def _as_is(scores: np.ndarray, cal: np.ndarray) -> np.ndarray:
+    """No class scale: :func:`class_pvalues` with ``per_class`` False."""
+    return np.asarray(scores, dtype=np.float64)
 
 
 def combine_pvalues(per_domain: Sequence[np.ndarray]) -> np.ndarray:
@@ -124,11 +133,14 @@ def unknown(pvalue: np.ndarray, alpha: float) -> np.ndarray:
 
 
 def unknown_rows(
-    scores: np.ndarray, calibration: Sequence[np.ndarray | None], alpha: float
+    scores: np.ndarray,
+    calibration: Sequence[np.ndarray | None],
+    alpha: float,
+    per_class: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """A strategy's per-class scores ``(n, C)`` (higher: closer; ``-distance`` for prototype
     strategies) to each row's :func:`known_pvalue` and unknown flag, against per-class
     calibration scores: the one test for a row far from every class, for whoever has scores
     (``predict``, ROS, or a learner keeping far rows from being pseudo-labelled)."""
-    p = known_pvalue(class_pvalues(scores, calibration))
+    p = known_pvalue(class_pvalues(scores, calibration, per_class))
     return p, unknown(p, alpha)

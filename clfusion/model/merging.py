@@ -14,7 +14,11 @@ in one line, before anything changes.
 Unknown calibration: a class only one model learned keeps that model's out-of-sample scores
 (calibrated on that class's rows alone, as a fit on the union computes them); a class several
 models learned pools theirs (each scored by a learner of its own model's other folds, not of
-the union's: the rows are not kept, so the union's calibration cannot be recomputed)."""
+the union's: the rows are not kept, so the union's calibration cannot be recomputed). Each
+domain's p-value scale evidence is the models' pooled, weighted by their rows
+(:func:`clfusion.model.calibration.pool_evidence`): a fit on the union would rerun the
+class-held-out check over every class at once, so the merged model's scale can differ from
+the union's where the two AUROCs are close."""
 
 from __future__ import annotations
 
@@ -25,6 +29,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from clfusion.core.errors import UsageError
+from clfusion.model.calibration import pool_evidence
 
 if TYPE_CHECKING:
     from clfusion.model.domain import DomainPart
@@ -93,6 +98,8 @@ def merge_models(models: list[Model]) -> Model:
             for c, cal in table.items():  # both models' out-of-sample scores of the class
                 have = mine.get(index[c], np.zeros(0))
                 mine[index[c]] = np.sort(np.concatenate([have, cal]))
+        for name, evidence in other.scale_evidence.items():
+            merged.scale_evidence[name] = pool_evidence(merged.scale_evidence.get(name), evidence)
         for name in other.pretrain_classes:
             if name not in merged.pretrain_classes and name not in merged.learned_classes:
                 merged.pretrain_classes.append(name)

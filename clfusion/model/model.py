@@ -35,7 +35,7 @@ from clfusion.core.bundle import BundleReader, BundleWriter
 from clfusion.core.errors import ClfusionError, DataError, UsageError
 from clfusion.core.strategy import Strategy, flatten_state
 from clfusion.experiment import fusion
-from clfusion.model.calibration import calibrate, calibration_state
+from clfusion.model.calibration import calibration_state, choose_scale, recalibrate
 from clfusion.model.domain import DomainPart, fit_domain, held_classes, weights_digest
 from clfusion.model.reading import (
     STRATEGY_FILE,
@@ -44,6 +44,7 @@ from clfusion.model.reading import (
     json_object,
     load_part,
     read_calibration,
+    read_scales,
     restore_strategy,
 )
 from clfusion.model.rows import predict_folder
@@ -71,6 +72,8 @@ class Model:
     pretrain_protocol: str = "disjoint"
     #: what the last fit or learn learned: per domain its rows and classes (not saved)
     learned: dict[str, Any] = field(default_factory=dict)
+    #: per domain what picks its p-values' scale (:func:`clfusion.model.calibration.choose_scale`)
+    scale_evidence: dict[str, np.ndarray] = field(default_factory=dict)
 
     # -- fitting ----------------------------------------------------------------------------
     @classmethod
@@ -309,9 +312,9 @@ class Model:
         return int(state["done"])
 
     def _calibrate(self, domain: str, F: np.ndarray, y: np.ndarray) -> dict[int, np.ndarray]:
-        """Per class, its rows' out-of-sample own-class scores, sorted
-        (:func:`clfusion.model.calibration.calibrate`)."""
-        return calibrate(self.strategy, domain, F, y)
+        """Per class, its rows' out-of-sample own-class scores, sorted,
+        and the domain's p-value scale evidence (:func:`clfusion.model.calibration.recalibrate`)."""
+        return recalibrate(self, domain, F, y)
 
     def _check_domain(self, name: str, modality: str | None = None) -> None:
         if name not in self.domains:
@@ -422,7 +425,7 @@ class Model:
         p-value of the row's scores (:func:`clfusion.experiment.fusion.class_pvalues`)."""
         table = self.calibration.get(domain, {})
         cal = [table.get(int(c)) for c in self.strategy.classes_]
-        return fusion.class_pvalues(scores, cal)
+        return fusion.class_pvalues(scores, cal, choose_scale(self.scale_evidence.get(domain)))
 
     def known_pvalue(self, domain: str, scores: np.ndarray) -> np.ndarray:
         """Per row, its best class p-value (:func:`clfusion.experiment.fusion.known_pvalue`)."""
@@ -522,6 +525,7 @@ class Model:
         model.pretrain_classes = info["pretrain_classes"]
         model.unknown_quantile = info["unknown_quantile"]
         model.calibration = read_calibration(bundle, model.alpha)
+        model.scale_evidence = read_scales(bundle)
         fitted = [h.get("pretrain") for h in history if isinstance(h, dict) and "fit" in h]
         model.pretrain_protocol = str(
             info.get("pretrain_protocol") or next(iter(fitted), None) or "disjoint"

@@ -146,6 +146,18 @@ def read_calibration(bundle: BundleReader, alpha: float) -> dict[str, dict[int, 
         raise DataError(f"{where}: not the model's unknown calibration ({exc})") from None
 
 
+def read_scales(bundle: BundleReader) -> dict[str, np.ndarray]:
+    """Per domain the p-value scale evidence in ``unknown.safetensors``
+    (:func:`clfusion.model.calibration.read_scale_evidence`); none in an older bundle."""
+    from clfusion.model.calibration import read_scale_evidence
+
+    where = bundle.path / "unknown.safetensors"
+    try:
+        return read_scale_evidence(parse_state(bundle.arrays("unknown.safetensors")[0])[0])
+    except (KeyError, ValueError, TypeError) as exc:
+        raise DataError(f"{where}: not the model's unknown calibration ({exc})") from None
+
+
 def load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
     import torch
 
