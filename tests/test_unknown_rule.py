@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from fakebundle import FakeBundle
 
 from clfusion.experiment import fusion
 from clfusion.model.model import Model
@@ -147,21 +148,6 @@ def test_a_window_combines_its_domains_per_class():
     assert (p, flag) == (record["p_known"], True)
 
 
-class _Bundle:
-    """Stands in for a BundleReader holding one ``unknown.safetensors``."""
-
-    def __init__(self, domains: dict) -> None:
-        from pathlib import Path
-
-        from clfusion.core.strategy import flatten_state
-
-        self.path = Path("bundle")
-        self.state = flatten_state(domains)
-
-    def arrays(self, name):
-        return self.state, {}
-
-
 def test_old_cuts_load_with_the_flags_they_were_saved_with():
     """A bundle of the per-class cut rule: a score below every class's cut was unknown, a class
     with cut -inf accepted every finite score. Loaded, the p-value rule flags the same rows."""
@@ -169,7 +155,7 @@ def test_old_cuts_load_with_the_flags_they_were_saved_with():
 
     old = {"d": {"classes": np.array([0, 2]), "cuts": np.array([-2.0, -10.0])}}
     for alpha in (0.05, 0.3):
-        cal = read_calibration(_Bundle(old), alpha)["d"]
+        cal = read_calibration(FakeBundle(old), alpha)["d"]
         model = _model(1.0 - alpha)
         model.calibration = {"d": cal}
         rows = [[-2.5, -INF, -11.0], [-2.0, -INF, -11.0], [-2.5, -INF, -10.0], [-9.0, 3.0, -20.0]]
@@ -177,13 +163,13 @@ def test_old_cuts_load_with_the_flags_they_were_saved_with():
         got = model.classify("d", [np.array(r) for r in rows])[2]
         assert got.tolist() == [True, False, False, False]
     cal = read_calibration(
-        _Bundle({"d": {"classes": np.array([0]), "cuts": np.array([-INF])}}), 0.05
+        FakeBundle({"d": {"classes": np.array([0]), "cuts": np.array([-INF])}}), 0.05
     )
     assert cal["d"][0].size == 0  # a class without a cut: nothing to judge it by
     new = {"d": {"classes": np.array([0]), "counts": np.array([2]), "scores": np.array([1.0, 0.0])}}
-    np.testing.assert_array_equal(read_calibration(_Bundle(new), 0.05)["d"][0], [0.0, 1.0])
+    np.testing.assert_array_equal(read_calibration(FakeBundle(new), 0.05)["d"][0], [0.0, 1.0])
     from clfusion.core.errors import DataError
 
     bad = {"d": {"classes": np.array([0]), "counts": np.array([3]), "scores": np.array([1.0])}}
     with pytest.raises(DataError, match="not the model's unknown calibration"):
-        read_calibration(_Bundle(bad), 0.05)
+        read_calibration(FakeBundle(bad), 0.05)

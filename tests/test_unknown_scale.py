@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from fakebundle import FakeBundle
 
 from clfusion.core.errors import DataError
 from clfusion.experiment import fusion
@@ -148,28 +149,13 @@ def test_the_scale_is_saved_loaded_and_pooled_by_merge(tmp_path):
     np.testing.assert_array_equal(again.scale_evidence["pixels"], merged.scale_evidence["pixels"])
 
 
-class _Bundle:
-    """Stands in for a BundleReader holding one ``unknown.safetensors``."""
-
-    def __init__(self, domains: dict) -> None:
-        from pathlib import Path
-
-        from clfusion.core.strategy import flatten_state
-
-        self.path = Path("bundle")
-        self.state = flatten_state(domains)
-
-    def arrays(self, name):
-        return self.state, {}
-
-
 def test_an_older_bundle_keeps_the_class_scale_and_a_damaged_scale_is_one_line():
     from clfusion.model.reading import read_scales
 
     old = {"d": {"classes": np.array([0]), "counts": np.array([2]), "scores": np.zeros(2)}}
-    assert read_scales(_Bundle(old)) == {}
+    assert read_scales(FakeBundle(old)) == {}
     good = {"d": {**old["d"], "scale": np.array([0.7, 0.8, 2.0])}}
-    np.testing.assert_array_equal(read_scales(_Bundle(good))["d"], [0.7, 0.8, 2.0])
+    np.testing.assert_array_equal(read_scales(FakeBundle(good))["d"], [0.7, 0.8, 2.0])
     for bad in (np.array([0.7, 0.8]), np.array([0.7, np.nan, 2.0]), np.array([0.7, 0.8, -1.0])):
         with pytest.raises(DataError, match="unknown.safetensors: not the model's unknown"):
-            read_scales(_Bundle({"d": {**old["d"], "scale": bad}}))
+            read_scales(FakeBundle({"d": {**old["d"], "scale": bad}}))
