@@ -7,63 +7,21 @@ holds ``per_class`` rows per class seen; ``alpha`` weighs the logit-matching los
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
-
-from clfusion_strategies.common.avalanche import Learner, RehearsalStrategy
+from clfusion_strategies.common.avalanche import Learner, Param, RehearsalStrategy
 
 from clfusion.core.hookspecs import hookimpl
-from clfusion.core.params import NON_NEGATIVE, POSITIVE_INT
+from clfusion.core.params import NON_NEGATIVE
 from clfusion.core.strategy import Strategy
 
 
 class AvDER(RehearsalStrategy):
-    """``avalanche.training.DER``; ``per_class``, ``alpha`` and ``beta`` as above."""
+    """``avalanche.training.DER``; ``per_class``, ``alpha`` and ``beta`` as above. DER keeps
+    its buffer on the template itself (no plugin named)."""
 
     name = "av-der"
     description = "Avalanche DER++: replayed rows and their stored logits"
-    own_constraints: ClassVar[dict[str, Any]] = {
-        "per_class": POSITIVE_INT,
-        "alpha": NON_NEGATIVE,
-        "beta": NON_NEGATIVE,
-    }
-
-    def __init__(
-        self,
-        layers: int = 1,
-        hidden: int = 256,
-        epochs: int = 10,
-        lr: float = 1e-3,
-        minibatch: int = 32,
-        seed: int | None = None,
-        outputs: int = 100,
-        per_class: int = 20,
-        alpha: float = 0.1,
-        beta: float = 0.5,
-    ) -> None:
-        self.alpha = alpha
-        self.beta = beta
-        super().__init__(layers, hidden, epochs, lr, minibatch, seed, outputs, per_class)
-
-    def build(self, dim: int) -> Any:
-        from avalanche.training import DER
-
-        model, optimizer, criterion = self.network(dim)
-        return DER(
-            model=model,
-            optimizer=optimizer,
-            criterion=criterion,
-            mem_size=self.per_class,
-            alpha=self.alpha,
-            beta=self.beta,
-            **self.common(),
-        )
-
-    def resize(self, learner: Learner) -> None:
-        template = learner.template
-        template.mem_size = template.storage_policy.max_size = self.per_class * learner.seen
-
-    def rows(self, learner: Learner) -> int:
-        return len(learner.template.storage_policy.buffer)
+    template = "DER"
+    params = {"alpha": Param(0.1, NON_NEGATIVE), "beta": Param(0.5, NON_NEGATIVE)}
 
     def extra_bytes(self, learner: Learner) -> int:
         """The buffer's rows with their float32 logits (``outputs`` each)."""

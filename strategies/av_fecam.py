@@ -15,9 +15,7 @@ as a class that cannot win here). ``docs/experiments.md`` counts the disagreemen
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
-
-from clfusion_strategies.common.avalanche import StatisticsStrategy
+from clfusion_strategies.common.avalanche import Param, StatisticsStrategy
 
 from clfusion.core.hookspecs import hookimpl
 from clfusion.core.params import NON_NEGATIVE
@@ -30,31 +28,13 @@ class AvFeCAM(StatisticsStrategy):
 
     name = "av-fecam"
     description = "Avalanche FeCAMClassifier: Mahalanobis to class Gaussians of the features"
-    own_constraints: ClassVar[dict[str, Any]] = {
-        "beta": NON_NEGATIVE,
-        "gamma1": NON_NEGATIVE,
-        "gamma2": NON_NEGATIVE,
+    classifier = "FeCAMClassifier"
+    update = "CurrentDataFeCAMUpdate"
+    params = {
+        "beta": Param(0.5, NON_NEGATIVE, keyword="tukey1"),
+        "gamma1": Param(1.0, NON_NEGATIVE, keyword="shrink1"),
+        "gamma2": Param(1.0, NON_NEGATIVE, keyword="shrink2"),
     }
-
-    def __init__(
-        self,
-        layers: int = 1,
-        outputs: int = 100,
-        beta: float = 0.5,
-        gamma1: float = 1.0,
-        gamma2: float = 1.0,
-    ) -> None:
-        self.beta = beta
-        self.gamma1 = gamma1
-        self.gamma2 = gamma2
-        super().__init__(layers, outputs)
-
-    def build(self, dim: int) -> Any:
-        from avalanche.models import FeCAMClassifier
-        from avalanche.training.plugins import CurrentDataFeCAMUpdate
-
-        classifier = FeCAMClassifier(tukey1=self.beta, shrink1=self.gamma1, shrink2=self.gamma2)
-        return self.prototype_template(dim, classifier, CurrentDataFeCAMUpdate())
 
 
 @hookimpl

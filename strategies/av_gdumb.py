@@ -7,8 +7,6 @@ per class seen (:class:`~clfusion_strategies.common.avalanche.RehearsalStrategy`
 
 from __future__ import annotations
 
-from typing import Any
-
 from clfusion_strategies.common.avalanche import RehearsalStrategy
 
 from clfusion.core.hookspecs import hookimpl
@@ -20,19 +18,8 @@ class AvGDumb(RehearsalStrategy):
 
     name = "av-gdumb"
     description = "Avalanche GDumb: retrained from scratch on a class-balanced buffer"
+    template = "GDumb"
     plugin_name = "GDumbPlugin"
-
-    def build(self, dim: int) -> Any:
-        from avalanche.training import GDumb
-
-        model, optimizer, criterion = self.network(dim)
-        return GDumb(
-            model=model,
-            optimizer=optimizer,
-            criterion=criterion,
-            mem_size=self.per_class,
-            **self.common(),
-        )
 
 
 @hookimpl

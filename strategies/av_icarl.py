@@ -17,10 +17,13 @@ from clfusion.core.strategy import Strategy
 
 
 class AvICaRL(RehearsalStrategy):
-    """``avalanche.training.ICaRL``; ``per_class`` exemplars per class seen."""
+    """``avalanche.training.ICaRL``; ``per_class`` exemplars per class seen. Avalanche builds
+    it from a feature extractor and a head apart, so it says how."""
 
     name = "av-icarl"
     description = "Avalanche iCaRL: herded exemplars, distillation, nearest-mean prediction"
+    template = "ICaRL"
+    buffer_keyword = "memory_size"
     plugin_name = "_ICaRLPlugin"
 
     def build(self, dim: int) -> Any:
@@ -35,17 +38,17 @@ class AvICaRL(RehearsalStrategy):
             feature_extractor=features,
             classifier=head,
             optimizer=torch.optim.Adam(params, lr=self.lr),
-            memory_size=self.per_class,
             buffer_transform=None,
             fixed_memory=True,
+            **self.keywords(),
             **self.common(),
         )
 
     def resize(self, learner: Learner) -> None:
-        self._plugin(learner).memory_size = self.per_class * learner.seen
+        self.plugin(learner).memory_size = self.per_class * learner.seen
 
     def rows(self, learner: Learner) -> int:
-        return int(sum(len(x) for x in self._plugin(learner).x_memory))
+        return int(sum(len(x) for x in self.plugin(learner).x_memory))
 
 
 @hookimpl

@@ -7,8 +7,6 @@ fine-tuned on each new experience by Avalanche's training loop, nothing kept fro
 
 from __future__ import annotations
 
-from typing import Any
-
 from clfusion_strategies.common.avalanche import AvalancheStrategy
 
 from clfusion.core.hookspecs import hookimpl
@@ -20,12 +18,7 @@ class AvNaive(AvalancheStrategy):
 
     name = "av-naive"
     description = "Avalanche Naive: fine-tuning per experience, no CL (rehearsal-free)"
-
-    def build(self, dim: int) -> Any:
-        from avalanche.training import Naive
-
-        model, optimizer, criterion = self.network(dim)
-        return Naive(model=model, optimizer=optimizer, criterion=criterion, **self.common())
+    template = "Naive"
 
 
 @hookimpl

@@ -10,9 +10,7 @@ no row kept (rehearsal-free). clfusion's ``fecam`` scores its first experience b
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
-
-from clfusion_strategies.common.avalanche import StatisticsStrategy
+from clfusion_strategies.common.avalanche import Flag, Param, StatisticsStrategy
 
 from clfusion.core.hookspecs import hookimpl
 from clfusion.core.strategy import Strategy
@@ -23,27 +21,9 @@ class AvNCM(StatisticsStrategy):
 
     name = "av-ncm"
     description = "Avalanche NCMClassifier: nearest class mean of the frozen features"
-    own_constraints: ClassVar[dict[str, Any]] = {}
-
-    def __init__(self, layers: int = 1, outputs: int = 100, normalize: bool = True) -> None:
-        self.normalize = normalize
-        super().__init__(layers, outputs)
-
-    @classmethod
-    def check_params(cls, params: dict[str, Any]) -> None:
-        super().check_params(params)
-        if not isinstance(params.get("normalize", True), bool):
-            from clfusion.core.errors import UsageError
-
-            raise UsageError(f"av-ncm normalize must be true or false, got {params['normalize']!r}")
-
-    def build(self, dim: int) -> Any:
-        from avalanche.models import NCMClassifier
-        from avalanche.training.plugins import CurrentDataNCMUpdate
-
-        return self.prototype_template(
-            dim, NCMClassifier(normalize=self.normalize), CurrentDataNCMUpdate()
-        )
+    classifier = "NCMClassifier"
+    update = "CurrentDataNCMUpdate"
+    params = {"normalize": Param(True, Flag())}
 
 
 @hookimpl

@@ -8,8 +8,6 @@ recorded in results.json as ``rehearsal_buffer``.
 
 from __future__ import annotations
 
-from typing import Any
-
 from clfusion_strategies.common.avalanche import RehearsalStrategy
 
 from clfusion.core.hookspecs import hookimpl
@@ -21,19 +19,8 @@ class AvReplay(RehearsalStrategy):
 
     name = "av-replay"
     description = "Avalanche Replay: rehearsal buffer of per_class rows per class"
+    template = "Replay"
     plugin_name = "ReplayPlugin"
-
-    def build(self, dim: int) -> Any:
-        from avalanche.training import Replay
-
-        model, optimizer, criterion = self.network(dim)
-        return Replay(
-            model=model,
-            optimizer=optimizer,
-            criterion=criterion,
-            mem_size=self.per_class,
-            **self.common(),
-        )
 
 
 @hookimpl

@@ -8,10 +8,10 @@ network is trained and no row kept (rehearsal-free).
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
-from clfusion_strategies.common.avalanche import Learner, StatisticsStrategy
+from clfusion_strategies.common.avalanche import Learner, Param, StatisticsStrategy
 
 from clfusion.core.hookspecs import hookimpl
 from clfusion.core.params import POSITIVE
@@ -26,13 +26,11 @@ class AvSLDA(StatisticsStrategy):
 
     name = "av-slda"
     description = "Avalanche Streaming LDA on the frozen features (rehearsal-free)"
-    own_constraints: ClassVar[dict[str, Any]] = {"shrinkage": POSITIVE}
-
-    def __init__(self, layers: int = 1, outputs: int = 100, shrinkage: float = 1e-4) -> None:
-        self.shrinkage = shrinkage
-        super().__init__(layers, outputs)
+    template = "StreamingLDA"
+    params = {"shrinkage": Param(1e-4, POSITIVE, keyword="shrinkage_param")}
 
     def build(self, dim: int) -> Any:
+        """Avalanche builds it without an optimizer, over the identity, one row at a time."""
         from avalanche.training import StreamingLDA
         from torch import nn
 
@@ -42,7 +40,7 @@ class AvSLDA(StatisticsStrategy):
             criterion=nn.CrossEntropyLoss(),
             input_size=dim,
             num_classes=self.outputs,
-            shrinkage_param=self.shrinkage,
+            **self.keywords(),
             **common,
         )
 

@@ -3,8 +3,9 @@
 The field's continual-learning baselines (Replay, EWC, LwF, iCaRL, GDumb, A-GEM, DER, Streaming
 LDA, NCM, FeCAM) are Avalanche 0.6's own strategy classes, trained by Avalanche's own training
 loop; this module only hands them what clfusion's stream hands every strategy. Each thin module
-``strategies/av_<name>.py`` says which Avalanche class to build (:meth:`AvalancheStrategy.build`)
-and declares its parameters; Avalanche (the extra ``clfusion[avalanche]``) is imported when one
+``strategies/av_<name>.py`` is a declaration: the Avalanche class to build, its own parameters
+(:class:`Param`: default, constraint, Avalanche's keyword) and the plugin it reads, if any
+(:class:`AvalancheStrategy`); Avalanche (the extra ``clfusion[avalanche]``) is imported when one
 of them first learns, never when clfusion starts or ``clfusion list`` runs.
 
 What each one learns from, as fecam and naive do: per domain, the frozen extractor's features
@@ -36,17 +37,27 @@ not saved, so a loaded model predicts but a run cannot ``--resume`` half-way thr
 
 from __future__ import annotations
 
+import inspect
 import random
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
+from operator import attrgetter
 from typing import Any, ClassVar
 
 import numpy as np
 
 from clfusion.core.device import current_device
 from clfusion.core.errors import DataError, UsageError
-from clfusion.core.params import LAYERS, OPTIONAL_SEED, POSITIVE, POSITIVE_INT, Interval
+from clfusion.core.params import (
+    LAYERS,
+    OPTIONAL_SEED,
+    POSITIVE,
+    POSITIVE_INT,
+    Constraint,
+    Interval,
+)
 from clfusion.core.strategy import (
     Strategy,
     check_features,
@@ -122,6 +133,65 @@ class Learner:
         return sorted({c for classes in self.history for c in classes})
 
 
+@dataclass(frozen=True)
+class Param:
+    """One declared parameter of an ``av-*`` strategy: its default, what it accepts (checked
+    before ``__init__`` runs, as every strategy's) and the keyword Avalanche takes it under
+    (``None``: its own name)."""
+
+    default: Any
+    accepts: Constraint
+    keyword: str | None = None
+
+
+@dataclass(frozen=True)
+class Flag:
+    """A constraint: ``True`` or ``False`` (never 0 or 1)."""
+
+    def accepts(self, value: Any) -> bool:
+        return isinstance(value, bool)
+
+    def phrase(self) -> str:
+        return "must be true or false"
+
+
+#: the parameters of every ``av-*`` strategy that trains a network, in ``__init__``'s order
+NETWORK: dict[str, Param] = {
+    "layers": Param(1, LAYERS),
+    "hidden": Param(256, POSITIVE_INT),
+    "epochs": Param(10, POSITIVE_INT),
+    "lr": Param(1e-3, POSITIVE),
+    "minibatch": Param(32, POSITIVE_INT),
+    "seed": Param(None, OPTIONAL_SEED),
+    "outputs": Param(100, OUTPUTS),
+}
+
+
+def _init_taking(declared: dict[str, Param]) -> Any:
+    """An ``__init__`` whose signature is ``declared`` (names, order, defaults): it stores each
+    parameter under its name and starts with nothing learned. The core reads a strategy's
+    parameters from that signature, as scikit-learn does, so it is a real one."""
+    signature = inspect.Signature(
+        [inspect.Parameter("self", inspect.Parameter.POSITIONAL_OR_KEYWORD)]
+        + [
+            inspect.Parameter(name, inspect.Parameter.POSITIONAL_OR_KEYWORD, default=p.default)
+            for name, p in declared.items()
+        ]
+    )
+
+    def __init__(self: AvalancheStrategy, *args: Any, **kwargs: Any) -> None:
+        bound = signature.bind(self, *args, **kwargs)
+        bound.apply_defaults()
+        for name in declared:
+            setattr(self, name, bound.arguments[name])
+        self.pending_: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+        self.learners_: dict[str, Learner] = {}
+        self.loaded_: dict[str, list[int]] = {}
+
+    __init__.__signature__ = signature  # type: ignore[attr-defined]
+    return __init__
+
+
 class AvalancheStrategy(Strategy):
     """An Avalanche strategy on one domain's frozen features (see the module docstring).
 
@@ -133,10 +203,23 @@ class AvalancheStrategy(Strategy):
         minibatch: Avalanche's ``train_mb_size``.
         seed: the seed rule's seed (``None``: the stream seed).
         outputs: the head's fixed width (the largest class index + 1 it can learn).
+
+    A subclass is a declaration: :attr:`template` (the Avalanche class), :attr:`params` (its
+    own parameters after the shared ones) and, where it reads an Avalanche plugin's state,
+    :attr:`plugin_name`; the class builds its ``__init__`` and constraints from them. Only a
+    strategy that Avalanche builds another way (iCaRL, Streaming LDA) overrides :meth:`build`.
     """
 
-    #: what the subclass adds to the shared parameters' constraints
-    own_constraints: ClassVar[dict[str, Any]] = {}
+    #: the Avalanche strategy class of ``avalanche.training`` that :meth:`build` builds
+    template: ClassVar[str] = ""
+    #: the parameters every strategy of this kind takes (:data:`NETWORK` here)
+    shared: ClassVar[dict[str, Param]] = NETWORK
+    #: the strategy's own parameters, after the shared ones, handed to Avalanche by keyword
+    params: ClassVar[dict[str, Param]] = {}
+    #: the class name of the Avalanche plugin the strategy reads (a buffer, EWC's importances)
+    plugin_name: ClassVar[str] = ""
+    #: attributes of that plugin whose tensors it keeps between experiences (memory_bytes)
+    plugin_state: ClassVar[tuple[str, ...]] = ()
     #: whether it keeps rows of earlier experiences (a rehearsal buffer)
     rehearsal: ClassVar[bool] = False
     #: whether it trains its network by gradient descent (NCM, FeCAM, SLDA do not)
@@ -149,43 +232,38 @@ class AvalancheStrategy(Strategy):
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
-        cls.parameter_constraints = {
-            "layers": LAYERS,
-            "hidden": POSITIVE_INT,
-            "epochs": POSITIVE_INT,
-            "lr": POSITIVE,
-            "minibatch": POSITIVE_INT,
-            "seed": OPTIONAL_SEED,
-            "outputs": OUTPUTS,
-            **cls.own_constraints,
-        }
-
-    def __init__(
-        self,
-        layers: int = 1,
-        hidden: int = 256,
-        epochs: int = 10,
-        lr: float = 1e-3,
-        minibatch: int = 32,
-        seed: int | None = None,
-        outputs: int = 100,
-    ) -> None:
-        self.layers = layers
-        self.hidden = hidden
-        self.epochs = epochs
-        self.lr = lr
-        self.minibatch = minibatch
-        self.seed = seed
-        self.outputs = outputs
-        self.pending_: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
-        self.learners_: dict[str, Learner] = {}
-        self.loaded_: dict[str, list[int]] = {}
+        declared = {**cls.shared, **cls.params}
+        cls.parameter_constraints = {name: p.accepts for name, p in declared.items()}
+        if "__init__" not in vars(cls):
+            cls.__init__ = _init_taking(declared)  # type: ignore[method-assign]
 
     # -- what a subclass says ---------------------------------------------------------------
+    def keywords(self) -> dict[str, Any]:
+        """The strategy's own parameters under Avalanche's keywords."""
+        return {p.keyword or name: getattr(self, name) for name, p in self.params.items()}
+
     def build(self, dim: int) -> Any:
         """The Avalanche strategy (a template) for a domain of ``dim`` features (called once
-        per domain, seeded); :meth:`scores` calls its ``model``."""
-        raise NotImplementedError
+        per domain, seeded): :attr:`template` over naive's network, given :meth:`keywords`
+        and :meth:`common`; :meth:`scores` calls its ``model``."""
+        import avalanche.training
+
+        model, optimizer, criterion = self.network(dim)
+        template = getattr(avalanche.training, self.template)
+        return template(
+            model=model,
+            optimizer=optimizer,
+            criterion=criterion,
+            **self.keywords(),
+            **self.common(),
+        )
+
+    def plugin(self, learner: Learner) -> Any:
+        """The domain's template's plugin named :attr:`plugin_name` (the template itself where
+        none is named: DER keeps its buffer there)."""
+        if not self.plugin_name:
+            return learner.template
+        return next(p for p in learner.template.plugins if type(p).__name__ == self.plugin_name)
 
     def common(self) -> dict[str, Any]:
         """The keyword arguments every Avalanche template takes, from the shared parameters."""
@@ -387,8 +465,12 @@ class AvalancheStrategy(Strategy):
 
     def extra_bytes(self, learner: Learner) -> int:
         """Bytes an Avalanche plugin keeps beyond the network (a buffer's rows, EWC's
-        importances, LwF's previous network). Default: none."""
-        return 0
+        importances, LwF's previous network): by default the tensors of :attr:`plugin_state`
+        (none where it names nothing)."""
+        if not self.plugin_state:
+            return 0
+        plugin = self.plugin(learner)
+        return tensor_bytes([attrgetter(a)(plugin) for a in self.plugin_state])
 
 
 class StatisticsStrategy(AvalancheStrategy):
@@ -398,11 +480,18 @@ class StatisticsStrategy(AvalancheStrategy):
     is the largest class index + 1 it can learn."""
 
     trains_network = False
+    shared: ClassVar[dict[str, Param]] = {k: NETWORK[k] for k in ("layers", "outputs")}
+    #: Avalanche's classifier (``avalanche.models``) given :meth:`keywords`, and the plugin
+    #: (``avalanche.training.plugins``) that updates its statistics (NCM's, FeCAM's)
+    classifier: ClassVar[str] = ""
+    update: ClassVar[str] = ""
 
-    def __init__(self, layers: int = 1, outputs: int = 100) -> None:
-        super().__init__(layers=layers, outputs=outputs)
-        for unused in ("hidden", "epochs", "lr", "minibatch", "seed"):
-            delattr(self, unused)  # not parameters here: get_params lists __init__'s only
+    def build(self, dim: int) -> Any:
+        from avalanche import models
+        from avalanche.training import plugins
+
+        classifier = getattr(models, self.classifier)(**self.keywords())
+        return self.prototype_template(dim, classifier, getattr(plugins, self.update)())
 
     def common(self) -> dict[str, Any]:
         return {
@@ -445,39 +534,22 @@ class RehearsalStrategy(AvalancheStrategy):
     (Avalanche's own policy decides which rows, and how it splits them)."""
 
     rehearsal = True
-    own_constraints: ClassVar[dict[str, Any]] = {"per_class": POSITIVE_INT}
+    shared: ClassVar[dict[str, Param]] = {**NETWORK, "per_class": Param(20, POSITIVE_INT)}
+    #: the keyword Avalanche takes ``per_class`` under
+    buffer_keyword: ClassVar[str] = "mem_size"
 
-    def __init__(
-        self,
-        layers: int = 1,
-        hidden: int = 256,
-        epochs: int = 10,
-        lr: float = 1e-3,
-        minibatch: int = 32,
-        seed: int | None = None,
-        outputs: int = 100,
-        per_class: int = 20,
-    ) -> None:
-        self.per_class = per_class
-        super().__init__(layers, hidden, epochs, lr, minibatch, seed, outputs)
-
-    #: the class name of the Avalanche plugin that holds the buffer (``ReplayPlugin``, ...)
-    plugin_name: ClassVar[str] = ""
-
-    def _plugin(self, learner: Learner) -> Any:
-        """The domain's template's buffer plugin (:attr:`plugin_name`)."""
-        plugins = learner.template.plugins
-        return next(p for p in plugins if type(p).__name__ == self.plugin_name)
+    def keywords(self) -> dict[str, Any]:
+        return {self.buffer_keyword: self.per_class, **super().keywords()}
 
     def resize(self, learner: Learner) -> None:
         """Set the buffer size from ``per_class`` and the classes seen: by default a plugin
         with a storage policy (Replay's and GDumb's), whose total is ``mem_size``."""
-        plugin = self._plugin(learner)
+        plugin = self.plugin(learner)
         plugin.mem_size = plugin.storage_policy.max_size = self.per_class * learner.seen
 
     def rows(self, learner: Learner) -> int:
         """Rows the domain's buffer holds now (by default its storage policy's buffer)."""
-        return len(self._plugin(learner).storage_policy.buffer)
+        return len(self.plugin(learner).storage_policy.buffer)
 
     def before_train(self, learner: Learner) -> None:
         self.resize(learner)
