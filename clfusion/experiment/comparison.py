@@ -136,7 +136,8 @@ def bwt_of(result: dict[str, Any]) -> dict[str, Any] | None:
     """Backward transfer over seeds: the ``bwt`` metric's value where results.json has it
     (schema 2), else computed the same way from each seed's stored accuracy matrix and plan
     (a schema-1 file): per domain over its own experiences, averaged over domains
-    (:func:`clfusion.experiment.metrics.backward_transfer`)."""
+    (:func:`clfusion.experiment.metrics.backward_transfer_by_domain`, on the same
+    :func:`~clfusion.experiment.metrics.domain_blocks` as the metric)."""
     import numpy as np
 
     from clfusion.experiment import metrics
@@ -148,11 +149,8 @@ def bwt_of(result: dict[str, Any]) -> dict[str, Any] | None:
     for seed in result.get("per_seed", []):
         R = np.array([[np.nan if v is None else v for v in row] for row in seed["matrix"]])
         domains = [e["domain"] for e in seed["plan"]][: len(R)]
-        per = []
-        for d in dict.fromkeys(domains):
-            idx = [i for i, e in enumerate(domains) if e == d]
-            per.append(metrics.backward_transfer(R[np.ix_(idx, idx)]))
-        values.append(metrics.finite_mean(np.array(per)))
+        per = metrics.backward_transfer_by_domain(R, domains)
+        values.append(metrics.finite_mean(np.array(list(per.values()))))
     defined = [v for v in values if np.isfinite(v)]
     return metrics.mean_std(defined) if defined else None
 

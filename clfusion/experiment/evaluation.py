@@ -64,8 +64,8 @@ class Measured:
 
     def domain_matrix(self, domain: str) -> np.ndarray:
         """``domain``'s own accuracy matrix: the rows and columns of its learned experiences."""
-        idx = self.indices(domain)
-        return self.matrix[np.ix_(idx, idx)]
+        learned = [e.domain for e in self.plan[: self.done]]
+        return metrics.domain_blocks(self.matrix, learned).get(domain, np.empty((0, 0)))
 
     def classes(self, domain: str) -> list[int]:
         """Every class ``domain``'s stream teaches (its plan's, learned or not)."""

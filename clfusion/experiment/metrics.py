@@ -64,6 +64,24 @@ def backward_transfer(matrix: np.ndarray) -> float:
     return finite_mean(terms)
 
 
+def domain_blocks(matrix: np.ndarray, domains: list[str]) -> dict[str, np.ndarray]:
+    """Each domain's own accuracy matrix: the rows and columns of its experiences, where
+    ``domains[i]`` is the domain of the stream's ``i``-th learned experience (in stream order).
+    The one slicing BWT is computed on, from the evaluator's matrix (the ``bwt`` metric) as
+    from a results file's stored one (the comparison table of a schema-1 file)."""
+    matrix = np.asarray(matrix, dtype=float)
+    blocks = {}
+    for domain in dict.fromkeys(domains):
+        idx = [i for i, d in enumerate(domains) if d == domain]
+        blocks[domain] = matrix[np.ix_(idx, idx)]
+    return blocks
+
+
+def backward_transfer_by_domain(matrix: np.ndarray, domains: list[str]) -> dict[str, float]:
+    """:func:`backward_transfer` of each domain's block (:func:`domain_blocks`)."""
+    return {d: backward_transfer(b) for d, b in domain_blocks(matrix, domains).items()}
+
+
 def forward_transfer(before: np.ndarray, reference: np.ndarray) -> float:
     """Lopez-Paz & Ranzato's (2017) FWT: the mean over ``j >= 1`` of ``before[j] -
     reference[j]``, where ``before[j]`` is the accuracy on experience ``j``'s test rows just
