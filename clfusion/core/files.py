@@ -35,7 +35,7 @@ def atomic_write(path: str | Path, data: str | bytes | Callable[[Path], object])
         os.replace(tmp, path)
     except OSError as exc:
         discard(tmp)  # its own error (a read-only folder) never hides the real one
-        raise as_write_error(exc, tmp, path) from None
+        raise named(exc, path, tmp) from None
     except BaseException:
         discard(tmp)
         raise
@@ -60,11 +60,10 @@ def run_writer(write: Callable[[Path], object], tmp: Path, shown: Path | None = 
     ``SafetensorError("... IoError(Os { code: 28, ...")``) raises it as the ``OSError`` it is,
     naming ``shown`` (the file the user asked for), so the CLI can say what it is in one line."""
     try:
-        write(tmp)
-    except OSError as exc:  # a failed write() names no file: name the one asked for
-        if exc.filename is not None or exc.errno is None:
-            raise
-        raise OSError(exc.errno, exc.strerror, str(shown or tmp)) from None
+        with naming(shown or tmp):  # a failed write() names no file: name the one asked for
+            write(tmp)
+    except OSError:
+        raise
     except Exception as exc:
         found = _OS_CODE.search(str(exc))
         if found is None:
@@ -73,12 +72,27 @@ def run_writer(write: Callable[[Path], object], tmp: Path, shown: Path | None = 
         raise OSError(code, os.strerror(code), str(shown or tmp)) from None
 
 
-def as_write_error(exc: OSError, tmp: Path, path: Path) -> OSError:
-    """``exc`` naming ``path`` (the file the user asked for) rather than the temporary file
-    ``tmp`` that was being written."""
-    if exc.errno is None or exc.filename not in (None, str(tmp), tmp):
+def named(exc: OSError, path: Path, temporary: Path | None = None) -> OSError:
+    """``exc`` naming ``path`` (the file the user asked for) where it names no file (a full
+    disk fails the write, not the open) or names ``temporary``, the file being written in its
+    place; ``exc`` itself otherwise. The one place an ``OSError`` is given its path, so the
+    CLI's one line says where (:func:`clfusion.cli.main.os_error_line`)."""
+    own = (None,) if temporary is None else (None, str(temporary), temporary)
+    if exc.errno is None or exc.filename not in own:
         return exc
     return OSError(exc.errno, exc.strerror, str(path))
+
+
+@contextmanager
+def naming(path: Path, temporary: Path | None = None) -> Iterator[None]:
+    """Raise an ``OSError`` of the block as :func:`named` says (``path`` where it names none)."""
+    try:
+        yield
+    except OSError as exc:
+        renamed = named(exc, path, temporary)
+        if renamed is exc:
+            raise
+        raise renamed from None
 
 
 def temporary_sibling(path: Path, suffix: str = "") -> Path:

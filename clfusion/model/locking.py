@@ -17,6 +17,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from clfusion.core.errors import UsageError
+from clfusion.core.files import naming
 
 
 def lock_path(bundle: str | Path) -> Path:
@@ -44,7 +45,7 @@ def bundle_lock(bundle: str | Path, *, wait: bool = True) -> Iterator[None]:
     path.parent.mkdir(parents=True, exist_ok=True)
     lock = FileLock(path)
     try:
-        with _named(path):
+        with naming(path):
             lock.acquire(timeout=0)
     except Timeout:
         if not wait:
@@ -60,21 +61,9 @@ def bundle_lock(bundle: str | Path, *, wait: bool = True) -> Iterator[None]:
         lock.acquire()
     pid_file = path.with_suffix(".lock.pid")
     try:
-        with _named(pid_file):
+        with naming(pid_file):
             pid_file.write_text(f"{os.getpid()}\n")
         yield
     finally:
         pid_file.unlink(missing_ok=True)  # before the release: the next holder writes its own
         lock.release()
-
-
-@contextmanager
-def _named(path: Path) -> Iterator[None]:
-    """An ``OSError`` without a file name (a full disk fails the write, not the open) gets
-    ``path``, so the CLI's one line says where (:mod:`clfusion.cli.main`)."""
-    try:
-        yield
-    except OSError as exc:
-        if exc.filename is not None or exc.errno is None:
-            raise
-        raise OSError(exc.errno, exc.strerror, str(path)) from exc
