@@ -133,6 +133,77 @@ def test_ssl_columns_come_from_the_results_ssl_counts(stored, tmp_path):
         tool.render("docs/results/digits columns=strategy,dA_D", root)
 
 
+@pytest.fixture
+def perf_copy(tmp_path) -> Path:
+    """A root holding a copy of the stored perf results the perf tables are made of."""
+    (tmp_path / "perf").mkdir()
+    for path in (ROOT / "perf").glob("*.json"):
+        shutil.copy(path, tmp_path / "perf" / path.name)
+    return tmp_path
+
+
+@pytest.mark.parametrize(
+    "block, page, file, change, shown",
+    [
+        ("model-table", "model.md", "model-icub-grasp.json",
+         lambda r: r["fused"].update(auroc=0.1234), "| 0.123 |"),
+        ("ros-latency-table", "ros.md", "ros-latency.json",
+         lambda r: r["latency_node_ms"].update(median=31.27), "| 31.27 / "),
+    ],
+)  # fmt: skip
+def test_a_perf_table_is_its_stored_file_and_a_changed_file_makes_it_stale(
+    perf_copy, block, page, file, change, shown
+):
+    """The docs' perf blocks are the stored JSON's tables (the check covers them), and a
+    changed number in the file changes the table (it is not typed by hand)."""
+    tool = _tool()
+    text = (ROOT / "docs" / page).read_text(encoding="utf-8")
+    assert f"<!-- {block} -->" in text and f"<!-- /{block} -->" in text
+    assert tool.regenerate(text, perf_copy) == text
+    stale = text.replace(f"<!-- {block} -->\n| ", f"<!-- {block} -->\n| x")
+    assert stale != text and tool.regenerate(stale, perf_copy) == text
+    path = perf_copy / "perf" / file
+    result = json.loads(path.read_text())
+    change(result)
+    path.write_text(json.dumps(result))
+    after = tool.regenerate(text, perf_copy)
+    assert after != text and shown in after and shown not in text
+
+
+def test_the_ros_latency_row_reads_every_cell_from_the_file(perf_copy):
+    tool = _tool()
+    path = perf_copy / "perf" / "ros-latency.json"
+    run = json.loads(path.read_text())
+    run["load_average_1_5_15"] = {"before": [3.456, 0, 0], "after": [0.5, 0, 0]}
+    run.update(windows_replayed=9, windows_predicted=7)
+    run["sent"], run["received"] = (
+        {"encoders": 1500, "tactile": 12},
+        {"encoders": 1499, "tactile": 12},
+    )
+    run["dropped"] = {"encoders": 1, "tactile": 0}
+    run["baseline"].update(at_close_ms=1234.5, incremental_ms=9.0)
+    path.write_text(json.dumps(run))
+    row = tool.ros_latency_table(perf_copy).splitlines()[2]
+    assert row.startswith(
+        "| 3.46 / 0.50 | 9 / 7 | encoders 1,500 / 1,499 (1), tactile 12 / 12 (0) |"
+    )
+    assert row.endswith("| 1234.5 / 9.0 ms |")
+
+
+def test_a_perf_file_without_a_value_is_one_clear_line(perf_copy, capsys):
+    tool = _tool()
+    (perf_copy / "docs").mkdir()
+    (perf_copy / "README.md").write_text("# r\n")
+    shutil.copy(ROOT / "docs" / "ros.md", perf_copy / "docs" / "ros.md")
+    assert tool.main(["--check"], perf_copy) == 0
+    path = perf_copy / "perf" / "ros-latency.json"
+    run = json.loads(path.read_text())
+    del run["baseline"]
+    path.write_text(json.dumps(run))
+    assert tool.main(["--check"], perf_copy) == 1
+    assert capsys.readouterr().err == "docs/ros.md: a stored file has no 'baseline'\n"
+
+
 def test_doc_figures_draws_from_the_stored_files_only(stored):
     spec = importlib.util.spec_from_file_location("doc_figures", ROOT / "tools" / "doc_figures.py")
     figures = importlib.util.module_from_spec(spec)

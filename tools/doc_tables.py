@@ -1,4 +1,4 @@
-"""Regenerate the results tables of README.md and docs/*.md from stored results.json files.
+"""Regenerate the tables of README.md and docs/*.md from stored results files.
 
 A table is never typed by hand: a page holds a marked block
 
@@ -17,6 +17,14 @@ std), ``right%`` (pooled over seeds) and ``unknown`` (accepted rows of classes n
 yet, a seed); a run without SSL shows ``—``. With ``base=LABEL`` the column ``dA_D`` is each
 row's A_D minus that row's (means over seeds), the change a setting makes.
 
+The measurements of ``perf/`` have their own blocks (:data:`PERF`), one per table, between
+``<!-- NAME -->`` and ``<!-- /NAME -->``: ``model-table`` (docs/model.md, the unknown-object
+table, from ``perf/model-av-digits.json``, ``perf/model-icub-grasp.json`` and
+``perf/model-icub-grasp-objects.json``, which ``tools/measure_model.py`` writes) and
+``ros-latency-table`` (docs/ros.md, from ``perf/ros-latency.json``, which
+``perf/ros_latency.py`` writes). Every table is written by
+:func:`clfusion.experiment.comparison.markdown_rows`.
+
     python tools/doc_tables.py            # rewrite the blocks in place
     python tools/doc_tables.py --check    # exit 1 naming every block that is out of date
 
@@ -26,6 +34,7 @@ tests/test_doc_tables.py runs the check, so a results file and its table cannot 
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import sys
 from pathlib import Path
@@ -92,9 +101,7 @@ def _select(header: list[str], body: list[list[str]], columns: list[str] | None)
         index = [names.index(c.replace(" ", "_")) for c in columns]
         header = [header[i] for i in index]
         body = [[row[i] for i in index] for row in body]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(cells) + " |" for cells in body]
-    return "\n".join(lines) + "\n"
+    return comparison.markdown_rows(header, body)
 
 
 def render(spec: str, root: Path = ROOT) -> str:
@@ -125,9 +132,104 @@ def render(spec: str, root: Path = ROOT) -> str:
     return _select(header, body, options.get("columns"))
 
 
+#: the perf results of the model table, by file name ``perf/model-NAME.json``;
+#: ``icub-grasp-objects`` holds out two other objects (``--unknown-classes book,med_coke``),
+#: the held-out check for icub-grasp
+MODEL_SOURCES = ("av-digits", "icub-grasp", "icub-grasp-objects")
+MODEL_HEADER = [
+    "benchmark, rows", "domain", "accuracy known", "AUROC (p-value)", "AUROC (best score)",
+    "known rows flagged", "never-seen rows flagged", "rows known / never-seen",
+]  # fmt: skip
+
+
+def _pct(value: float | None) -> str:
+    return "" if value is None else f"{100.0 * value:.1f}%"
+
+
+def _auc(value: float | None) -> str:
+    return "" if value is None else f"{value:.3f}"
+
+
+def _model_cells(where: str, domain: str, entry: dict) -> list[str]:
+    """One row of the model table: a domain's (or the fused) unknown-object measurement."""
+    acc = entry.get("accuracy_known")
+    return [
+        where, domain, "" if acc is None else f"{acc:.1f}%", _auc(entry["auroc"]),
+        _auc(entry.get("auroc_best_score")), _pct(entry["unknown_rate_known"]),
+        _pct(entry["unknown_rate_unknown"]), f"{entry['known_rows']} / {entry['unknown_rows']}",
+    ]  # fmt: skip
+
+
+def model_table(root: Path = ROOT) -> str:
+    """docs/model.md's unknown-object table, from ``perf/model-*.json``."""
+    body = []
+    for name in MODEL_SOURCES:
+        result = json.loads((root / "perf" / f"model-{name}.json").read_text())
+        where = (
+            f"{result['benchmark']} test rows (never seen: {', '.join(result['unknown_classes'])})"
+        )
+        body += [_model_cells(where, d, entry) for d, entry in result["domains"].items()]
+        body.append(_model_cells(where, "**fused**", result["fused"]))
+        held = result.get("held_out")
+        if held:
+            where = f"{name} real rows outside the repository (never seen: same)"
+            body += [_model_cells(where, d, entry) for d, entry in held["domains"].items()]
+            body.append(_model_cells(where, "**fused**", held["fused"]))
+            pre = ", ".join(result["pretrain_only_classes"])
+            where = f"{name} outside, pre-training-only classes ({pre})"
+            body += [
+                _model_cells(where, d, entry["pretrain_only"])
+                for d, entry in held["domains"].items()
+            ]
+    return comparison.markdown_rows(MODEL_HEADER, body, rule=" --- ")
+
+
+ROS_HEADER = [
+    "load (1 min, before / after)", "windows replayed / predicted", "sent / received (dropped)",
+    "latency at the listener, median / p99", "node's `latency_ms`, median / p99",
+    "the close without ROS: all frames extracted at the close / frames extracted as they "
+    "arrived",
+]  # fmt: skip
+
+
+def _ms(value: float) -> str:
+    """A stored time in milliseconds as the file holds it (rounded to 0.01 ms)."""
+    return repr(round(float(value), 2))
+
+
+def ros_latency_table(root: Path = ROOT) -> str:
+    """docs/ros.md's latency table, from ``perf/ros-latency.json`` (one run, one row)."""
+    run = json.loads((root / "perf" / "ros-latency.json").read_text())
+    load = run["load_average_1_5_15"]
+    streams = ", ".join(
+        f"{d} {sent:,} / {run['received'][d]:,} ({run['dropped'][d]:,})"
+        for d, sent in run["sent"].items()
+    )
+    listener, node, base = run["latency_listener_ms"], run["latency_node_ms"], run["baseline"]
+    row = [
+        f"{load['before'][0]:.2f} / {load['after'][0]:.2f}",
+        f"{run['windows_replayed']} / {run['windows_predicted']}",
+        streams,
+        f"{_ms(listener['median'])} / {_ms(listener['p99'])} ms",
+        f"{_ms(node['median'])} / {_ms(node['p99'])} ms",
+        f"{_ms(base['at_close_ms'])} / {_ms(base['incremental_ms'])} ms",
+    ]
+    return comparison.markdown_rows(ROS_HEADER, [row], rule=" --- ")
+
+
+#: the blocks of perf tables: ``<!-- NAME -->`` ... ``<!-- /NAME -->``, and their writers
+PERF = {"model-table": model_table, "ros-latency-table": ros_latency_table}
+PERF_BLOCK = re.compile(
+    r"(?P<open><!-- (?P<name>" + "|".join(map(re.escape, PERF)) + r") -->\n)(?P<body>.*?)"
+    r"(?P<close><!-- /(?P=name) -->)",
+    re.S,
+)
+
+
 def regenerate(text: str, root: Path = ROOT) -> str:
     """``text`` with every marked block's body replaced by its rendered table."""
-    return BLOCK.sub(lambda m: m["open"] + render(m["spec"], root) + m["close"], text)
+    text = BLOCK.sub(lambda m: m["open"] + render(m["spec"], root) + m["close"], text)
+    return PERF_BLOCK.sub(lambda m: m["open"] + PERF[m["name"]](root) + m["close"], text)
 
 
 def pages(root: Path = ROOT) -> list[Path]:
@@ -135,17 +237,20 @@ def pages(root: Path = ROOT) -> list[Path]:
     return [root / "README.md", *sorted((root / "docs").glob("*.md"))]
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, root: Path = ROOT) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true", help="only say which blocks are stale")
     args = parser.parse_args(argv)
     stale = []
-    for page in pages():
+    for page in pages(root):
         text = page.read_text(encoding="utf-8")
         try:
-            new = regenerate(text)
+            new = regenerate(text, root)
         except (ValueError, OSError) as err:
-            print(f"{page.relative_to(ROOT)}: {err}", file=sys.stderr)
+            print(f"{page.relative_to(root)}: {err}", file=sys.stderr)
+            return 1
+        except KeyError as err:  # a perf file without a value its table shows
+            print(f"{page.relative_to(root)}: a stored file has no {err}", file=sys.stderr)
             return 1
         if new != text:
             stale.append(page)
@@ -153,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
                 page.write_text(new, encoding="utf-8")
     for page in stale:
         verb = "is out of date" if args.check else "rewritten"
-        print(f"{page.relative_to(ROOT)}: {verb}", file=sys.stderr if args.check else sys.stdout)
+        print(f"{page.relative_to(root)}: {verb}", file=sys.stderr if args.check else sys.stdout)
     return 1 if args.check and stale else 0
 
 

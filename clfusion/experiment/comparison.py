@@ -166,8 +166,15 @@ def rehearsal_cell(result: dict[str, Any]) -> str:
 
 def markdown(results: list[dict[str, Any]], labels: list[str]) -> str:
     """The table as GitHub markdown."""
-    header, body = rows(results, labels)
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return markdown_rows(*rows(results, labels))
+
+
+def markdown_rows(header: list[str], body: list[list[str]], rule: str = "---") -> str:
+    """A GitHub markdown table of ``header`` and the rows of cells ``body``; ``rule`` is each
+    cell of the line under the header (``" --- "`` for ``| --- | --- |``). The one writer of
+    markdown tables: the comparison's and every generated table of the docs
+    (``tools/doc_tables.py``)."""
+    lines = ["| " + " | ".join(header) + " |", "|" + f"{rule}|" * len(header)]
     lines += ["| " + " | ".join(cells) + " |" for cells in body]
     return "\n".join(lines) + "\n"
 
