@@ -73,8 +73,7 @@ from typing import Any
 
 import numpy as np
 from clfusion_strategies.common.authors import (
-    AUTHORS_BUFFER,
-    AUTHORS_THRESHOLD,
+    ModeDefaults,
     PseudoMeans,
     paired_pseudo_labels,
     remember_one,
@@ -114,9 +113,6 @@ from clfusion.core.strategy import (
 )
 
 MODES = ("exact", "paper", "authors")
-#: the pseudo-label gate's quantile in ``exact`` mode (module docstring; 0.9 before: on av-digits
-#: under ``pool`` it let rows of classes not learned yet in, 0.25 none, docs/experiments.md)
-DEFAULT_GATE = 0.25
 SHRINKAGES = ("oas", "fixed")
 #: parameters ``mode="authors"`` fixes, with the defaults they must keep
 AUTHORS_FIXED = {"beta": 0.5, "gamma2": 1.0, "shrinkage": "oas", "floor": 1e-4}
@@ -176,7 +172,7 @@ def process_authors(cov: np.ndarray, gamma1: float) -> np.ndarray:
     return normalize_cov(shrink_published(cov, gamma1, 0.0))
 
 
-class ExFeCAM(Strategy):
+class ExFeCAM(ModeDefaults, Strategy):
     """Online Gaussian prototypes per (domain, class), Mahalanobis argmin.
 
     Parameters:
@@ -272,28 +268,6 @@ class ExFeCAM(Strategy):
         self._pseudo = PseudoMeans()
         self._offered = 0
         self._pending: set[tuple[str, int]] = set()
-
-    @property
-    def cosine_threshold(self) -> float:
-        """The threshold in force: ``threshold``, else 0.6 in ``authors`` mode, else 0.8."""
-        if self.threshold is not None:
-            return float(self.threshold)
-        return AUTHORS_THRESHOLD["random"] if self.mode == "authors" else 0.8
-
-    @property
-    def buffer_size(self) -> int:
-        """The buffer in force: ``buffer_per_class``, else 6 in ``authors`` mode, else 10."""
-        if self.buffer_per_class is not None:
-            return int(self.buffer_per_class)
-        return AUTHORS_BUFFER if self.mode == "authors" else 10
-
-    @property
-    def gate_quantile(self) -> float:
-        """The gate in force: ``gate``, or by default :data:`DEFAULT_GATE` (0.25) in ``exact``
-        mode and off (0) otherwise."""
-        if self.gate is not None:
-            return float(self.gate)
-        return DEFAULT_GATE if self.mode == "exact" else 0.0
 
     # -- learning -------------------------------------------------------------------------
     def _process(self, cov: np.ndarray, n: int, mean: np.ndarray | None = None) -> np.ndarray:

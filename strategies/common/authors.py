@@ -17,6 +17,9 @@ github.com/nilay121/Continual-learning-for-multimodal-data-fusion-of-a-soft-grip
   (:class:`PseudoMeans`).
 
 Nothing here keeps a raw unlabeled row: only sums and counts until the experience ends.
+
+:class:`ModeDefaults` holds what exFeCAM's parameters default to in each mode (the authors'
+threshold and buffer, the gate of ``exact`` mode) when they are left ``None``.
 """
 
 from __future__ import annotations
@@ -29,7 +32,44 @@ AUTHORS_BUFFER = 6
 #: ``train_phase``'s thresholds: ``ssl_type == "random"`` 0.6, ``"unique"`` 0.55
 AUTHORS_THRESHOLD = {"random": 0.6, "unseen": 0.55}
 
+#: the pseudo-label gate's quantile in exFeCAM's ``exact`` mode (its module docstring; 0.9
+#: before: on av-digits under ``pool`` it let rows of classes not learned yet in, 0.25 none,
+#: docs/experiments.md)
+DEFAULT_GATE = 0.25
+
 Key = tuple[str, int]
+
+
+class ModeDefaults:
+    """exFeCAM's settings whose default depends on the mode (``authors`` takes the published
+    code's values): what is in force when the parameter is left ``None``."""
+
+    mode: str
+    threshold: float | None
+    buffer_per_class: int | None
+    gate: float | None
+
+    @property
+    def cosine_threshold(self) -> float:
+        """The threshold in force: ``threshold``, else 0.6 in ``authors`` mode, else 0.8."""
+        if self.threshold is not None:
+            return float(self.threshold)
+        return AUTHORS_THRESHOLD["random"] if self.mode == "authors" else 0.8
+
+    @property
+    def buffer_size(self) -> int:
+        """The buffer in force: ``buffer_per_class``, else 6 in ``authors`` mode, else 10."""
+        if self.buffer_per_class is not None:
+            return int(self.buffer_per_class)
+        return AUTHORS_BUFFER if self.mode == "authors" else 10
+
+    @property
+    def gate_quantile(self) -> float:
+        """The gate in force: ``gate``, or by default :data:`DEFAULT_GATE` (0.25) in ``exact``
+        mode and off (0) otherwise."""
+        if self.gate is not None:
+            return float(self.gate)
+        return DEFAULT_GATE if self.mode == "exact" else 0.0
 
 
 def remember_one(
