@@ -281,3 +281,42 @@ def test_a_sigkilled_fit_resumes_to_the_same_bundle(digits_npz, tmp_path):
     )
     for d, table in whole.calibration.items():
         assert all(np.array_equal(v, resumed.calibration[d][c]) for c, v in table.items())
+
+
+@pytest.mark.parametrize("extra", [[], pytest.param(["--save-model"], marks=pytest.mark.slow)])
+def test_a_bench_of_several_runs_resumes_past_the_one_that_had_finished(
+    digits_npz, tmp_path, monkeypatch, one_thread, extra
+):
+    """Killed in its second run: ``--resume`` keeps the first run's results as written (not
+    run again, not refused as complete) and continues the second from its checkpoint."""
+    argv = [*_bench_args(digits_npz, tmp_path / "whole", "fecam,fetril", seeds=1), *extra]
+    assert main(argv) == 0
+    cut = tmp_path / "cut"
+    argv = [*_bench_args(digits_npz, cut, "fecam,fetril", seeds=1), *extra]
+    original, seen = Checkpoint.save, []
+
+    def save(self, progress, arrays):  # killed after the second run's first checkpoint
+        original(self, progress, arrays)
+        seen.append(self.path)
+        if seen[-1] != seen[0]:
+            raise Interrupted
+
+    with monkeypatch.context() as patch:
+        patch.setattr(Checkpoint, "save", save)
+        with pytest.raises(Interrupted):
+            main(argv)
+    part = partial_folder(cut)
+    first, second = seen[0].parent.name, seen[-1].parent.name
+    assert {first, second} == {"fecam", "fetril"}
+    assert (part / first / "results.json").is_file() and not (part / first / ".checkpoint").exists()
+    assert (part / second / ".checkpoint").is_dir()
+    written = (part / first / "results.json").read_bytes()
+    assert main([*argv, "--resume"]) == 0
+    assert (cut / first / "results.json").read_bytes() == written  # read back, not run again
+    for name in ("fecam", "fetril"):
+        expected = json.loads((tmp_path / "whole" / name / "results.json").read_text())
+        resumed = json.loads((cut / name / "results.json").read_text())
+        assert comparable(resumed) == comparable(expected), name
+    assert not partial_folder(cut).exists() and not (cut / second / ".checkpoint").exists()
+    if extra:  # the first run's model kept, the second's written
+        assert all((cut / name / "model" / "manifest.json").is_file() for name in (first, second))

@@ -152,20 +152,27 @@ def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str]
     out = _bench_out(args, jobs, single)
     stage = runfolder.stage(out, resume=args.resume, force=args.force)
     experiments: list[Experiment] = []
+    done: list[bool] = []  # runs a killed bench had finished: read back, not run again
     for label, cls, params, _ in jobs:  # the first builds the source, the others share it
         shared = experiments[0].source if experiments else None
         folder = stage if single else stage / label
-        experiments.append(_experiment(args, cls, params, folder, argv, options, shared))
+        ended = not single and args.resume and _ended(folder)
+        done.append(ended and _saved(folder, args.save_model, cls))
+        experiments.append(
+            _experiment(args, cls, params, folder, argv, options, shared, again=ended)
+        )
     for exp, (*_, ablation) in zip(experiments, jobs, strict=True):
         if ablation is not None:
             exp.extra["ablation"] = ablation
     prepared = _prepare_once(args, experiments)
     _write_config(stage / "config.json", options)
     tasks = [
-        functools.partial(
+        functools.partial(_stored, exp)
+        if finished
+        else functools.partial(
             _run_one, exp, prepared, args.save_model, out / exp.out.relative_to(stage)
         )
-        for exp in experiments
+        for exp, finished in zip(experiments, done, strict=True)
     ]
     costs = [cls.relative_cost for _, cls, _, _ in jobs]
     results = parallel.run_all(tasks, costs, args.jobs)
@@ -184,9 +191,11 @@ def _experiment(
     argv: list[str] | None,
     options: dict[str, Any],
     source: Any = None,
+    again: bool = False,
 ) -> Experiment:
     """The experiment of one planned run, its provenance the command line and options;
-    ``source`` the benchmark as an earlier run of the bench built it."""
+    ``source`` the benchmark as an earlier run of the bench built it; ``again``: a run that
+    a resumed bench had finished (:func:`_ended`), whose folder it may write again."""
     from clfusion.experiment.experiment import Experiment
 
     exp = Experiment(
@@ -203,8 +212,8 @@ def _experiment(
         noise=(*args.noise[0], args.noise_on) if args.noise else None,
         loggers=args.logger,
         out=folder,
-        resume=args.resume,
-        force=args.force,
+        resume=args.resume and not again,
+        force=args.force or again,
         progress=not args.quiet,
         threads=args.threads,
         source=source,
@@ -226,6 +235,46 @@ def _prepare_once(args: argparse.Namespace, experiments: list[Experiment]) -> An
     if args.ablate_layers is not None:
         check_ablation(prepared, comparison.ablation_values(args.ablate_layers))
     return prepared
+
+
+def _ended(folder: Path) -> bool:
+    """Whether the run in ``folder`` of a killed bench had ended: its results.json is written
+    and its checkpoint removed (``--resume`` continues the others)."""
+    return (folder / "results.json").is_file() and not (folder / runfolder.CHECKPOINT).exists()
+
+
+def _saved(folder: Path, save_model: bool, cls: type) -> bool:
+    """Whether an ended run wrote all it writes: with ``--save-model`` its strategy's state and
+    the bundle beside it where the strategy has one (a kill between its results and those
+    runs it again)."""
+    if not save_model:
+        return True
+    from clfusion.cli.model import bundles
+
+    bundle = not bundles(cls) or (folder / "model").is_dir()
+    return (folder / "model.safetensors").is_file() and bundle
+
+
+def _stored(exp: Experiment) -> dict[str, Any]:
+    """The results of a run a resumed bench had finished, as it wrote them; refused when they
+    are not this run's (another strategy, parameters or number of seeds)."""
+    import json
+
+    from clfusion.experiment import results
+
+    data = results.validate(exp.out / "results.json")
+    now = json.loads(json.dumps(exp.recorded_params()))
+    if (data.get("strategy"), data.get("params"), len(data.get("seeds", []))) != (
+        exp.name,
+        now,
+        exp.seeds,
+    ):
+        raise UsageError(
+            f"--resume: {exp.out / 'results.json'} is a finished run of other settings than "
+            "this bench's; rerun without --resume"
+        )
+    print(f"resuming {exp.name}: finished before; its results are kept", file=sys.stderr)
+    return data
 
 
 def _run_one(exp: Experiment, prepared: Any, save_model: bool, shown: Path) -> dict[str, Any]:

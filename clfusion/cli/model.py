@@ -178,6 +178,16 @@ def _predict(model: Any, data: Path, out: Path | None, domain: str | None = None
     return 0
 
 
+def bundles(strategy: type) -> bool:
+    """Whether ``bench --save-model`` writes a bundle of ``strategy`` (a bundle holds no
+    strategy over paired or raw inputs)."""
+    from clfusion.core import capabilities
+
+    return not (
+        capabilities.has(strategy, "fuses_domains") or capabilities.has(strategy, "uses_inputs")
+    )
+
+
 def save_bench_bundle(
     strategy: type, params: dict[str, Any], source: Any, pretrain: str, folder: Path
 ) -> Path | None:
@@ -185,11 +195,9 @@ def save_bench_bundle(
     (``folder/model``) fitted on the same data, protocol and parameters from every train row
     (the extractors come from the cache ``bench`` filled). ``None`` for a strategy a bundle
     cannot hold (one over paired or raw inputs)."""
-    from clfusion.core import capabilities
     from clfusion.model.model import Model
 
-    cls = strategy
-    if capabilities.has(cls, "fuses_domains") or capabilities.has(cls, "uses_inputs"):
+    if not bundles(strategy):
         return None
     model = Model.fit_source(strategy, source, params=params, pretrain_protocol=pretrain)
     return model.save(folder / "model")
