@@ -136,3 +136,25 @@ def test_a_killed_fit_refuses_to_resume_on_an_edited_manifest(features, tmp_path
     done = clfusion([*argv, "--resume"], environ)
     assert done.returncode == 0, done.stderr
     assert "learned pixels" in done.stdout and (out / "manifest.json").is_file()
+
+
+def test_fit_source_checks_an_unbound_checkpoint_against_its_own_source(tmp_path):
+    """``Model.fit_source(checkpoint=Checkpoint(path, settings))``, no source given to the
+    checkpoint: the fit binds it to the source it learns from, so a checkpoint of other data is
+    refused (before anything is learned) and the ones it writes record the fingerprint."""
+    from clfusion.model.model import Model
+
+    rng = np.random.default_rng(0)
+    arrays = [rng.normal(size=3).astype(np.float32) + i % 2 for i in range(8)]
+    labels = [i % 2 for i in range(8)]
+    path = tmp_path / "c"
+    Model.fit_source("fecam", _source(labels, arrays), checkpoint=Checkpoint(path, {"k": 1}))
+    state = json.loads((path / "state.json").read_text())
+    assert state.get("data")  # the fingerprint of the data it learned from
+    other = [*labels[:3], 1 - labels[3], *labels[4:]]
+    with pytest.raises(UsageError, match="the data changed since the checkpoint"):
+        Model.fit_source("fecam", _source(other, arrays), checkpoint=Checkpoint(path, {"k": 1}))
+    again = Model.fit_source(
+        "fecam", _source(labels, arrays), checkpoint=Checkpoint(path, {"k": 1})
+    )
+    assert again.learned["domains"]["d"]["rows"] == 8  # the same data resumes

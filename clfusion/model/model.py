@@ -119,11 +119,15 @@ class Model:
     ) -> Model:
         """:meth:`fit` on a :class:`~clfusion.core.source.Source` already built. ``checkpoint`` (a
         :class:`clfusion.experiment.resume.Checkpoint`) is written after each domain is learned and,
-        where it exists, continued from (see :meth:`_learn`)."""
+        where it exists, continued from (see :meth:`_learn`); it is bound to ``source``, so one
+        of other data is refused before any pre-training, however the caller made it."""
         from clfusion.experiment.prepare import source_pretrain_plan
 
         if not 0.0 < unknown_quantile <= 1.0:
             raise UsageError(f"unknown quantile must be in (0, 1], got {unknown_quantile!r}")
+        if checkpoint is not None and checkpoint.source is not source:
+            checkpoint.bind(source)  # the data learned from, fingerprinted and checked
+            checkpoint.load()  # other settings or data: one line now, not after pre-training
         learner = _strategy(strategy, params or {})
         modalities = [registry.lookup("modalities", d.modality) for d in source.domains]
         trainable = [capabilities.has(m, "trainable") for m in modalities]
