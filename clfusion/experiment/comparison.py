@@ -136,7 +136,8 @@ def bwt_of(result: dict[str, Any]) -> dict[str, Any] | None:
     """Backward transfer over seeds: the ``bwt`` metric's value where results.json has it
     (schema 2), else computed the same way from each seed's stored accuracy matrix and plan
     (a schema-1 file): per domain over its own experiences, averaged over domains
-    (:func:`clfusion.experiment.metrics.backward_transfer`)."""
+    (:func:`clfusion.experiment.metrics.backward_transfer_by_domain`, on the same
+    :func:`~clfusion.experiment.metrics.domain_blocks` as the metric)."""
     import numpy as np
 
     from clfusion.experiment import metrics
@@ -148,11 +149,8 @@ def bwt_of(result: dict[str, Any]) -> dict[str, Any] | None:
     for seed in result.get("per_seed", []):
         R = np.array([[np.nan if v is None else v for v in row] for row in seed["matrix"]])
         domains = [e["domain"] for e in seed["plan"]][: len(R)]
-        per = []
-        for d in dict.fromkeys(domains):
-            idx = [i for i, e in enumerate(domains) if e == d]
-            per.append(metrics.backward_transfer(R[np.ix_(idx, idx)]))
-        values.append(metrics.finite_mean(np.array(per)))
+        per = metrics.backward_transfer_by_domain(R, domains)
+        values.append(metrics.finite_mean(np.array(list(per.values()))))
     defined = [v for v in values if np.isfinite(v)]
     return metrics.mean_std(defined) if defined else None
 
@@ -168,8 +166,15 @@ def rehearsal_cell(result: dict[str, Any]) -> str:
 
 def markdown(results: list[dict[str, Any]], labels: list[str]) -> str:
     """The table as GitHub markdown."""
-    header, body = rows(results, labels)
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return markdown_rows(*rows(results, labels))
+
+
+def markdown_rows(header: list[str], body: list[list[str]], rule: str = "---") -> str:
+    """A GitHub markdown table of ``header`` and the rows of cells ``body``; ``rule`` is each
+    cell of the line under the header (``" --- "`` for ``| --- | --- |``). The one writer of
+    markdown tables: the comparison's and every generated table of the docs
+    (``tools/doc_tables.py``)."""
+    lines = ["| " + " | ".join(header) + " |", "|" + f"{rule}|" * len(header)]
     lines += ["| " + " | ".join(cells) + " |" for cells in body]
     return "\n".join(lines) + "\n"
 
