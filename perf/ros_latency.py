@@ -9,9 +9,9 @@ node run as separate processes. Reported:
   finger (the end of a window) to the arrival of that window's prediction: what a robot
   waiting for the answer sees;
 * ``latency_node_ms``: the node's own ``latency_ms`` (end of window to publication);
-* ``baseline_ms``: the same work without ROS, in this process: ``predict_window`` on a window
-  of as many readings and frames (the median of ``--repeats``), and the ratio of the node's
-  median latency to it (ROS and queueing overhead);
+* ``baseline``: the same close without ROS, in this process: ``predict_window`` on a window
+  of as many readings and frames (the median of ``--repeats``) with everything extracted at
+  the close, with the frames extracted ahead, and with the series too, as the node does now;
 * windows processed (predictions against grasps replayed) and messages dropped (sent by the
   publisher, not received by the node), per domain.
 
@@ -114,15 +114,15 @@ def fit_model(root: Path) -> Path:
 
 def baseline(model_path: Path, hold: float, rates: tuple[float, float], repeats: int) -> dict:
     """The close of a held grasp's window without ROS, median ms of ``repeats``: with every
-    frame extracted at the close (``at_close_ms``, the node before issue 22) and with the
-    frames extracted while the window was open, as the node does now (``incremental_ms``:
-    the close extracts the series and scores); and what the window holds, raw and extracted
-    (bytes)."""
+    frame extracted at the close (``at_close_ms``, the node before issue 22), with the frames
+    extracted while the window was open but the series at the close (``series_at_close_ms``)
+    and with the series extracted ahead too, as the node does now (``incremental_ms``: the
+    close scores and fuses); and what the window holds, raw and extracted (bytes)."""
     import threading
 
     from clfusion import Model
     from clfusion.ros.replay import read_groups, schedule
-    from clfusion.ros.windows import Window, extract_pending, predict_window
+    from clfusion.ros.windows import Window, extract_ahead, extract_pending, predict_window
 
     model = Model.load(model_path)
     group = read_groups(model_path.parent / "replay", None, None)[0]
@@ -136,22 +136,21 @@ def baseline(model_path: Path, hold: float, rates: tuple[float, float], repeats:
 
     raw, lock = window(), threading.Lock()
     raw_bytes = sum(v.nbytes for vs in raw.samples.values() for v in vs)
-    at_close, incremental, feature_bytes = [], [], 0
+    times: dict[str, list[float]] = {"at_close": [], "series_at_close": [], "incremental": []}
+    feature_bytes = 0
     for _ in range(repeats):
-        w = window()
-        t = time.perf_counter()
-        predict_window(model, w, list(model.domains))
-        at_close.append(time.perf_counter() - t)
-        w = window()
-        while extract_pending(model, w, "vision", lock):
-            pass
-        feature_bytes = sum(_held(v) for vs in w.samples.values() for v in vs)
-        t = time.perf_counter()
-        predict_window(model, w, list(model.domains))
-        incremental.append(time.perf_counter() - t)
+        for way, ms in times.items():
+            w = window()
+            while way != "at_close" and extract_pending(model, w, "vision", lock):
+                pass
+            if way == "incremental":
+                extract_ahead(model, w, "encoders", lock)
+                feature_bytes = sum(_held(v) for vs in w.samples.values() for v in vs)
+            t = time.perf_counter()
+            predict_window(model, w, list(model.domains))
+            ms.append(time.perf_counter() - t)
     return {
-        "at_close_ms": round(1000 * float(np.median(at_close)), 2),
-        "incremental_ms": round(1000 * float(np.median(incremental)), 2),
+        **{f"{way}_ms": round(1000 * float(np.median(ms)), 2) for way, ms in times.items()},
         "window_bytes": {"raw": int(raw_bytes), "extracted": int(feature_bytes)},
     }
 
@@ -307,6 +306,7 @@ def run(args: argparse.Namespace, root: Path) -> dict:
         "dropped": {d: sent[d] - summary["received"].get(d, 0) for d in sent},
         "latency_listener_ms": _stats(lat_l),
         "latency_node_ms": _stats(lat_n),
+        "latency_node_each_ms": [round(v, 2) for v in lat_n],
         "baseline": base,
     }
 

@@ -122,6 +122,52 @@ def test_frames_extracted_as_they_arrive_give_the_prediction_of_extraction_at_cl
     assert record["clock"] == "arrival" and not logged  # no domain silent
 
 
+@pytest.mark.slow  # the icub fixture pre-trains two tactile extractors (~25 s)
+@pytest.mark.parametrize("last_unstepped", [False, True])
+def test_series_extracted_ahead_give_the_prediction_of_extraction_at_close(
+    icub, monkeypatch, last_unstepped
+):
+    """A grasp's readings of two domains at 10 Hz, the loop stepped after each: the series so
+    far is extracted ahead, so the close extracts nothing more, and its record is that of the
+    same readings extracted at the close. With a reading more after the last step (what was
+    extracted ahead no longer fits) the series is extracted once more, and the record is the
+    same as the reference's again."""
+    from realdata import icub_grasp
+
+    from clfusion.ros import windows
+
+    grasp = icub_grasp("blue_bear_16")[:120]
+    cols = {"encoders": slice(0, 9), "taxels": slice(14, 74)}
+    cls, clock = _node(icub.model, {"readings": 10.0}, window=100.0)
+    reference = Windower(100.0, cap=300)
+    cls.on_actuation(SimpleNamespace(data=1.0))
+    reference.actuation(0.0, 1.0)
+    published: list[str] = []
+    for i, row in enumerate(grasp):
+        clock.now = 0.1 * (i + 1)
+        for d, c in cols.items():
+            cls.on_message(SimpleNamespace(data=[float(v) for v in row[c]]), d)
+            reference.sample(d, clock.now, np.asarray(row[c], dtype=np.float64))
+        if not (last_unstepped and i == len(grasp) - 1):
+            cls.step(published.append)
+    assert set(cls.windower.current.ahead) == set(cols)
+    calls: list[str] = []
+    extract = windows.extract
+    monkeypatch.setattr(
+        windows, "extract", lambda m, w, n, *a: calls.append(n) or extract(m, w, n, *a)
+    )
+    clock.now += 0.05
+    cls.on_actuation(SimpleNamespace(data=0.0))
+    reference.actuation(clock.now, 0.0)
+    cls.step(published.append)
+    assert sorted(calls) == (sorted(cols) if last_unstepped else [])
+    [record] = [json.loads(p) for p in published]
+    [window] = reference.pop()
+    want = predict_window(cls.model, window, list(cols))
+    assert {k: record[k] for k in want} == want
+    assert record["samples"] == dict.fromkeys(cols, len(grasp))
+
+
 def test_extract_pending_is_the_extractor_on_those_frames(digits, frames):
     from clfusion import Model
 

@@ -49,6 +49,18 @@ def test_class_pvalues_pool_the_standardised_calibration_scores():
     np.testing.assert_allclose(two, [[0.25, 1.0]])
 
 
+def test_class_pvalues_follow_calibration_scores_changed_in_place():
+    """The pooled calibration is cached by content (a ROS window asks four times): the same
+    array changed in place, or a learn's new array, gives the p-values of its new scores."""
+    cal = [CAL[0].copy(), None, CAL[2].copy()]
+    row = np.array([[-2.0, 5.0, -14.0]])
+    np.testing.assert_allclose(fusion.class_pvalues(row, cal), [[5 / 7, 1.0, 3 / 7]])
+    cal[0] += 10.0  # class 0's median now 8: the row's z is -10, below every pooled score
+    np.testing.assert_allclose(fusion.class_pvalues(row, cal), [[1 / 7, 1.0, 3 / 7]])
+    cal[1] = np.array([5.0, 6.0, 7.0])  # class 1 judged (5: z -1, ties count) and pooled
+    np.testing.assert_allclose(fusion.class_pvalues(row, cal), [[1 / 10, 4 / 10, 4 / 10]])
+
+
 def test_unknown_is_strictly_below_alpha():
     p, flag = fusion.unknown_rows(np.array([[-5.0, -30.0], [-2.5, -30.0]]), [CAL[0], CAL[2]], 1 / 7)
     np.testing.assert_allclose(p, [1 / 7, 3 / 7])  # -2.5: z -0.5, two pooled below

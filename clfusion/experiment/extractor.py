@@ -95,7 +95,12 @@ class Extractor:
         device = current_device()
         out = []
         self.blocks.eval()
-        self.blocks.to(device)
+        # the blocks rest on the CPU: moving them there and back is a no-op that still walks
+        # every parameter (about 1.5 ms a call: per ROS frame batch and window close)
+        first = next(self.blocks.parameters(), None)
+        moved = device != "cpu" or (first is not None and first.device.type != "cpu")
+        if moved:
+            self.blocks.to(device)
         try:
             with torch.inference_mode():
                 for start in range(0, len(X), batch_size):
@@ -108,7 +113,8 @@ class Extractor:
                             parts.append(_pool_to_budget(h))
                     out.append(torch.cat(parts, dim=1).cpu().numpy())
         finally:
-            self.blocks.to("cpu")
+            if moved:
+                self.blocks.to("cpu")
         return np.concatenate(out).astype(np.float32)
 
 

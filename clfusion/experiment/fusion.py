@@ -13,6 +13,7 @@ others.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import numpy as np
@@ -49,12 +50,19 @@ def fuse(
 MIN_CALIBRATION = 3
 
 
+def _scale(cal: np.ndarray) -> tuple[float, float]:
+    """A class's calibration median and the divisor :func:`standardise` uses: their median
+    absolute deviation, 1 where that is 0."""
+    centre = float(np.median(cal))
+    spread = float(np.median(np.abs(cal - centre)))
+    return centre, (spread if spread > 0 else 1.0)
+
+
 def standardise(scores: np.ndarray, cal: np.ndarray) -> np.ndarray:
     """Scores on a class's own scale: minus its calibration scores' median, over their median
     absolute deviation (1 where that is 0), so classes of wider or narrower spread compare."""
-    centre = float(np.median(cal))
-    spread = float(np.median(np.abs(cal - centre)))
-    return (scores - centre) / (spread if spread > 0 else 1.0)
+    centre, divisor = _scale(cal)
+    return (scores - centre) / divisor
 
 
 def class_pvalues(scores: np.ndarray, calibration: Sequence[np.ndarray | None]) -> np.ndarray:
@@ -71,24 +79,46 @@ def class_pvalues(scores: np.ndarray, calibration: Sequence[np.ndarray | None]) 
     the domain cannot score) gives NaN: no evidence (:func:`combine_pvalues` leaves it out)."""
     scores = np.asarray(scores, dtype=np.float64)
     out = np.full(scores.shape, np.nan)
-    usable = [
-        j for j, cal in enumerate(calibration) if cal is not None and len(cal) >= MIN_CALIBRATION
-    ]
-    pooled = np.sort(
-        np.concatenate(
-            [np.zeros(0)] + [standardise(calibration[j], calibration[j]) for j in usable]
-        )
-    )
-    for j, cal in enumerate(calibration):
+    scales, pooled = _pooled(tuple(_key(cal) for cal in calibration))
+    for j, scale in enumerate(scales):
         col = scores[..., j]
         ok = np.isfinite(col)
-        if j not in usable:
+        if scale is None:
             out[..., j] = np.where(ok, 1.0, np.nan)
             continue
-        z = standardise(np.where(ok, col, 0.0), np.asarray(cal, dtype=np.float64))
+        z = (np.where(ok, col, 0.0) - scale[0]) / scale[1]
         below = np.searchsorted(pooled, z, side="right")
         out[..., j] = np.where(ok, (1.0 + below) / (len(pooled) + 1.0), np.nan)
     return out
+
+
+def _key(cal: np.ndarray | None) -> tuple[str, bytes] | None:
+    """A class's calibration scores as a hashable key of their exact content (dtype, bytes)."""
+    if cal is None:
+        return None
+    arr = np.ascontiguousarray(cal)
+    return arr.dtype.str, arr.ravel().tobytes()
+
+
+@functools.lru_cache(maxsize=64)
+def _pooled(
+    keys: tuple[tuple[str, bytes] | None, ...],
+) -> tuple[list[tuple[float, float] | None], np.ndarray]:
+    """Per class its scale (:func:`_scale` of its float64 scores; ``None``: fewer than
+    :data:`MIN_CALIBRATION`, not judged) and the sorted pooled standardised calibration
+    scores. Cached by content: a model's calibration is the same at every call (a ROS window
+    asks four times), and what is cached depends on nothing but those bytes."""
+    cals = [None if k is None else np.frombuffer(k[1], dtype=np.dtype(k[0])) for k in keys]
+    usable = [c for c in cals if c is not None and len(c) >= MIN_CALIBRATION]
+    pooled = np.sort(np.concatenate([np.zeros(0)] + [standardise(c, c) for c in usable]))
+    pooled.setflags(write=False)
+    scales = [
+        _scale(np.asarray(c, dtype=np.float64))
+        if c is not None and len(c) >= MIN_CALIBRATION
+        else None
+        for c in cals
+    ]
+    return scales, pooled
 
 
 def combine_pvalues(per_domain: Sequence[np.ndarray]) -> np.ndarray:

@@ -2,12 +2,16 @@
 
 Callbacks (rospy runs one thread per subscription) only decode a message and append it to
 the current window under a lock; the main loop extracts the open window's frames a few at a
-time (:func:`clfusion.ros.windows.extract_pending` semantics: a window holds features, not
-raw frames), closes windows, predicts and publishes, so a slow prediction delays the next one
-but never a message. Times are ROS time (``rospy.get_time``: the wall clock, or ``/clock``
-under ``/use_sim_time``), a message's ``header.stamp`` where it has one. A malformed message is
-counted and skipped; a domain without samples in a window that closes is logged, and windows
-without it are predicted from the others (``silent`` in the JSON). Message formats and JSON:
+time (:func:`clfusion.ros.windows.extract_pending`: a window holds features, not raw frames)
+and its series so far after each new reading (:func:`clfusion.ros.windows.extract_ahead`),
+closes windows, predicts and publishes, so a slow prediction delays the next one but never a
+message. A closing command wakes the loop at once, and a closed window is handed out the
+moment its wait for in-flight samples is over, so the close costs what is left: the last
+frames if any, the scoring of the window, the fusion. Times are ROS time
+(``rospy.get_time``: the wall clock, or ``/clock`` under ``/use_sim_time``), a message's
+``header.stamp`` where it has one. A malformed message is counted and skipped; a domain
+without samples in a window that closes is logged, and windows without it are predicted from
+the others (``silent`` in the JSON). Message formats and JSON:
 ``docs/ros.md``.
 """
 
@@ -29,11 +33,19 @@ from clfusion.core import registry
 from clfusion.core.errors import ClfusionError, UsageError
 from clfusion.ros import decode
 from clfusion.ros.outliers import outlier_windows
-from clfusion.ros.windows import Window, Windower, extract_pending, predict_window
+from clfusion.ros.windows import (
+    Window,
+    Windower,
+    extract_ahead,
+    extract_pending,
+    predict_window,
+)
 
 #: the paper's rates (Hz) and grasp cycle (s)
 SENSOR_RATE, CAMERA_RATE, ACTUATION_RATE, WINDOW = 10.0, 20.0, 0.2, 15.0
 PREFIX = "/clfusion"
+#: longest sleep of the node's loop between turns (s)
+POLL = 0.005
 
 
 @dataclass
@@ -157,6 +169,7 @@ class ClassifierNode:
         self.kinds = kinds(model)
         waves = frozenset(d for d, k in self.kinds.items() if k == "waveform")
         self.frames = [d for d, k in self.kinds.items() if k == "frames"]
+        self.series = [d for d, k in self.kinds.items() if k == "readings"]
         self.windower = Windower(
             settings.window, settings.threshold, settings.max_frames, uncapped=waves
         )
@@ -201,12 +214,14 @@ class ClassifierNode:
 
     # -- main loop ------------------------------------------------------------------------
     def step(self, publish: Callable[[str], None]) -> None:
-        """One turn of the loop: extract the open window's new frames, close what is due,
-        predict and publish closed windows, learn when the recording is complete."""
+        """One turn of the loop: extract what has arrived in the windows not yet handed out
+        (closed ones waiting for in-flight samples first, then the open one), close what is
+        due, predict and publish closed windows, learn when the recording is complete."""
         with self.lock:
-            current = self.windower.current
-        for name in self.frames if current is not None else ():
-            extract_pending(self.model, current, name, self.lock)
+            waiting = [*self.windower.done, self.windower.current]
+        for window in waiting:
+            if window is not None:
+                self._ahead(window)
         now = self.clock()
         with self.lock:
             self.windower.tick(now)
@@ -216,13 +231,32 @@ class ClassifierNode:
         if self.learning is not None and self.learning.due(self.clock()):
             self._learn()
 
+    def _ahead(self, window: Window) -> None:
+        """The work of a window's close that can be done before it: its new frames extracted
+        and scored, its series so far extracted and scored (exact: the close reuses either
+        only for the very samples it was computed from)."""
+        for name in self.frames:
+            extract_pending(self.model, window, name, self.lock)
+        for name in self.series:
+            extract_ahead(self.model, window, name, self.lock)
+
     def spin(self, publish: Callable[[str], None]) -> None:
         import rospy
 
         while not rospy.is_shutdown():
             self.step(publish)
-            self.wake.wait(0.005)
+            self.wake.wait(self.pause())
             self.wake.clear()
+
+    def pause(self) -> float:
+        """How long the loop may sleep: :data:`POLL`, or less where a closed window falls
+        due sooner (its in-flight wait over), so it is handed out then and not up to a poll
+        later; a closing command wakes the loop at once (:attr:`wake`)."""
+        with self.lock:
+            due = self.windower.due()
+        if due is None:
+            return POLL
+        return min(POLL, max(0.0, due - self.clock()))
 
     def _handle(self, window: Window, publish: Callable[[str], None]) -> None:
         self._watch_silence(window)

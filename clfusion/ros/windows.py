@@ -4,8 +4,10 @@ node and ``ros export`` (a bag read offline) cut windows with the same :class:`W
 
 The live node extracts a frames domain's samples while the window is still open
 (:func:`extract_pending`, a few frames at a time as they arrive), so a window holds feature
-rows (:class:`Extracted`), not raw frames, and its close costs only what is left: the last
-frames, one series per readings domain, one clip per waveform domain, and the scoring.
+rows (:class:`Extracted`), not raw frames, and a readings domain's series so far after each
+reading (:func:`extract_ahead`, kept as :class:`Ahead`), so its close costs only what is
+left: the last frames, a series that got a reading since, one clip per waveform domain, and
+the scoring.
 Extractors are frozen and in eval mode, so a frame's features do not depend on when, or in
 which batch, it was extracted.
 """
@@ -42,6 +44,31 @@ class Extracted:
     model: Any = field(repr=False, compare=False)
 
 
+@dataclass(frozen=True)
+class Ahead:
+    """A readings domain's feature row and scores computed while its window was open (or
+    waiting for in-flight samples), from exactly ``samples`` (held, so compared by identity
+    and never mistaken for others) by ``model``: the close uses them when the window still
+    holds just those samples for that model, and extracts afresh otherwise. A series is
+    resampled over its whole length, so its features cannot be built up reading by reading;
+    the series so far is extracted again after each new reading instead, and the close
+    usually finds the result ready. ``rows`` ``None``: it could not be extracted (the close
+    extracts again and says why)."""
+
+    samples: tuple[Any, ...]
+    rows: np.ndarray | None
+    scores: np.ndarray | None
+    model: Any = field(repr=False, compare=False)
+
+    def fits(self, got: list[Any] | tuple[Any, ...], model: Any) -> bool:
+        """Whether this was computed by ``model`` from exactly the samples ``got``."""
+        return (
+            self.model is model
+            and len(got) == len(self.samples)
+            and all(a is b for a, b in zip(got, self.samples, strict=True))
+        )
+
+
 @dataclass
 class Window:
     """One grasp: per domain its samples in arrival order (raw, or :class:`Extracted`), with
@@ -61,6 +88,8 @@ class Window:
     features: dict[str, np.ndarray] = field(default_factory=dict)
     #: why a sample of the window could not be extracted (the window is then not predicted)
     error: str | None = None
+    #: per readings domain, its series extracted ahead of the close (:func:`extract_ahead`)
+    ahead: dict[str, Ahead] = field(default_factory=dict, repr=False)
     _seen: dict[str, int] = field(default_factory=dict, repr=False)
     _stride: dict[str, int] = field(default_factory=dict, repr=False)
 
@@ -211,6 +240,13 @@ class Windower:
             out.append(self.done.popleft())
         return out
 
+    def due(self) -> float | None:
+        """When :meth:`pop` will hand out the first closed window at the earliest (``None``:
+        none is closed): its end plus the longest recent transport delay."""
+        if not self.done:
+            return None
+        return self.done[0].end + max(self.lags, default=0.0)
+
     def _open(self, t: float) -> None:
         self.current = Window(self.count, t)
         self.count += 1
@@ -276,13 +312,49 @@ def extract_pending(model: Any, window: Window, name: str, lock: Any, limit: int
     return len(raws)
 
 
+def extract_ahead(model: Any, window: Window, name: str, lock: Any) -> bool:
+    """Extract and score the series of readings domain ``name`` held so far in ``window``
+    (snapshot taken under ``lock``), unless that was done for exactly these samples already
+    (:class:`Ahead`). Returns whether it extracted. A failure is kept as such, not retried
+    until a reading more arrives: the close extracts again and reports it."""
+    with lock:
+        got = tuple(window.samples.get(name) or ())
+        ahead = window.ahead.get(name)
+    if not got or (ahead is not None and ahead.fits(got, model)):
+        return False
+    modality = registry.lookup("modalities", model.domains[name].modality)
+    rows: np.ndarray | None
+    scores: np.ndarray | None
+    try:
+        rows = extract(model, window, name, window_raws(modality, list(got)))
+        scores = model.strategy.decision_function(rows, name)
+    except (ClfusionError, ValueError):
+        rows = scores = None
+    with lock:
+        window.ahead[name] = Ahead(got, rows, scores, model)
+    return True
+
+
+def _ready(model: Any, window: Window, name: str) -> Ahead | None:
+    """The domain's :class:`Ahead` where it fits the window's samples now, else ``None``."""
+    ahead = window.ahead.get(name)
+    got = window.samples.get(name) or []
+    if ahead is None or ahead.rows is None or not ahead.fits(got, model):
+        return None
+    return ahead
+
+
 def domain_features(model: Any, window: Window, name: str, rate: float | None = None) -> np.ndarray:
     """The feature rows of a domain's samples in the window, in order: rows extracted while
-    it was open (:class:`Extracted`) and the rest extracted now."""
+    it was open (:class:`Extracted`, :class:`Ahead`) and the rest extracted now."""
     got = window.samples.get(name) or []
     modality = registry.lookup("modalities", model.domains[name].modality)
     if capabilities.has(modality, "takes_waveform"):
         return extract(model, window, name, [waveform(modality, got, rate)])
+    ahead = _ready(model, window, name)
+    if ahead is not None:
+        assert ahead.rows is not None
+        return ahead.rows
     done = sum(isinstance(s, Extracted) for s in got)
     raws = window_raws(modality, [s for s in got if not isinstance(s, Extracted)])
     fresh = extract(model, window, name, raws, done) if raws else None
@@ -311,7 +383,11 @@ def predict_window(
             continue
         F = domain_features(model, window, name, (rates or {}).get(name))
         window.features[name] = F
-        scores = _scores(model, window.samples[name], F, name)
+        ahead = _ready(model, window, name)
+        if ahead is not None and ahead.scores is not None:
+            scores = ahead.scores
+        else:
+            scores = _scores(model, window.samples[name], F, name)
         mean = np.mean(scores, axis=0)
         p = float(model.known_pvalue(name, mean[None])[0])
         unknown = bool(fusion.unknown(p, model.alpha))
