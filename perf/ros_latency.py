@@ -8,7 +8,9 @@ node run as separate processes. Reported:
 * ``latency_listener_ms``: at the listener, from the arrival of the command that opens the
   finger (the end of a window) to the arrival of that window's prediction: what a robot
   waiting for the answer sees;
-* ``latency_node_ms``: the node's own ``latency_ms`` (end of window to publication);
+* ``latency_node_ms``: the node's own ``latency_ms`` (end of window to publication), each
+  window's too, and ``waited_node_ms``: its ``waited_ms``, the part of it spent waiting for
+  stamped frames that could still be in flight;
 * ``baseline``: the same close without ROS, in this process: ``predict_window`` on a window
   of as many readings and frames (the median of ``--repeats``) with everything extracted at
   the close, with the frames extracted ahead, and with the series too, as the node does now;
@@ -307,6 +309,7 @@ def run(args: argparse.Namespace, root: Path) -> dict:
         "latency_listener_ms": _stats(lat_l),
         "latency_node_ms": _stats(lat_n),
         "latency_node_each_ms": [round(v, 2) for v in lat_n],
+        "waited_node_ms": _stats([r.get("waited_ms", 0.0) for _, r in listener.predicted]),
         "baseline": base,
     }
 

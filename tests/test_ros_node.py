@@ -216,6 +216,20 @@ def test_windows_follow_the_stamps_and_count_a_frame_timed_before_its_window_lat
     assert only.clock() == "header.stamp" and Window(1, 0.0).clock() == "arrival"
 
 
+def test_a_closed_window_falls_due_when_its_in_flight_wait_ends():
+    """The node's loop sleeps until :meth:`Windower.due`: the window's end plus the longest
+    recent transport delay, the moment :meth:`Windower.pop` hands it out."""
+    w = Windower(100.0)
+    assert w.due() is None
+    w.actuation(0.0, 1.0)
+    w.sample("vision", 0.5, np.zeros(1), stamped=True, arrival=0.52)  # 20 ms in transport
+    w.sample("vision", 0.6, np.zeros(1), stamped=True, arrival=0.605)
+    w.actuation(1.0, 0.0)
+    assert w.due() == pytest.approx(1.02)
+    assert w.pop(1.019) == [] and w.due() == pytest.approx(1.02)
+    assert len(w.pop(w.due())) == 1 and w.due() is None
+
+
 def test_the_node_times_stamped_frames_by_their_stamps(digits, frames, logged):
     """Frames stamped 0.3 s before they arrive (a slow link): the window of 1 s runs from the
     first frame's stamp, so it closes when the node's clock passes 1 s after that stamp and

@@ -46,6 +46,8 @@ SENSOR_RATE, CAMERA_RATE, ACTUATION_RATE, WINDOW = 10.0, 20.0, 0.2, 15.0
 PREFIX = "/clfusion"
 #: longest sleep of the node's loop between turns (s)
 POLL = 0.005
+#: the node's interpreter switch interval (s; :func:`sys.setswitchinterval`, default 0.005)
+SWITCH_INTERVAL = 0.0005
 
 
 @dataclass
@@ -259,6 +261,7 @@ class ClassifierNode:
         return min(POLL, max(0.0, due - self.clock()))
 
     def _handle(self, window: Window, publish: Callable[[str], None]) -> None:
+        handed_out = self.clock()
         self._watch_silence(window)
         try:
             record = predict_window(self.model, window, self.domains, self.settings.rates)
@@ -277,6 +280,7 @@ class ClassifierNode:
                 "outside_windows": self.windower.outside,
                 "late": self.windower.late,
             }
+        record["waited_ms"] = round((handed_out - window.end) * 1000.0, 3)
         record["latency_ms"] = round((self.clock() - window.end) * 1000.0, 3)
         text = json.dumps(record)
         publish(text)
@@ -378,6 +382,10 @@ def run(model: Any, args: Any, learning: Learning | None = None) -> int:
     from std_msgs.msg import Float32, String
 
     kinds(model)
+    # rospy delivers each message on a thread of its own, which waits for the interpreter
+    # lock while the loop extracts: at Python's default switch interval (5 ms) that wait
+    # enters every stamped frame's transport delay, and so every window's in-flight wait
+    sys.setswitchinterval(SWITCH_INTERVAL)
     rospy.init_node(args.name, anonymous=False)
     settings = settings_for(model, args)
     node = ClassifierNode(model, settings, learning, clock=rospy.get_time)
