@@ -269,7 +269,8 @@ class ClassifierNode:
             self.failed += 1
             _log("logwarn", f"clfusion: window {window.index} not predicted: {exc}")
             return
-        window.samples.clear()  # the features are kept (window.features); raw samples go
+        window.samples.clear()  # the features are kept (window.features); raw samples go,
+        window.ahead.clear()  # and the readings an ahead extraction held
         if self.learning is not None and self.learning.wants(window):
             self.learning.recorded.append(window)
             record["learning"] = self.learning.label
