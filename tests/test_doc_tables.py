@@ -181,13 +181,14 @@ def test_the_ros_latency_row_reads_every_cell_from_the_file(perf_copy):
         {"encoders": 1499, "tactile": 12},
     )
     run["dropped"] = {"encoders": 1, "tactile": 0}
-    run["baseline"].update(at_close_ms=1234.5, incremental_ms=9.0)
+    run["baseline"].update(at_close_ms=1234.5, series_at_close_ms=55.5, incremental_ms=9.0)
+    run["waited_node_ms"] = {"median": 4.321, "p99": 5.0, "n": 8}
     path.write_text(json.dumps(run))
     row = tool.ros_latency_table(perf_copy).splitlines()[2]
     assert row.startswith(
         "| 3.46 / 0.50 | 9 / 7 | encoders 1,500 / 1,499 (1), tactile 12 / 12 (0) |"
     )
-    assert row.endswith("| 1234.5 / 9.0 ms |")
+    assert row.endswith("| 4.32 ms | 1234.5 / 55.5 / 9.0 ms |")
 
 
 def test_a_perf_file_without_a_value_is_one_clear_line(perf_copy, capsys):

@@ -198,9 +198,14 @@ def model_table(root: Path = ROOT) -> str:
 ROS_HEADER = [
     "load (1 min, before / after)", "windows replayed / predicted", "sent / received (dropped)",
     "latency at the listener, median / p99", "node's `latency_ms`, median / p99",
-    "the close without ROS: all frames extracted at the close / frames extracted as they "
-    "arrived",
+    "of which waiting for frames in flight, median", "the close without ROS: everything "
+    "extracted at the close / the series at the close / frames and series extracted ahead",
 ]  # fmt: skip
+
+
+#: the baseline's closes without ROS, in the table's order (files before the series was
+#: extracted ahead have no ``series_at_close_ms``)
+CLOSES = ("at_close_ms", "series_at_close_ms", "incremental_ms")
 
 
 def _ms(value: float) -> str:
@@ -223,7 +228,8 @@ def ros_latency_table(root: Path = ROOT) -> str:
         streams,
         f"{_ms(listener['median'])} / {_ms(listener['p99'])} ms",
         f"{_ms(node['median'])} / {_ms(node['p99'])} ms",
-        f"{_ms(base['at_close_ms'])} / {_ms(base['incremental_ms'])} ms",
+        f"{_ms(run['waited_node_ms']['median'])} ms" if "waited_node_ms" in run else "",
+        " / ".join(_ms(base[k]) for k in CLOSES if k in base) + " ms",
     ]
     return comparison.markdown_rows(ROS_HEADER, [row], rule=" --- ")
 
