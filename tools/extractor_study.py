@@ -1,0 +1,298 @@
+"""Does another pre-training objective give vision features that flag never-seen digits better?
+
+docs/model.md ("Measured") finds the av-digits vision domain flags never-seen digits 8 and 9 at
+AUROC about 0.85 and puts it down to the features of an extractor pre-trained on 3 digits. This
+study keeps everything of ``tools/measure_model.py`` (8 and 9 removed from the data; the split
+of ``bench --pretrain disjoint``: 3 classes pre-train only, 5 are learned; the same network,
+rows and seed 0) and changes only the pre-training objective of the vision extractor:
+
+* ``ce``: the library's cross-entropy pre-training (the baseline);
+* ``ce_rotation``: cross-entropy plus an auxiliary head predicting which of 4 rotations was
+  applied to the same images;
+* ``ce_augment``: cross-entropy with random shifts/affine warps and label smoothing 0.1;
+* ``ce_augment_rotation``: both of the above;
+* ``supcon``: a supervised-contrastive loss on two augmented views (projection head).
+
+Each candidate pre-trains (into its own temporary cache, so nothing is reused), an exfecam model
+(defaults) is fitted on the learned classes' train rows, and its known test rows and every row
+of 8 and 9 are classified: accuracy on the known rows and the AUROC of the best class score
+(and of the p-value) separating them; with ``--held-out`` the same AUROCs on the real MNIST rows
+outside the repository that ``measure_model --held-out`` reads. Rows of 8 and 9 train and choose
+nothing. Each candidate is run from pre-training seeds 0, 1, 2 (the split is the same for all;
+the library's own pre-training uses seed 0) and the mean is reported with every run.
+
+    OMP_NUM_THREADS=1 python tools/extractor_study.py --held-out ../shared/data \\
+        --out perf/extractor-study.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+CANDIDATES = ("ce", "ce_rotation", "ce_augment", "ce_augment_rotation", "supcon")
+DOMAIN = "vision"
+
+
+def _augment(x):
+    """A random affine warp per image: rotation up to 10 degrees, scale 0.9-1.1, shift up to
+    3 pixels (drawn from torch's seeded global generator)."""
+    import math
+
+    import torch
+    import torch.nn.functional as F
+
+    n = len(x)
+    angle = (torch.rand(n) * 2 - 1) * math.radians(10)
+    scale = 0.9 + 0.2 * torch.rand(n)
+    shift = (torch.rand(n, 2) * 2 - 1) * (3 / 16)
+    cos, sin = torch.cos(angle) / scale, torch.sin(angle) / scale
+    theta = torch.stack(
+        [torch.stack([cos, -sin, shift[:, 0]], 1), torch.stack([sin, cos, shift[:, 1]], 1)], 1
+    )
+    grid = F.affine_grid(theta, list(x.shape), align_corners=False)
+    return F.grid_sample(x, grid, align_corners=False, padding_mode="zeros")
+
+
+def _supcon(z, y, temperature: float = 0.1):
+    """Supervised-contrastive loss (Khosla et al. 2020) of L2-normalised embeddings ``z``."""
+    import torch
+    import torch.nn.functional as F
+
+    z = F.normalize(z, dim=1)
+    sim = z @ z.T / temperature
+    eye = torch.eye(len(z), dtype=torch.bool)
+    sim = sim.masked_fill(eye, -1e9)
+    positive = (y[:, None] == y[None, :]) & ~eye
+    log_prob = sim - torch.logsumexp(sim, dim=1, keepdim=True)
+    return -(log_prob * positive).sum(1).div(positive.sum(1).clamp(min=1)).mean()
+
+
+def _losses(kind: str, blocks, head, extra):
+    """The per-batch loss of ``kind`` from images and labels (``extra``: its own head)."""
+    import torch
+    from torch import nn
+
+    augmented = kind.startswith("ce_augment")
+    ce = nn.CrossEntropyLoss(label_smoothing=0.1 if augmented else 0.0)
+
+    def loss(x, y):
+        if augmented:
+            x = _augment(x)
+        if kind in ("ce", "ce_augment"):
+            return ce(head(blocks(x)), y)
+        if kind.endswith("rotation"):
+            k = torch.randint(0, 4, (len(x),))
+            rotated = x.clone()
+            for r in range(1, 4):
+                rotated[k == r] = torch.rot90(x[k == r], r, (2, 3))
+            return ce(head(blocks(x)), y) + ce(extra(blocks(rotated).flatten(1)), k)
+        views = torch.cat([_augment(x), _augment(x)])
+        return _supcon(extra(blocks(views).flatten(1)), torch.cat([y, y]))
+
+    return loss
+
+
+def _extra_head(kind: str, blocks, shape):
+    """The auxiliary head: 4 rotation logits, or a 128-d projection for the contrastive loss."""
+    import torch
+    from torch import nn
+
+    with torch.no_grad():
+        width = blocks(torch.zeros((2, *shape))).flatten(1).shape[1]
+    if kind.endswith("rotation"):
+        return nn.Linear(width, 4)
+    if kind == "supcon":
+        return nn.Sequential(nn.Linear(width, 256), nn.ReLU(), nn.Linear(256, 128))
+    return nn.Identity()
+
+
+def make_train(kind: str, record: dict):
+    """A replacement for the library's ``_train`` that pre-trains with objective ``kind``
+    (same epochs, batch size, learning rate and shuffling generator as the library)."""
+
+    def train(modality, blocks, head, X, y, seed, progress):
+        import torch
+        from torch import nn
+
+        settings = modality.training()
+        net = nn.Sequential(*blocks)
+        extra = _extra_head(kind, net, X.shape[1:])
+        params = [*net.parameters(), *head.parameters(), *extra.parameters()]
+        opt = torch.optim.Adam(params, lr=settings.lr)
+        loss_fn = _losses(kind, net, head, extra)
+        Xt = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32))
+        yt = torch.from_numpy(np.asarray(y, dtype=np.int64))
+        gen = torch.Generator().manual_seed(seed)
+        for module in (net, head, extra):
+            module.train()
+        for _ in range(settings.epochs):
+            order = torch.randperm(len(Xt), generator=gen)
+            for start in range(0, len(Xt), settings.batch_size):
+                idx = order[start : start + settings.batch_size]
+                if len(idx) < 2:
+                    continue
+                loss = loss_fn(Xt[idx], yt[idx])
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+        net.eval()
+        record["epochs"] = settings.epochs
+        with torch.no_grad():
+            acc = float((head(net(Xt)).argmax(1) == yt).float().mean()) * 100
+        return acc, []
+
+    return train
+
+
+def _vision_source():
+    """The av-digits source without 8 and 9 and without the audio domain, split as
+    ``measure_model`` splits it; with the removed rows' items and the removed classes."""
+    from dataclasses import replace
+
+    from measure_model import _declare_splits, _without
+
+    from clfusion.core import registry
+
+    source = registry.lookup("benchmarks", "av-digits").build(None)
+    unknown = source.classes[-2:]
+    known, held = _without(source, unknown)
+    known = replace(known, domains=[d for d in known.domains if d.name == DOMAIN])
+    _declare_splits(known)
+    return known, held[DOMAIN], unknown
+
+
+def _fit(kind: str, seed: int, source):
+    """The exfecam model of ``source`` whose vision extractor pre-trained with objective
+    ``kind`` from seed ``seed`` (the library always passes 0), in a throwaway cache; and the
+    epochs trained."""
+    from clfusion import Model
+    from clfusion.experiment import extractor
+    from clfusion.model import domain
+
+    record: dict = {}
+    trainer, pretrain = extractor._train, domain.pretrain
+
+    def seeded(modality, X, y, _seed, **kw):
+        return pretrain(modality, X, y, seed, **kw)
+
+    domain.pretrain = seeded
+    if kind != "ce":  # the baseline is the library's own trainer
+        extractor._train = make_train(kind, record)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            model = Model.fit_source("exfecam", source, cache=Path(tmp))
+    finally:
+        extractor._train, domain.pretrain = trainer, pretrain
+    return model, record.get("epochs")
+
+
+def _scores(model, source, novel_items) -> dict:
+    """Accuracy on the known test rows and the AUROCs against every row of 8 and 9."""
+    from measure_model import _rates, _raw
+
+    from clfusion.core import registry
+
+    d = source.domains[0]
+    modality = registry.lookup("modalities", d.modality)
+    test = np.flatnonzero(d.splits == "test")
+    names, _, _, kscores = model.classify(DOMAIN, [_raw(modality, d.items[i]) for i in test])
+    _, _, _, nscores = model.classify(DOMAIN, [_raw(modality, it) for it in novel_items])
+    truth = np.array([source.classes[int(d.labels[i])] for i in test])
+    rates = _rates(model, {DOMAIN: kscores}, {DOMAIN: nscores}, DOMAIN)
+    return {
+        "accuracy_known": 100.0 * float(np.mean(np.array(names) == truth)),
+        "auroc_best_score": rates["auroc_best_score"],
+        "auroc_pvalue": rates["auroc"],
+        "known_rows": rates["known_rows"],
+        "unknown_rows": rates["unknown_rows"],
+    }
+
+
+def _outside(model, shared: Path, unknown: list[str]) -> dict:
+    """The AUROCs on real MNIST rows outside the repository (as ``measure_model --held-out``):
+    learned digits known, 8 and 9 never seen."""
+    import csv
+
+    from clfusion_benchmarks.av_digits import data_dir
+    from measure_model import _held_rows, _rates
+
+    with open(data_dir() / "manifest.csv", newline="") as fh:
+        vendored = {r["path"] for r in csv.DictReader(fh)}
+    items = _held_rows(shared, vendored)[DOMAIN]
+    labels = np.array([c for _, c in items])
+    _, _, _, scores = model.classify(DOMAIN, [it for it, _ in items])
+    known = np.isin(labels, sorted(model.learned_classes))
+    rates = _rates(model, {DOMAIN: scores[known]}, {DOMAIN: scores[np.isin(labels, unknown)]},
+                   DOMAIN)  # fmt: skip
+    return {"auroc_best_score": rates["auroc_best_score"], "auroc_pvalue": rates["auroc"]}
+
+
+def run_candidate(kind: str, seed: int, shared: Path | None) -> dict:
+    """Pre-train with ``kind`` from ``seed``, fit exfecam, score known test rows against 8, 9."""
+    import torch
+
+    from clfusion.core import registry
+
+    source, novel_items, unknown = _vision_source()
+    start = time.perf_counter()
+    model, epochs = _fit(kind, seed, source)
+    fit_seconds = time.perf_counter() - start
+    modality = registry.lookup("modalities", source.domains[0].modality)
+    out = {
+        "seed": seed,
+        "unknown_classes": unknown,
+        "pretrain_only_classes": model.pretrain_classes,
+        **_scores(model, source, novel_items),
+        "pretrain_seconds": model.domains[DOMAIN].extractor.pretrain_seconds,
+        "fit_seconds": fit_seconds,
+        "epochs": epochs or modality.training().epochs,
+        "threads": torch.get_num_threads(),
+    }
+    if shared is not None:
+        out["outside_repository"] = _outside(model, shared, unknown)
+    return out
+
+
+def summarise(runs: list[dict]) -> dict:
+    """Per candidate the mean (and min/max) over seeds of what the report compares."""
+    keys = ("accuracy_known", "auroc_best_score", "auroc_pvalue", "pretrain_seconds")
+    out: dict = {k: float(np.mean([r[k] for r in runs])) for k in keys}
+    out["auroc_best_score_range"] = [min(r["auroc_best_score"] for r in runs),
+                                     max(r["auroc_best_score"] for r in runs)]  # fmt: skip
+    if all("outside_repository" in r for r in runs):
+        out["outside_auroc_best_score"] = float(
+            np.mean([r["outside_repository"]["auroc_best_score"] for r in runs])
+        )
+    out.update(epochs=runs[0]["epochs"], threads=runs[0]["threads"], seeds=len(runs))
+    return {**out, "per_seed": runs}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--candidates", default=",".join(CANDIDATES))
+    parser.add_argument("--seeds", default="0,1,2", help="pre-training seeds, comma-separated")
+    parser.add_argument("--held-out", type=Path, default=None, help="shared data folder")
+    parser.add_argument("--out", type=Path, default=Path("perf/extractor-study.json"))
+    args = parser.parse_args()
+    import torch
+
+    torch.set_num_threads(1)
+    results = json.loads(args.out.read_text()) if args.out.is_file() else {}
+    for kind in args.candidates.split(","):
+        runs = [run_candidate(kind, int(s), args.held_out) for s in args.seeds.split(",")]
+        results[kind] = summarise(runs)
+        shown = {k: v for k, v in results[kind].items() if k != "per_seed"}
+        print(kind, json.dumps(shown), flush=True)
+        args.out.write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
