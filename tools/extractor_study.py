@@ -114,15 +114,19 @@ def _extra_head(kind: str, blocks, shape):
     return nn.Identity()
 
 
-def make_train(kind: str, record: dict):
+def make_train(kind: str, record: dict, epochs: int | None = None):
     """A replacement for the library's ``_train`` that pre-trains with objective ``kind``
-    (same epochs, batch size, learning rate and shuffling generator as the library)."""
+    (same batch size, learning rate and shuffling generator as the library; its epochs unless
+    ``epochs`` is given)."""
 
     def train(modality, blocks, head, X, y, seed, progress):
+        from dataclasses import replace
+
         import torch
         from torch import nn
 
         settings = modality.training()
+        settings = replace(settings, epochs=epochs or settings.epochs)
         net = nn.Sequential(*blocks)
         extra = _extra_head(kind, net, X.shape[1:])
         params = [*net.parameters(), *head.parameters(), *extra.parameters()]
@@ -169,7 +173,7 @@ def _vision_source():
     return known, held[DOMAIN], unknown
 
 
-def _fit(kind: str, seed: int, source):
+def _fit(kind: str, seed: int, source, epochs: int | None):
     """The exfecam model of ``source`` whose vision extractor pre-trained with objective
     ``kind`` from seed ``seed`` (the library always passes 0), in a throwaway cache; and the
     epochs trained."""
@@ -184,8 +188,8 @@ def _fit(kind: str, seed: int, source):
         return pretrain(modality, X, y, seed, **kw)
 
     domain.pretrain = seeded
-    if kind != "ce":  # the baseline is the library's own trainer
-        extractor._train = make_train(kind, record)
+    if kind != "ce" or epochs:  # the baseline is the library's own trainer
+        extractor._train = make_train(kind, record, epochs)
     try:
         with tempfile.TemporaryDirectory() as tmp:
             model = Model.fit_source("exfecam", source, cache=Path(tmp))
@@ -235,7 +239,7 @@ def _outside(model, shared: Path, unknown: list[str]) -> dict:
     return {"auroc_best_score": rates["auroc_best_score"], "auroc_pvalue": rates["auroc"]}
 
 
-def run_candidate(kind: str, seed: int, shared: Path | None) -> dict:
+def run_candidate(kind: str, seed: int, shared: Path | None, epochs: int | None = None) -> dict:
     """Pre-train with ``kind`` from ``seed``, fit exfecam, score known test rows against 8, 9."""
     import torch
 
@@ -243,7 +247,7 @@ def run_candidate(kind: str, seed: int, shared: Path | None) -> dict:
 
     source, novel_items, unknown = _vision_source()
     start = time.perf_counter()
-    model, epochs = _fit(kind, seed, source)
+    model, epochs = _fit(kind, seed, source, epochs)
     fit_seconds = time.perf_counter() - start
     modality = registry.lookup("modalities", source.domains[0].modality)
     out = {
@@ -251,6 +255,9 @@ def run_candidate(kind: str, seed: int, shared: Path | None) -> dict:
         "unknown_classes": unknown,
         "pretrain_only_classes": model.pretrain_classes,
         **_scores(model, source, novel_items),
+        # the library's class-held-out AUROCs (class / pooled scale) from the learned classes'
+        # train rows only: a way to rank candidates that looks at no row of 8 or 9
+        "class_held_out_auroc": [float(v) for v in model.scale_evidence[DOMAIN]],
         "pretrain_seconds": model.domains[DOMAIN].extractor.pretrain_seconds,
         "fit_seconds": fit_seconds,
         "epochs": epochs or modality.training().epochs,
@@ -271,6 +278,9 @@ def summarise(runs: list[dict]) -> dict:
         out["outside_auroc_best_score"] = float(
             np.mean([r["outside_repository"]["auroc_best_score"] for r in runs])
         )
+    out["class_held_out_auroc_pooled"] = float(
+        np.mean([r["class_held_out_auroc"][1] for r in runs])
+    )
     out.update(epochs=runs[0]["epochs"], threads=runs[0]["threads"], seeds=len(runs))
     return {**out, "per_seed": runs}
 
@@ -280,6 +290,7 @@ def main() -> None:
     parser.add_argument("--candidates", default=",".join(CANDIDATES))
     parser.add_argument("--seeds", default="0,1,2", help="pre-training seeds, comma-separated")
     parser.add_argument("--held-out", type=Path, default=None, help="shared data folder")
+    parser.add_argument("--epochs", type=int, default=None, help="override (keys KIND-Nep)")
     parser.add_argument("--out", type=Path, default=Path("perf/extractor-study.json"))
     args = parser.parse_args()
     import torch
@@ -287,10 +298,13 @@ def main() -> None:
     torch.set_num_threads(1)
     results = json.loads(args.out.read_text()) if args.out.is_file() else {}
     for kind in args.candidates.split(","):
-        runs = [run_candidate(kind, int(s), args.held_out) for s in args.seeds.split(",")]
-        results[kind] = summarise(runs)
-        shown = {k: v for k, v in results[kind].items() if k != "per_seed"}
-        print(kind, json.dumps(shown), flush=True)
+        seeds = [int(s) for s in args.seeds.split(",")]
+        key = f"{kind}-{args.epochs}ep" if args.epochs else kind
+        results[key] = summarise(
+            [run_candidate(kind, s, args.held_out, args.epochs) for s in seeds]
+        )
+        shown = {k: v for k, v in results[key].items() if k != "per_seed"}
+        print(key, json.dumps(shown), flush=True)
         args.out.write_text(json.dumps(results, indent=2) + "\n")
 
 
