@@ -22,7 +22,8 @@ The measurements of ``perf/`` have their own blocks (:data:`PERF`), one per tabl
 table, from ``perf/model-av-digits.json``, ``perf/model-icub-grasp.json`` and
 ``perf/model-icub-grasp-objects.json``, which ``tools/measure_model.py`` writes) and
 ``ros-latency-table`` (docs/ros.md, from ``perf/ros-latency.json``, which
-``perf/ros_latency.py`` writes). Every table is written by
+``perf/ros_latency.py`` writes) and ``extractor-study-table`` (docs/model.md, from
+``perf/extractor-study.json``, which ``tools/extractor_study.py`` writes). Every table is written by
 :func:`clfusion.experiment.comparison.markdown_rows`.
 
     python tools/doc_tables.py            # rewrite the blocks in place
@@ -234,8 +235,43 @@ def ros_latency_table(root: Path = ROOT) -> str:
     return comparison.markdown_rows(ROS_HEADER, [row], rule=" --- ")
 
 
+#: the pre-training objectives of ``tools/extractor_study.py``, as the study table names them
+OBJECTIVES = {
+    "ce": "cross-entropy (the library's)",
+    "ce_rotation": "cross-entropy + rotation head",
+    "ce_augment": "cross-entropy, affine augmentation, label smoothing 0.1",
+    "ce_augment_rotation": "cross-entropy, augmentation + rotation head",
+    "supcon": "supervised contrastive (2 augmented views)",
+}
+STUDY_HEADER = [
+    "pre-training objective (3 digits)", "epochs", "accuracy known", "AUROC (best score)",
+    "range over seeds", "AUROC, rows outside the repository", "class-held-out AUROC",
+    "pre-training s",
+]  # fmt: skip
+
+
+def extractor_study_table(root: Path = ROOT) -> str:
+    """docs/model.md's study of the vision extractor's pre-training objective, from
+    ``perf/extractor-study.json`` (``tools/extractor_study.py``; means over its seeds)."""
+    body = []
+    for key, run in json.loads((root / "perf" / "extractor-study.json").read_text()).items():
+        low, high = run["auroc_best_score_range"]
+        body.append([
+            OBJECTIVES.get(key.split("-")[0], key), str(run["epochs"]),
+            f"{run['accuracy_known']:.1f}%", _auc(run["auroc_best_score"]),
+            f"{_auc(low)}-{_auc(high)} ({run['seeds']} seeds)",
+            _auc(run.get("outside_auroc_best_score")), _auc(run["class_held_out_auroc_pooled"]),
+            f"{run['pretrain_seconds']:.1f}",
+        ])  # fmt: skip
+    return comparison.markdown_rows(STUDY_HEADER, body, rule=" --- ")
+
+
 #: the blocks of perf tables: ``<!-- NAME -->`` ... ``<!-- /NAME -->``, and their writers
-PERF = {"model-table": model_table, "ros-latency-table": ros_latency_table}
+PERF = {
+    "model-table": model_table,
+    "ros-latency-table": ros_latency_table,
+    "extractor-study-table": extractor_study_table,
+}
 PERF_BLOCK = re.compile(
     r"(?P<open><!-- (?P<name>" + "|".join(map(re.escape, PERF)) + r") -->\n)(?P<body>.*?)"
     r"(?P<close><!-- /(?P=name) -->)",
