@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from clfusion.core import bundle
+from clfusion.core import files as core_files
 from clfusion.core.bundle import MANIFEST, BundleReader, BundleWriter
 from clfusion.core.errors import DataError
 
@@ -89,7 +90,7 @@ def test_abort_leaves_nothing(tmp_path):
 @pytest.mark.parametrize("exchange", [True, False])
 def test_a_new_bundle_replaces_the_old_whole(tmp_path, monkeypatch, exchange):
     if not exchange:  # a system without renameat2: the old folder is moved aside briefly
-        monkeypatch.setattr(bundle, "_exchange", lambda a, b: False)
+        monkeypatch.setattr(bundle, "exchange_paths", lambda a, b: False)
     _write(tmp_path / "m", **{"old.txt": "old"}).commit()
     w = _write(tmp_path / "m", **{"new.txt": "new"})
     w.commit()
@@ -104,18 +105,18 @@ def test_exchange_swaps_two_folders_by_relative_path(tmp_path, monkeypatch):
     (tmp_path / "a").mkdir()
     (tmp_path / "a" / "one").write_text("")
     (tmp_path / "b").mkdir()
-    assert bundle._exchange(bundle.Path("a"), bundle.Path("b")) is True
+    assert core_files.exchange_paths(core_files.Path("a"), bundle.Path("b")) is True
     assert [p.name for p in (tmp_path / "b").iterdir()] == ["one"]
     assert list((tmp_path / "a").iterdir()) == []
-    assert bundle._exchange(bundle.Path("a"), bundle.Path("missing")) is False
+    assert core_files.exchange_paths(core_files.Path("a"), bundle.Path("missing")) is False
 
 
 def test_exchange_without_a_c_library_says_unsupported(monkeypatch):
     def no_libc(*args, **kwargs):
         raise OSError("no C library here")
 
-    monkeypatch.setattr(bundle.ctypes, "CDLL", no_libc)
-    assert bundle._exchange(bundle.Path("a"), bundle.Path("b")) is False
+    monkeypatch.setattr(core_files.ctypes, "CDLL", no_libc)
+    assert core_files.exchange_paths(core_files.Path("a"), bundle.Path("b")) is False
 
 
 @pytest.mark.parametrize("kind", ["file", "folder"])

@@ -14,7 +14,6 @@ point leaves the old bundle or the new one, each complete.
 
 from __future__ import annotations
 
-import ctypes
 import hashlib
 import json
 import os
@@ -29,7 +28,13 @@ from typing import Any
 import numpy as np
 
 from clfusion.core.errors import DataError
-from clfusion.core.files import fsync_path, run_writer, sweep_litter, temporary_sibling
+from clfusion.core.files import (
+    exchange_paths,
+    fsync_path,
+    run_writer,
+    sweep_litter,
+    temporary_sibling,
+)
 
 FORMAT = 1
 MANIFEST = "manifest.json"
@@ -110,25 +115,13 @@ class BundleWriter:
         shutil.rmtree(self.tmp, ignore_errors=True)
 
 
-def _exchange(a: Path, b: Path) -> bool:
-    """Atomically swap two paths (Linux ``renameat2``); False where unsupported."""
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        renameat2 = libc.renameat2
-    except (OSError, AttributeError):
-        return False
-    at_fdcwd, rename_exchange = -100, 2
-    rc = renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange)
-    return rc == 0
-
-
 def _swap_in(tmp: Path, path: Path) -> None:
     if not path.exists():
         os.replace(tmp, path)
     elif not path.is_dir() or not (path / MANIFEST).is_file():
         shutil.rmtree(tmp, ignore_errors=True)
         raise DataError(f"{path} exists and is not a clfusion model folder; not replacing it")
-    elif _exchange(tmp, path):
+    elif exchange_paths(tmp, path):
         shutil.rmtree(tmp, ignore_errors=True)  # tmp now holds the old bundle
     else:  # no atomic exchange: the old bundle is moved aside for the shortest possible time
         old = path.with_name(f".{path.name}.old-{secrets.token_hex(4)}")
