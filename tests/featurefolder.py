@@ -42,6 +42,19 @@ def feature_folder(npz: Path, folder: Path, per_class: int = 6) -> Path:
     return folder
 
 
+def rows_folder(root: Path, X: np.ndarray, y: np.ndarray) -> Path:
+    """``root/manifest.csv`` over the rows ``X`` (one ``.npy`` each, domain ``pixels``, all
+    train) labelled ``y``: a folder ``fit`` and ``learn`` take, for arrays a test made."""
+    (root / "rows").mkdir(parents=True)
+    with open(root / "manifest.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["path", "label", "modality", "split", "domain"])
+        for i, (x, label) in enumerate(zip(X, y, strict=True)):
+            np.save(root / "rows" / f"{i}.npy", x)
+            writer.writerow([f"rows/{i}.npy", label, "features", "train", "pixels"])
+    return root
+
+
 def env(tmp_path: Path) -> dict:
     return {
         **os.environ,

@@ -14,21 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from featurefolder import rows_folder
 
 from clfusion import Model
 from clfusion.cli.main import main
 from clfusion.model.locking import bundle_lock, lock_path
-
-
-def _folder(root: Path, X: np.ndarray, y: np.ndarray) -> Path:
-    (root / "rows").mkdir(parents=True)
-    with open(root / "manifest.csv", "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(["path", "label", "modality", "split", "domain"])
-        for i, (x, label) in enumerate(zip(X, y, strict=True)):
-            np.save(root / "rows" / f"{i}.npy", x)
-            writer.writerow([f"rows/{i}.npy", label, "features", "train", "pixels"])
-    return root
 
 
 @pytest.fixture
@@ -47,8 +37,8 @@ def bundle(tmp_path):
         modalities={"pixels": "features"},
         splits="train",
     ).save(tmp_path / "m")
-    eights = _folder(tmp_path / "eights", X[y == "8"], y[y == "8"])
-    nines = _folder(tmp_path / "nines", X[y == "9"], y[y == "9"])
+    eights = rows_folder(tmp_path / "eights", X[y == "8"], y[y == "8"])
+    nines = rows_folder(tmp_path / "nines", X[y == "9"], y[y == "9"])
     return tmp_path / "m", eights, nines
 
 
@@ -113,7 +103,7 @@ def test_no_wait_refuses_in_one_line(bundle, capsys):
 def test_fit_over_an_existing_bundle_needs_force(bundle, capsys):
     path, eights, nines = bundle
     both = nines.parent / "both"
-    data = _folder(both, *_rows_of(eights, nines))
+    data = rows_folder(both, *_rows_of(eights, nines))
     args = ["fit", "--strategy", "exfecam", "--data", str(data), "--out", str(path), "--quiet"]
     assert main(args) == 2
     err = capsys.readouterr().err.strip()

@@ -6,11 +6,9 @@ domain, what was expected and what came."""
 
 from __future__ import annotations
 
-import csv
-from pathlib import Path
-
 import numpy as np
 import pytest
+from featurefolder import rows_folder
 
 from clfusion import Model
 from clfusion.core.errors import DataError, UsageError
@@ -32,17 +30,6 @@ def _rows(digits, classes, test=False):
     return X[keep], y[keep]
 
 
-def _folder(root: Path, X: np.ndarray, y: np.ndarray) -> Path:
-    (root / "rows").mkdir(parents=True)
-    with open(root / "manifest.csv", "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(["path", "label", "modality", "split", "domain"])
-        for i, (x, label) in enumerate(zip(X, y, strict=True)):
-            np.save(root / "rows" / f"{i}.npy", x)
-            writer.writerow([f"rows/{i}.npy", label, "features", "train", "pixels"])
-    return root
-
-
 @pytest.fixture(scope="module")
 def six(digits):
     X, y = _rows(digits, range(6))
@@ -59,8 +46,8 @@ def test_array_fit_and_learn_equal_the_folder_way(digits, tmp_path):
     kinds = {"pixels": "features"}
     arrays = Model.fit("exfecam", X=X6, y=y6, domain="pixels", modalities=kinds, splits="train")
     assert arrays.partial_fit(X2, y2) is arrays  # one domain: domain= may be left out
-    folders = Model.fit("exfecam", data=_folder(tmp_path / "a", X6, y6))
-    folders.learn(_folder(tmp_path / "b", X2, y2))
+    folders = Model.fit("exfecam", data=rows_folder(tmp_path / "a", X6, y6))
+    folders.learn(rows_folder(tmp_path / "b", X2, y2))
     assert list(arrays.classes_) == list(folders.classes_) == ["0", "1", "2", "3"]
     np.testing.assert_allclose(
         arrays.decision_function(Xt), folders.decision_function(Xt), rtol=1e-9
@@ -178,7 +165,7 @@ def test_wrong_labels_and_a_failed_learn_change_nothing(six, digits):
 
 def test_a_folder_still_predicts_records(six, digits, tmp_path):
     Xt, yt = _rows(digits, range(6), test=True)
-    records = six.predict(_folder(tmp_path / "t", Xt, yt))
+    records = six.predict(rows_folder(tmp_path / "t", Xt, yt))
     assert [r["prediction"] for r in records] == list(six.predict(Xt))
     with pytest.raises(UsageError, match="leave out return_unknown"):
         six.predict(tmp_path / "t", return_unknown=True)
