@@ -19,6 +19,7 @@ from clfusion.core.hookspecs import hookimpl
 from clfusion.core.modality import ModalityBase, dry_run
 
 if TYPE_CHECKING:  # librosa, soundfile and torch are imported where used, not by `clfusion list`
+    import torch
     from torch import nn
 
 #: output channels of the four Conv2d -> BatchNorm2d -> ReLU blocks.
@@ -27,6 +28,11 @@ CHANNELS: tuple[int, ...] = (16, 32, 64, 128)
 POOL3: tuple[int, int] = (2, 2)
 #: hidden width of the pre-training head.
 HEAD_HIDDEN = 128
+#: the random view of a pre-training spectrogram: the largest circular time shift (frames,
+#: either way), the widest time mask (frames) and mel mask (bands), each drawn from 0 up
+AUGMENT: dict[str, int] = {"shift": 4, "time_mask": 4, "mel_mask": 5}
+#: the auxiliary pre-training task's transforms: which axes are reversed (time, frequency)
+FLIPS: tuple[tuple[bool, bool], ...] = ((False, False), (True, False), (False, True), (True, True))
 
 
 #: the longest waveform :meth:`AudioModality.load` resamples to (about 17 min at 8 kHz)
@@ -56,11 +62,17 @@ class AudioModality(ModalityBase):
     n_mels = 40
     #: log-mel floor relative to each clip's loudest bin, in dB.
     top_db = 80.0
-    # ~300 clips of (1, 40, 32): about 0.15 s an epoch on 2 CPU cores, 5-9 s in all; smaller
-    # batches generalised better than 32 on spoken digits (held-out accuracy ~0.87-0.89).
-    epochs = 40
+    # The pre-training objective: label-smoothed cross-entropy on randomly shifted and masked
+    # spectrograms plus a 4-way flip-prediction head (:meth:`augment`, :meth:`auxiliary`). On
+    # av-digits it lifts the AUROC of never-seen digits from 0.90 (plain cross-entropy, 40
+    # epochs) to 0.95 (80 epochs), but not on speakers the repository lacks (0.84 either way;
+    # tools/extractor_study.py --domain audio). Smaller batches generalised better than 32.
+    epochs = 80
     batch_size = 16
     lr = 1e-3
+    augment_batches = True
+    label_smoothing = 0.1
+    auxiliary_classes = len(FLIPS)
 
     @property
     def n_samples(self) -> int:
@@ -200,6 +212,41 @@ class AudioModality(ModalityBase):
         )
         return blocks, head
 
+    def augment(self, x: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """A random view of each standardised log-mel clip ``(N, 1, mels, frames)``: shifted
+        in time (circularly), then one span of frames and one of mel bands set to 0, the
+        clip's mean (SpecAugment's masks, Park et al. 2019): an utterance a little early or
+        late, with a band or an instant lost."""
+        import torch
+
+        n, _, mels, frames = x.shape
+        shift = torch.randint(-AUGMENT["shift"], AUGMENT["shift"] + 1, (n, 1), generator=generator)
+        cols = (torch.arange(frames)[None, :] - shift) % frames
+        x = torch.gather(x, 3, cols.to(x.device)[:, None, None, :].expand(n, 1, mels, frames))
+        keep = torch.ones(n, 1, mels, frames)
+        masks = ((3, frames, AUGMENT["time_mask"]), (2, mels, AUGMENT["mel_mask"]))
+        for axis, size, width in masks:
+            w = torch.randint(0, width + 1, (n, 1), generator=generator)
+            lo = (torch.rand(n, 1, generator=generator) * (size - w + 1)).long()
+            pos = torch.arange(size)[None, :]
+            hit = ((pos >= lo) & (pos < lo + w)).float()
+            keep = keep * (1 - (hit[:, None, None, :] if axis == 3 else hit[:, None, :, None]))
+        return x * keep.to(x.device)
+
+    def auxiliary(
+        self, x: torch.Tensor, generator: torch.Generator
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each clip as it is, reversed in time, flipped in frequency or both (:data:`FLIPS`),
+        and which: the spectrogram's counterpart of the image rotations (both flips are a half
+        turn). A time shift would not do: clips are centred, so it tells only where a word is."""
+        import torch
+
+        k = torch.randint(0, len(FLIPS), (len(x),), generator=generator)
+        time = torch.tensor([t for t, _ in FLIPS])[k].to(x.device)[:, None, None, None]
+        freq = torch.tensor([f for _, f in FLIPS])[k].to(x.device)[:, None, None, None]
+        x = torch.where(time, x.flip(3), x)
+        return torch.where(freq, x.flip(2), x), k
+
     def config(self) -> dict[str, Any]:
         """Preprocessing, architecture and optimiser settings: the weight cache key."""
         return {
@@ -217,6 +264,8 @@ class AudioModality(ModalityBase):
             "channels": list(CHANNELS),
             "pool3": list(POOL3),
             "head_hidden": HEAD_HIDDEN,
+            "augment": dict(AUGMENT),
+            "auxiliary": "flips",
         }
 
 

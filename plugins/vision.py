@@ -28,6 +28,7 @@ from clfusion.core.hookspecs import hookimpl
 from clfusion.core.modality import ModalityBase, dry_run
 
 if TYPE_CHECKING:  # OpenCV and torch are imported where they are used, not by `clfusion list`
+    import torch
     from torch import nn
 
 #: (out_channels, kernel, stride, padding) of each block, as in the paper's Table 1 (domain 1).
@@ -40,6 +41,11 @@ CONV_LAYERS: tuple[tuple[int, int, int, int], ...] = (
 )
 #: hidden widths of the pre-training head (Table 1: Linear 2000, Linear 1000, Linear classes).
 HEAD_HIDDEN: tuple[int, ...] = (2000, 1000)
+#: the random warp of a pre-training view: largest rotation (degrees), scale range, largest
+#: shift (pixels of a ``size``-pixel side)
+AUGMENT: dict[str, Any] = {"degrees": 10.0, "scale": (0.9, 1.1), "shift_px": 3.0}
+#: quarter turns the auxiliary pre-training head tells apart (Gidaris et al. 2018)
+ROTATIONS: tuple[int, ...] = (0, 1, 2, 3)
 #: file endings decoded as videos (one sample per extracted frame)
 VIDEO_EXTENSIONS: tuple[str, ...] = (".mp4", ".avi")
 #: environment variable that sets the frame rate videos are sampled at (frames per second)
@@ -254,11 +260,17 @@ class VisionModality(ModalityBase):
     default_video_fps = 10.0
     #: side of the square network input; the Table 1 strides need at least 26 pixels.
     size = 32
-    # ~1000 32x32 images: about 0.5 s an epoch on 2 CPU cores (6-7 s in all); held-out MNIST
-    # accuracy plateaus at ~0.92 after 4-5 epochs, the rest steadies BatchNorm statistics.
-    epochs = 12
+    # The pre-training objective: cross-entropy with label smoothing on randomly warped
+    # images plus a 4-way rotation-prediction head (:meth:`augment`, :meth:`auxiliary`). On
+    # av-digits it lifts the AUROC of never-seen digits from 0.86 (plain cross-entropy, 12
+    # epochs) to 0.95 (24 epochs), known accuracy unchanged (tools/extractor_study.py). About
+    # 1 s an epoch for ~1000 32x32 images on one CPU thread.
+    epochs = 24
     batch_size = 64
     lr = 1e-3
+    augment_batches = True
+    label_smoothing = 0.1
+    auxiliary_classes = len(ROTATIONS)
 
     @property
     def video_fps(self) -> float:
@@ -376,6 +388,26 @@ class VisionModality(ModalityBase):
         layers.append(nn.Linear(width, n_classes))
         return blocks, nn.Sequential(*layers)
 
+    def augment(self, x: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """A random affine warp of each image (:data:`AUGMENT`: rotation, scale, shift),
+        padded with black: a digit or object seen a little turned, nearer or off-centre."""
+        return warp(x, generator, self.size)
+
+    def auxiliary(
+        self, x: torch.Tensor, generator: torch.Generator
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each image turned by a random number of quarter turns, and that number: the features
+        must then say which way up a shape is, which a never-seen class's features tell less
+        clearly than a known one's (Hendrycks et al. 2019 use the same task to detect them)."""
+        import torch
+
+        turns = torch.randint(0, len(ROTATIONS), (len(x),), generator=generator)
+        out = x.clone()
+        for k in ROTATIONS[1:]:
+            pick = (turns == k).to(x.device)
+            out[pick] = torch.rot90(x[pick], k, (2, 3))
+        return out, turns
+
     def config(self) -> dict[str, Any]:
         """Architecture, input geometry and optimiser settings: the weight cache key."""
         return {
@@ -386,7 +418,28 @@ class VisionModality(ModalityBase):
             "conv_layers": [list(layer) for layer in CONV_LAYERS],
             "head_hidden": list(HEAD_HIDDEN),
             "video_fps": self.video_fps,
+            "augment": {k: list(v) if isinstance(v, tuple) else v for k, v in AUGMENT.items()},
+            "auxiliary": "rotation",
         }
+
+
+def warp(x: torch.Tensor, generator: torch.Generator, size: int) -> torch.Tensor:
+    """Each image of ``x`` (``(N, C, H, W)``) rotated, scaled and shifted at random within
+    :data:`AUGMENT` (shift in pixels of a ``size``-pixel side), bilinear, black outside."""
+    import torch
+    import torch.nn.functional as F
+
+    n = len(x)
+    angle = (torch.rand(n, generator=generator) * 2 - 1) * math.radians(AUGMENT["degrees"])
+    low, high = AUGMENT["scale"]
+    scale = low + (high - low) * torch.rand(n, generator=generator)
+    shift = (torch.rand(n, 2, generator=generator) * 2 - 1) * (2 * AUGMENT["shift_px"] / size)
+    cos, sin = torch.cos(angle) / scale, torch.sin(angle) / scale
+    theta = torch.stack(
+        [torch.stack([cos, -sin, shift[:, 0]], 1), torch.stack([sin, cos, shift[:, 1]], 1)], 1
+    ).to(x.device)
+    grid = F.affine_grid(theta, list(x.shape), align_corners=False)
+    return F.grid_sample(x, grid, align_corners=False, padding_mode="zeros")
 
 
 def _flat_output_size(blocks: nn.ModuleList, input_shape: tuple[int, ...]) -> int:

@@ -102,11 +102,22 @@ class Modality(Protocol):
 class TrainingSettings:
     """Pre-training settings of a modality's extractor: Adam with cross-entropy for
     ``epochs`` passes in minibatches of ``batch_size`` at learning rate ``lr``. Declared apart
-    from :meth:`Modality.config`, so the core never digs them out of a cache key."""
+    from :meth:`Modality.config`, so the core never digs them out of a cache key.
+
+    The objective may add, per minibatch: a random view from the modality's
+    :meth:`ModalityBase.augment` (``augment``), label smoothing, and a self-supervised
+    auxiliary task (:meth:`ModalityBase.auxiliary`) telling ``auxiliary_classes`` transforms
+    apart from the last block's features. Features trained so flag never-seen classes better
+    than plain cross-entropy's (docs/model.md, "Is it the features?"). Only fields that differ
+    from their defaults enter the cache key, so plain cross-entropy keeps its old keys.
+    """
 
     epochs: int
     batch_size: int
     lr: float
+    augment: bool = False
+    label_smoothing: float = 0.0
+    auxiliary_classes: int = 0
 
 
 class ModalityBase:
@@ -119,6 +130,11 @@ class ModalityBase:
     epochs = 10
     batch_size = 64
     lr = 1e-3
+    #: the pre-training objective's extras (:class:`TrainingSettings`): plain cross-entropy
+    #: unless a modality sets them (and, for the first and last, defines the hooks below)
+    augment_batches = False
+    label_smoothing = 0.0
+    auxiliary_classes = 0
     #: capabilities (:mod:`clfusion.core.capabilities`): False for identity extractors, for
     #: which no pre-training rows are carved; whether ROS carries its samples as readings or
     #: as frames or as a waveform (none: ``ros classify`` refuses its domains)
@@ -144,4 +160,26 @@ class ModalityBase:
         return {}
 
     def training(self) -> TrainingSettings:
-        return TrainingSettings(int(self.epochs), int(self.batch_size), float(self.lr))
+        return TrainingSettings(
+            int(self.epochs),
+            int(self.batch_size),
+            float(self.lr),
+            augment=bool(self.augment_batches),
+            label_smoothing=float(self.label_smoothing),
+            auxiliary_classes=int(self.auxiliary_classes),
+        )
+
+    def augment(self, x: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """Optional hook: a random training view of a prepared minibatch ``x`` (same shape),
+        drawn from ``generator`` (a seeded CPU generator, so pre-training stays reproducible).
+        Called only when :attr:`augment_batches` is set."""
+        return x
+
+    def auxiliary(
+        self, x: torch.Tensor, generator: torch.Generator
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Optional hook: a self-supervised task on a minibatch, ``(transformed x, targets)``
+        with integer targets in ``range(auxiliary_classes)`` saying which transform each sample
+        got (a rotation, say). A linear head on the last block's flattened output learns to tell
+        them apart beside the class head; both heads are dropped after pre-training."""
+        raise NotImplementedError(f"{self.name} declares auxiliary_classes but no auxiliary()")

@@ -128,7 +128,7 @@ def _cache_key(
             "format": CACHE_FORMAT,
             "modality": modality.name,
             "config": modality.config(),
-            "training": dataclasses.asdict(modality.training()),
+            "training": _training_key(modality.training()),
             "input_shape": list(input_shape),
             "n_classes": n_classes,
             "seed": seed,
@@ -143,6 +143,19 @@ def _cache_key(
         default=str,
     )
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+def _training_key(settings: Any) -> dict[str, Any]:
+    """The pre-training settings that enter the cache key: every field without a default,
+    and the others only where they differ from it (an objective added to
+    :class:`~clfusion.core.modality.TrainingSettings` later leaves the keys of plain
+    cross-entropy, and so every cached extractor, as they were)."""
+    out = {}
+    for f in dataclasses.fields(settings):
+        value = getattr(settings, f.name)
+        if f.default is dataclasses.MISSING or value != f.default:
+            out[f.name] = value
+    return out
 
 
 def pretrain(
@@ -267,28 +280,30 @@ def _train(
     from tqdm.auto import tqdm
 
     settings = modality.training()
-    epochs, batch_size, lr = settings.epochs, settings.batch_size, settings.lr
     device = current_device()
-    model = nn.Sequential(*blocks, head).to(device)
-    opt = torch.optim.Adam(model.parameters(), lr=lr)
-    loss_fn = nn.CrossEntropyLoss()
+    body = nn.Sequential(*blocks)
+    objective = _Objective(modality, settings, body, head, tuple(X.shape[1:]), seed)
+    model = nn.ModuleList([body, head, objective.extra]).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=settings.lr)
     Xt = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32)).to(device)
     yt = torch.from_numpy(np.asarray(y, dtype=np.int64)).to(device)
     gen = torch.Generator().manual_seed(seed)
     acc = 0.0
     history: list[dict[str, float]] = []
-    bar = tqdm(range(epochs), desc=f"pre-train {modality.name}", disable=not progress, leave=False)
+    bar = tqdm(
+        range(settings.epochs), desc=f"pre-train {modality.name}", disable=not progress,
+        leave=False,
+    )  # fmt: skip
     for epoch in bar:
         model.train()
         order = torch.randperm(len(Xt), generator=gen).to(device)
         correct = 0
         total_loss = 0.0
-        for start in range(0, len(Xt), batch_size):
-            idx = order[start : start + batch_size]
+        for start in range(0, len(Xt), settings.batch_size):
+            idx = order[start : start + settings.batch_size]
             if len(idx) < 2:  # batch norm cannot train on a single sample
                 continue
-            logits = model(Xt[idx])
-            loss = loss_fn(logits, yt[idx])
+            loss, logits = objective(Xt[idx], yt[idx])
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -300,3 +315,41 @@ def _train(
     model.eval()
     model.to("cpu")  # kept, cached and copied on the CPU whatever the device
     return acc, history
+
+
+class _Objective:
+    """One minibatch's pre-training loss under a modality's :class:`TrainingSettings`:
+    cross-entropy (label-smoothed as set) of the class head on the batch, or on the
+    modality's random view of it; plus, with ``auxiliary_classes``, the cross-entropy of a
+    linear head on the last block's flattened output telling the modality's auxiliary
+    transforms apart (Gidaris et al. 2018's rotation prediction is one such task). Random
+    views and transforms draw from their own generator, so the shuffling order is the same
+    whatever the objective."""
+
+    def __init__(
+        self, modality: Any, settings: Any, body: Any, head: Any, shape: tuple, seed: int
+    ) -> None:
+        import torch
+        from torch import nn
+
+        from clfusion.core.modality import dry_run
+
+        self.modality, self.settings, self.body, self.head = modality, settings, body, head
+        self.loss = nn.CrossEntropyLoss(label_smoothing=settings.label_smoothing)
+        self.extra: Any = nn.Identity()
+        if settings.auxiliary_classes:
+            width = int(dry_run(body, shape).flatten(1).shape[1])
+            self.extra = nn.Linear(width, settings.auxiliary_classes)
+        self.gen = torch.Generator().manual_seed(seed + 1)
+
+    def __call__(self, x: Any, y: Any) -> tuple[Any, Any]:
+        """``(loss, class logits)`` of one minibatch."""
+        if self.settings.augment:
+            x = self.modality.augment(x, self.gen)
+        logits = self.head(self.body(x))
+        loss = self.loss(logits, y)
+        if self.settings.auxiliary_classes:
+            moved, targets = self.modality.auxiliary(x, self.gen)
+            aux = self.extra(self.body(moved).flatten(1))
+            loss = loss + self.loss(aux, targets.to(aux.device))
+        return loss, logits
