@@ -23,6 +23,19 @@ the library's own pre-training uses seed 0) and the mean is reported with every 
 
     OMP_NUM_THREADS=1 python tools/extractor_study.py --held-out ../shared/data \\
         --out perf/extractor-study.json
+
+``--domain audio`` runs the same study on the audio domain (FSDD log-mel batches
+``(N, 1, 40, 32)``; outside rows: FSDD takes of speakers the repository lacks, with the share
+of their known rows flagged unknown at the model's cut) into perf/extractor-study-audio.json:
+
+* ``ce``: the baseline;
+* ``ce_augment``: a circular time shift, one time and one frequency mask, label smoothing 0.1;
+* ``ce_flip``: an auxiliary head predicting which of {none, time reversal, frequency flip,
+  both} was applied (the spectrogram's 4 rotations: both flips turn it by 180 degrees);
+* ``ce_augment_flip``, ``ce_augment_reverse`` (time reversal or not, 2 classes);
+* ``ce_augment_warp`` (``_flip``): ``ce_augment`` after a random time stretch and mel warp.
+
+Its transforms draw from a generator seeded from the pre-training seed.
 """
 
 from __future__ import annotations
@@ -38,6 +51,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 CANDIDATES = ("ce", "ce_rotation", "ce_augment", "ce_augment_rotation", "supcon")
+AUDIO_CANDIDATES = ("ce", "ce_augment", "ce_flip", "ce_augment_flip", "ce_augment_reverse",
+                    "ce_augment_warp", "ce_augment_warp_flip")  # fmt: skip
+#: the domain studied (``--domain``): the vision study's, unless told otherwise
 DOMAIN = "vision"
 
 
@@ -75,40 +91,117 @@ def _supcon(z, y, temperature: float = 0.1):
     return -(log_prob * positive).sum(1).div(positive.sum(1).clamp(min=1)).mean()
 
 
-def _losses(kind: str, blocks, head, extra):
-    """The per-batch loss of ``kind`` from images and labels (``extra``: its own head)."""
+def _augment_audio(x, generator):
+    """A random training view of prepared log-mel batches ``(N, 1, mels, frames)``: a circular
+    time shift of up to 4 frames (1/8 of the clip) either way, one time mask of 0-4 frames and
+    one frequency mask of 0-5 mels, filled with 0 (each clip's mean after standardising)."""
+    import torch
+
+    n, _, mels, frames = x.shape
+    shift = torch.randint(-4, 5, (n, 1), generator=generator)
+    cols = (torch.arange(frames)[None, :] - shift) % frames
+    x = torch.gather(x, 3, cols[:, None, None, :].expand(n, 1, mels, frames))
+    keep = torch.ones(n, 1, mels, frames)
+    for axis, size, width in ((3, frames, 5), (2, mels, 6)):
+        w = torch.randint(0, width, (n, 1), generator=generator)
+        lo = (torch.rand(n, 1, generator=generator) * (size - w + 1)).long()
+        pos = torch.arange(size)[None, :]
+        hit = ((pos >= lo) & (pos < lo + w)).float()
+        keep = keep * (1 - (hit[:, None, None, :] if axis == 3 else hit[:, None, :, None]))
+    return x * keep
+
+
+def _flip(x, generator):
+    """Each spectrogram reversed in time, in frequency, both or neither (the 4 classes, the
+    spectrogram's analogue of the 4 image rotations: both flips is a 180-degree rotation)."""
+    import torch
+
+    k = torch.randint(0, 4, (len(x),), generator=generator)
+    x = torch.where((k % 2 == 1)[:, None, None, None], x.flip(3), x)
+    return torch.where((k >= 2)[:, None, None, None], x.flip(2), x), k
+
+
+def _reverse(x, generator):
+    """Each spectrogram reversed in time or not (2 classes: speech decays, it does not swell)."""
+    import torch
+
+    k = torch.randint(0, 2, (len(x),), generator=generator)
+    return torch.where((k == 1)[:, None, None, None], x.flip(3), x), k
+
+
+def _rotate(x, generator):
+    """One of 4 rotations of each image (torch's global generator, as the vision study ran)."""
+    import torch
+
+    k = torch.randint(0, 4, (len(x),))
+    rotated = x.clone()
+    for r in range(1, 4):
+        rotated[k == r] = torch.rot90(x[k == r], r, (2, 3))
+    return rotated, k
+
+
+#: per auxiliary objective (the candidate's name ends in it): the transform and its classes
+AUXILIARY = {"rotation": (_rotate, 4), "flip": (_flip, 4), "reverse": (_reverse, 2)}
+
+
+def _auxiliary(kind: str):
+    """The auxiliary transform and class count ``kind`` ends in, or ``None``."""
+    return next((v for k, v in AUXILIARY.items() if kind.endswith("_" + k)), None)
+
+
+def _warp(x, generator):
+    """A random speaker-like warp of log-mel batches: time stretched by 0.9-1.1 about the
+    clip's centre, the mel axis by 0.9-1.1 from its lowest band (a vocal-tract-length
+    perturbation), edges repeated."""
+    import torch
+    import torch.nn.functional as F
+
+    n = len(x)
+    st, sf = 0.9 + 0.2 * torch.rand(2, n, generator=generator)
+    zero = torch.zeros(n)
+    theta = torch.stack([torch.stack([st, zero, zero], 1), torch.stack([zero, sf, sf - 1], 1)], 1)
+    grid = F.affine_grid(theta, list(x.shape), align_corners=False)
+    return F.grid_sample(x, grid, align_corners=False, padding_mode="border")
+
+
+def _losses(kind: str, blocks, head, extra, generator=None):
+    """The per-batch loss of ``kind`` from inputs and labels (``extra``: its own head); the
+    audio objectives draw from ``generator``, the vision ones from torch's global one."""
     import torch
     from torch import nn
 
     augmented = kind.startswith("ce_augment")
     ce = nn.CrossEntropyLoss(label_smoothing=0.1 if augmented else 0.0)
+    aux = _auxiliary(kind)
+
+    def view(x):
+        if DOMAIN == "vision":
+            return _augment(x)
+        return _augment_audio(_warp(x, generator) if "_warp" in kind else x, generator)
 
     def loss(x, y):
         if augmented:
-            x = _augment(x)
-        if kind in ("ce", "ce_augment"):
+            x = view(x)
+        if kind == "supcon":
+            views = torch.cat([view(x), view(x)])
+            return _supcon(extra(blocks(views).flatten(1)), torch.cat([y, y]))
+        if aux is None:
             return ce(head(blocks(x)), y)
-        if kind.endswith("rotation"):
-            k = torch.randint(0, 4, (len(x),))
-            rotated = x.clone()
-            for r in range(1, 4):
-                rotated[k == r] = torch.rot90(x[k == r], r, (2, 3))
-            return ce(head(blocks(x)), y) + ce(extra(blocks(rotated).flatten(1)), k)
-        views = torch.cat([_augment(x), _augment(x)])
-        return _supcon(extra(blocks(views).flatten(1)), torch.cat([y, y]))
+        moved, k = aux[0](x, generator)
+        return ce(head(blocks(x)), y) + ce(extra(blocks(moved).flatten(1)), k)
 
     return loss
 
 
 def _extra_head(kind: str, blocks, shape):
-    """The auxiliary head: 4 rotation logits, or a 128-d projection for the contrastive loss."""
+    """The auxiliary head: the transform's logits, or a 128-d projection for supcon."""
     import torch
     from torch import nn
 
     with torch.no_grad():
         width = blocks(torch.zeros((2, *shape))).flatten(1).shape[1]
-    if kind.endswith("rotation"):
-        return nn.Linear(width, 4)
+    if _auxiliary(kind) is not None:
+        return nn.Linear(width, _auxiliary(kind)[1])
     if kind == "supcon":
         return nn.Sequential(nn.Linear(width, 256), nn.ReLU(), nn.Linear(256, 128))
     return nn.Identity()
@@ -131,7 +224,8 @@ def make_train(kind: str, record: dict, epochs: int | None = None):
         extra = _extra_head(kind, net, X.shape[1:])
         params = [*net.parameters(), *head.parameters(), *extra.parameters()]
         opt = torch.optim.Adam(params, lr=settings.lr)
-        loss_fn = _losses(kind, net, head, extra)
+        # the audio transforms' own generator, apart from the shuffling one
+        loss_fn = _losses(kind, net, head, extra, torch.Generator().manual_seed(1000 + seed))
         Xt = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32))
         yt = torch.from_numpy(np.asarray(y, dtype=np.int64))
         gen = torch.Generator().manual_seed(seed)
@@ -156,8 +250,8 @@ def make_train(kind: str, record: dict, epochs: int | None = None):
     return train
 
 
-def _vision_source():
-    """The av-digits source without 8 and 9 and without the audio domain, split as
+def _source():
+    """The av-digits source without 8 and 9 and with only the studied domain, split as
     ``measure_model`` splits it; with the removed rows' items and the removed classes."""
     from dataclasses import replace
 
@@ -220,23 +314,38 @@ def _scores(model, source, novel_items) -> dict:
     }
 
 
+#: the outside rows' raws per (folder, domain): decoded once per process, not per candidate
+_HELD: dict = {}
+
+
 def _outside(model, shared: Path, unknown: list[str]) -> dict:
-    """The AUROCs on real MNIST rows outside the repository (as ``measure_model --held-out``):
-    learned digits known, 8 and 9 never seen."""
+    """The AUROCs on real rows outside the repository (as ``measure_model --held-out``: MNIST
+    images, FSDD takes of speakers the repository lacks): learned digits known, 8 and 9 never
+    seen; for audio also the share of known rows flagged unknown at the model's cut."""
     import csv
 
     from clfusion_benchmarks.av_digits import data_dir
-    from measure_model import _held_rows, _rates
+    from measure_model import _held_rows, _rates, _raw
 
-    with open(data_dir() / "manifest.csv", newline="") as fh:
-        vendored = {r["path"] for r in csv.DictReader(fh)}
-    items = _held_rows(shared, vendored)[DOMAIN]
-    labels = np.array([c for _, c in items])
-    _, _, _, scores = model.classify(DOMAIN, [it for it, _ in items])
+    from clfusion.core import registry
+
+    if (shared, DOMAIN) not in _HELD:
+        with open(data_dir() / "manifest.csv", newline="") as fh:
+            vendored = {r["path"] for r in csv.DictReader(fh)}
+        modality = registry.lookup("modalities", model.domains[DOMAIN].modality)
+        items = _held_rows(shared, vendored)[DOMAIN]
+        _HELD[shared, DOMAIN] = ([_raw(modality, it) for it, _ in items],
+                                 np.array([c for _, c in items]))  # fmt: skip
+    raws, labels = _HELD[shared, DOMAIN]
+    _, _, _, scores = model.classify(DOMAIN, raws)
     known = np.isin(labels, sorted(model.learned_classes))
     rates = _rates(model, {DOMAIN: scores[known]}, {DOMAIN: scores[np.isin(labels, unknown)]},
                    DOMAIN)  # fmt: skip
-    return {"auroc_best_score": rates["auroc_best_score"], "auroc_pvalue": rates["auroc"]}
+    out = {"auroc_best_score": rates["auroc_best_score"], "auroc_pvalue": rates["auroc"]}
+    if DOMAIN == "audio":
+        out["unknown_rate_known"] = rates["unknown_rate_known"]
+        out["known_rows"] = rates["known_rows"]
+    return out
 
 
 def run_candidate(kind: str, seed: int, shared: Path | None, epochs: int | None = None) -> dict:
@@ -245,7 +354,7 @@ def run_candidate(kind: str, seed: int, shared: Path | None, epochs: int | None 
 
     from clfusion.core import registry
 
-    source, novel_items, unknown = _vision_source()
+    source, novel_items, unknown = _source()
     start = time.perf_counter()
     model, epochs = _fit(kind, seed, source, epochs)
     fit_seconds = time.perf_counter() - start
@@ -278,6 +387,10 @@ def summarise(runs: list[dict]) -> dict:
         out["outside_auroc_best_score"] = float(
             np.mean([r["outside_repository"]["auroc_best_score"] for r in runs])
         )
+        if all("unknown_rate_known" in r["outside_repository"] for r in runs):
+            out["outside_unknown_rate_known"] = float(
+                np.mean([r["outside_repository"]["unknown_rate_known"] for r in runs])
+            )
     out["class_held_out_auroc_pooled"] = float(
         np.mean([r["class_held_out_auroc"][1] for r in runs])
     )
@@ -286,13 +399,25 @@ def summarise(runs: list[dict]) -> dict:
 
 
 def main() -> None:
+    global DOMAIN
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--candidates", default=",".join(CANDIDATES))
+    parser.add_argument("--domain", choices=("vision", "audio"), default="vision")
+    parser.add_argument("--candidates", default=None, help="comma-separated (per domain)")
     parser.add_argument("--seeds", default="0,1,2", help="pre-training seeds, comma-separated")
     parser.add_argument("--held-out", type=Path, default=None, help="shared data folder")
     parser.add_argument("--epochs", type=int, default=None, help="override (keys KIND-Nep)")
-    parser.add_argument("--out", type=Path, default=Path("perf/extractor-study.json"))
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="perf/extractor-study.json (audio: perf/extractor-study-audio.json)",
+    )
     args = parser.parse_args()
+    DOMAIN = args.domain
+    suffix = "" if DOMAIN == "vision" else f"-{DOMAIN}"
+    args.out = args.out or Path(f"perf/extractor-study{suffix}.json")
+    default = CANDIDATES if DOMAIN == "vision" else AUDIO_CANDIDATES
+    args.candidates = args.candidates or ",".join(default)
     import torch
 
     torch.set_num_threads(1)
