@@ -6,7 +6,9 @@ study keeps everything of ``tools/measure_model.py`` (8 and 9 removed from the d
 of ``bench --pretrain disjoint``: 3 classes pre-train only, 5 are learned; the same network,
 rows and seed 0) and changes only the pre-training objective of the vision extractor:
 
-* ``ce``: the library's cross-entropy pre-training (the baseline);
+* ``ce``: plain cross-entropy, the library's objective until the study (the baseline);
+* ``library``: the library's own objective now (``ce_augment_rotation`` as the vision modality
+  declares it, through the core's trainer and its own random draws);
 * ``ce_rotation``: cross-entropy plus an auxiliary head predicting which of 4 rotations was
   applied to the same images;
 * ``ce_augment``: cross-entropy with random shifts/affine warps and label smoothing 0.1;
@@ -28,7 +30,7 @@ the library's own pre-training uses seed 0) and the mean is reported with every 
 ``(N, 1, 40, 32)``; outside rows: FSDD takes of speakers the repository lacks, with the share
 of their known rows flagged unknown at the model's cut) into perf/extractor-study-audio.json:
 
-* ``ce``: the baseline;
+* ``ce``: the baseline; ``library``: the library's own objective now (``ce_augment_flip``);
 * ``ce_augment``: a circular time shift, one time and one frequency mask, label smoothing 0.1;
 * ``ce_flip``: an auxiliary head predicting which of {none, time reversal, frequency flip,
   both} was applied (the spectrogram's 4 rotations: both flips turn it by 180 degrees);
@@ -272,6 +274,7 @@ def _fit(kind: str, seed: int, source, epochs: int | None):
     ``kind`` from seed ``seed`` (the library always passes 0), in a throwaway cache; and the
     epochs trained."""
     from clfusion import Model
+    from clfusion.core import registry
     from clfusion.experiment import extractor
     from clfusion.model import domain
 
@@ -282,13 +285,17 @@ def _fit(kind: str, seed: int, source, epochs: int | None):
         return pretrain(modality, X, y, seed, **kw)
 
     domain.pretrain = seeded
-    if kind != "ce" or epochs:  # the baseline is the library's own trainer
+    modality = registry.lookup("modalities", DOMAIN)
+    declared = modality.epochs
+    if kind == "library":  # the library's own objective, at --epochs if given
+        modality.epochs = epochs or declared
+    else:
         extractor._train = make_train(kind, record, epochs)
     try:
         with tempfile.TemporaryDirectory() as tmp:
             model = Model.fit_source("exfecam", source, cache=Path(tmp))
     finally:
-        extractor._train, domain.pretrain = trainer, pretrain
+        extractor._train, domain.pretrain, modality.epochs = trainer, pretrain, declared
     return model, record.get("epochs")
 
 
