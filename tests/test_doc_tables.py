@@ -219,6 +219,20 @@ def test_doc_figures_draws_from_the_stored_files_only(stored):
         assert (ROOT / entry[0]).is_dir() and (ROOT / entry[3]).exists()
 
 
+def test_the_docs_figures_are_what_the_report_draws_of_the_stored_files(tmp_path):
+    """Each figure of :data:`FIGURES` is a file the report makes of its stored rows (a report
+    that names its figures otherwise, bars for many rows say, breaks this, not the docs)."""
+    spec = importlib.util.spec_from_file_location("doc_figures", ROOT / "tools" / "doc_figures.py")
+    figures = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(figures)
+    for folder, rows, made, target in figures.FIGURES:
+        (tmp_path / folder).mkdir(parents=True, exist_ok=True)
+        for row in rows:
+            shutil.copy(ROOT / folder / f"{row}.json", tmp_path / folder / f"{row}.json")
+        out = figures.draw(folder, rows, made, target, tmp_path)
+        assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_bwt_of_a_file_without_metrics_is_computed_as_the_metric_computes_it(stored):
     """A schema-1 results file (no ``metrics``) gets the table's BWT from its stored per-seed
     accuracy matrices and plans: the same numbers the ``bwt`` metric plugin records."""

@@ -19,12 +19,20 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 #: (results folder, rows in legend order, the report's file, the docs' file)
+#: (more than 5 rows: the report draws bars, not the radar, so the bars are the figure)
+AV_DIGITS = ["exfecam", "fecam", "fetril", "joint", "joint-frozen", "naive-add", "naive-concat"]
 FIGURES = [
     (
         "docs/results/av-digits-disjoint",
-        ["exfecam", "fecam", "fetril", "joint", "joint-frozen", "naive-add", "naive-concat"],
-        "radar-av-digits.png",
-        "docs/figures/radar-av-digits-disjoint.png",
+        AV_DIGITS,
+        "bars-av-digits.png",
+        "docs/figures/bars-av-digits-disjoint.png",
+    ),
+    (
+        "docs/results/av-digits-disjoint",
+        AV_DIGITS,
+        "a_t-av-digits.png",
+        "docs/figures/a_t-av-digits-disjoint.png",
     ),
 ]
 

@@ -237,12 +237,20 @@ def ros_latency_table(root: Path = ROOT) -> str:
 
 #: the pre-training objectives of ``tools/extractor_study.py``, as the study table names them
 OBJECTIVES = {
-    "ce": "cross-entropy (the library's)",
+    "ce": "cross-entropy (the library's before the study)",
     "ce_rotation": "cross-entropy + rotation head",
-    "ce_augment": "cross-entropy, affine augmentation, label smoothing 0.1",
+    "ce_augment": "cross-entropy, augmentation, label smoothing 0.1",
     "ce_augment_rotation": "cross-entropy, augmentation + rotation head",
     "supcon": "supervised contrastive (2 augmented views)",
+    "library": "**the library's now** (augmentation + rotation head, its own draws)",
+    "ce_flip": "cross-entropy + flip head",
+    "ce_augment_flip": "cross-entropy, augmentation + flip head",
+    "ce_augment_reverse": "cross-entropy, augmentation + time-reversal head",
+    "ce_augment_warp": "cross-entropy, augmentation + time/mel warp",
+    "ce_augment_warp_flip": "cross-entropy, augmentation + warp + flip head",
 }
+#: the audio study's own name for the library's objective
+AUDIO_LIBRARY = "**the library's now** (augmentation + flip head, its own draws)"
 STUDY_HEADER = [
     "pre-training objective (3 digits)", "epochs", "accuracy known", "AUROC (best score)",
     "range over seeds", "AUROC, rows outside the repository", "class-held-out AUROC",
@@ -250,20 +258,35 @@ STUDY_HEADER = [
 ]  # fmt: skip
 
 
-def extractor_study_table(root: Path = ROOT) -> str:
-    """docs/model.md's study of the vision extractor's pre-training objective, from
-    ``perf/extractor-study.json`` (``tools/extractor_study.py``; means over its seeds)."""
-    body = []
-    for key, run in json.loads((root / "perf" / "extractor-study.json").read_text()).items():
-        low, high = run["auroc_best_score_range"]
-        body.append([
-            OBJECTIVES.get(key.split("-")[0], key), str(run["epochs"]),
-            f"{run['accuracy_known']:.1f}%", _auc(run["auroc_best_score"]),
-            f"{_auc(low)}-{_auc(high)} ({run['seeds']} seeds)",
-            _auc(run.get("outside_auroc_best_score")), _auc(run["class_held_out_auroc_pooled"]),
-            f"{run['pretrain_seconds']:.1f}",
-        ])  # fmt: skip
+def _study_row(key: str, run: dict, audio: bool) -> list[str]:
+    """One candidate of a study: its objective, epochs and means over seeds (the outside
+    rows' known-row flag rate beside their AUROC, where the study measured it)."""
+    low, high = run["auroc_best_score_range"]
+    name = key.split("-")[0]
+    label = AUDIO_LIBRARY if audio and name == "library" else OBJECTIVES.get(name, name)
+    seeds = ", ".join(str(r["seed"]) for r in run["per_seed"])
+    outside = _auc(run.get("outside_auroc_best_score"))
+    if run.get("outside_unknown_rate_known") is not None:
+        outside += f" ({_pct(run['outside_unknown_rate_known'])} of known flagged)"
+    return [
+        label, str(run["epochs"]), f"{run['accuracy_known']:.1f}%",
+        _auc(run["auroc_best_score"]),
+        f"{_auc(low)}-{_auc(high)} (seeds {seeds})",
+        outside, _auc(run["class_held_out_auroc_pooled"]), f"{run['pretrain_seconds']:.1f}",
+    ]  # fmt: skip
+
+
+def extractor_study_table(root: Path = ROOT, name: str = "extractor-study.json") -> str:
+    """docs/model.md's study of an extractor's pre-training objective, from ``perf/NAME``
+    (``tools/extractor_study.py``; means over its seeds)."""
+    runs = json.loads((root / "perf" / name).read_text())
+    body = [_study_row(key, run, "audio" in name) for key, run in runs.items()]
     return comparison.markdown_rows(STUDY_HEADER, body, rule=" --- ")
+
+
+def audio_study_table(root: Path = ROOT) -> str:
+    """The same study of the audio extractor (``perf/extractor-study-audio.json``)."""
+    return extractor_study_table(root, "extractor-study-audio.json")
 
 
 #: the blocks of perf tables: ``<!-- NAME -->`` ... ``<!-- /NAME -->``, and their writers
@@ -271,6 +294,7 @@ PERF = {
     "model-table": model_table,
     "ros-latency-table": ros_latency_table,
     "extractor-study-table": extractor_study_table,
+    "extractor-study-audio-table": audio_study_table,
 }
 PERF_BLOCK = re.compile(
     r"(?P<open><!-- (?P<name>" + "|".join(map(re.escape, PERF)) + r") -->\n)(?P<body>.*?)"
