@@ -67,8 +67,7 @@ class Model:
     #: share of a class's (out-of-sample) training rows inside its unknown cut
     unknown_quantile: float = UNKNOWN_QUANTILE
     #: how the extractors were pre-trained (:data:`clfusion.experiment.stream.PRETRAIN_PROTOCOLS`);
-    # a
-    #: domain that :meth:`learn` adds pre-trains the same way
+    #: a domain that :meth:`learn` adds pre-trains the same way
     pretrain_protocol: str = "disjoint"
     #: what the last fit or learn learned: per domain its rows and classes (not saved)
     learned: dict[str, Any] = field(default_factory=dict)
@@ -525,7 +524,7 @@ class Model:
                     "learned with"
                 )
             domains[part.name] = part
-        model = cls(strategy, classes, domains, {}, history)
+        model = cls(strategy, classes, domains, history=history)
         model.pretrain_classes = info["pretrain_classes"]
         model.unknown_quantile = info["unknown_quantile"]
         model.calibration = read_calibration(bundle, model.alpha)
