@@ -242,15 +242,13 @@ OBJECTIVES = {
     "ce_augment": "cross-entropy, augmentation, label smoothing 0.1",
     "ce_augment_rotation": "cross-entropy, augmentation + rotation head",
     "supcon": "supervised contrastive (2 augmented views)",
-    "library": "**the library's now** (augmentation + rotation head, its own draws)",
+    "library": "**the library's now** (its own random draws)",
     "ce_flip": "cross-entropy + flip head",
     "ce_augment_flip": "cross-entropy, augmentation + flip head",
     "ce_augment_reverse": "cross-entropy, augmentation + time-reversal head",
     "ce_augment_warp": "cross-entropy, augmentation + time/mel warp",
     "ce_augment_warp_flip": "cross-entropy, augmentation + warp + flip head",
 }
-#: the audio study's own name for the library's objective
-AUDIO_LIBRARY = "**the library's now** (augmentation + flip head, its own draws)"
 STUDY_HEADER = [
     "pre-training objective (3 digits)", "epochs", "accuracy known", "AUROC (best score)",
     "range over seeds", "AUROC, rows outside the repository", "class-held-out AUROC",
@@ -258,12 +256,12 @@ STUDY_HEADER = [
 ]  # fmt: skip
 
 
-def _study_row(key: str, run: dict, audio: bool) -> list[str]:
+def _study_row(key: str, run: dict) -> list[str]:
     """One candidate of a study: its objective, epochs and means over seeds (the outside
     rows' known-row flag rate beside their AUROC, where the study measured it)."""
     low, high = run["auroc_best_score_range"]
     name = key.split("-")[0]
-    label = AUDIO_LIBRARY if audio and name == "library" else OBJECTIVES.get(name, name)
+    label = OBJECTIVES.get(name, name)
     seeds = ", ".join(str(r["seed"]) for r in run["per_seed"])
     outside = _auc(run.get("outside_auroc_best_score"))
     if run.get("outside_unknown_rate_known") is not None:
@@ -280,7 +278,7 @@ def extractor_study_table(root: Path = ROOT, name: str = "extractor-study.json")
     """docs/model.md's study of an extractor's pre-training objective, from ``perf/NAME``
     (``tools/extractor_study.py``; means over its seeds)."""
     runs = json.loads((root / "perf" / name).read_text())
-    body = [_study_row(key, run, "audio" in name) for key, run in runs.items()]
+    body = [_study_row(key, run) for key, run in runs.items()]
     return comparison.markdown_rows(STUDY_HEADER, body, rule=" --- ")
 
 

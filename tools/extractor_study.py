@@ -94,33 +94,18 @@ def _supcon(z, y, temperature: float = 0.1):
 
 
 def _augment_audio(x, generator):
-    """A random training view of prepared log-mel batches ``(N, 1, mels, frames)``: a circular
-    time shift of up to 4 frames (1/8 of the clip) either way, one time mask of 0-4 frames and
-    one frequency mask of 0-5 mels, filled with 0 (each clip's mean after standardising)."""
-    import torch
+    """The audio modality's random view (a circular time shift, one time and one mel mask):
+    the library's own transform, so the study and the library cannot drift apart."""
+    from clfusion_modalities.audio import AudioModality
 
-    n, _, mels, frames = x.shape
-    shift = torch.randint(-4, 5, (n, 1), generator=generator)
-    cols = (torch.arange(frames)[None, :] - shift) % frames
-    x = torch.gather(x, 3, cols[:, None, None, :].expand(n, 1, mels, frames))
-    keep = torch.ones(n, 1, mels, frames)
-    for axis, size, width in ((3, frames, 5), (2, mels, 6)):
-        w = torch.randint(0, width, (n, 1), generator=generator)
-        lo = (torch.rand(n, 1, generator=generator) * (size - w + 1)).long()
-        pos = torch.arange(size)[None, :]
-        hit = ((pos >= lo) & (pos < lo + w)).float()
-        keep = keep * (1 - (hit[:, None, None, :] if axis == 3 else hit[:, None, :, None]))
-    return x * keep
+    return AudioModality().augment(x, generator)
 
 
 def _flip(x, generator):
-    """Each spectrogram reversed in time, in frequency, both or neither (the 4 classes, the
-    spectrogram's analogue of the 4 image rotations: both flips is a 180-degree rotation)."""
-    import torch
+    """The audio modality's flip task (none, time, frequency, both: 4 classes)."""
+    from clfusion_modalities.audio import AudioModality
 
-    k = torch.randint(0, 4, (len(x),), generator=generator)
-    x = torch.where((k % 2 == 1)[:, None, None, None], x.flip(3), x)
-    return torch.where((k >= 2)[:, None, None, None], x.flip(2), x), k
+    return AudioModality().auxiliary(x, generator)
 
 
 def _reverse(x, generator):
@@ -132,14 +117,12 @@ def _reverse(x, generator):
 
 
 def _rotate(x, generator):
-    """One of 4 rotations of each image (torch's global generator, as the vision study ran)."""
+    """The vision modality's rotation task, drawn from torch's global generator as the vision
+    study ran (the same draws as its unseeded ``torch.randint``)."""
     import torch
+    from clfusion_modalities.vision import VisionModality
 
-    k = torch.randint(0, 4, (len(x),))
-    rotated = x.clone()
-    for r in range(1, 4):
-        rotated[k == r] = torch.rot90(x[k == r], r, (2, 3))
-    return rotated, k
+    return VisionModality().auxiliary(x, torch.default_generator)
 
 
 #: per auxiliary objective (the candidate's name ends in it): the transform and its classes

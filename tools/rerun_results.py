@@ -40,20 +40,16 @@ def _stored(places: list[Path]) -> dict[str, list[Path]]:
 
 
 def _argv(command: str, out: Path, strategies: list[str]) -> list[str]:
-    """The recorded command with its ``--out`` pointed at ``out``, forced, one thread, and its
-    ``--strategy`` list cut to the ``strategies`` of the stored files to refresh."""
-    words = shlex.split(command)
-    if words[:2] != ["clfusion", "bench"]:
-        raise ValueError("not a bench command")
-    kept, skip = [], None
-    for word in words[2:]:
-        if skip == "--strategy":
-            kept.append(",".join(s for s in word.split(",") if s in strategies))
-        if skip:
-            skip = None
-        elif word in ("--out", "--strategy"):
-            skip = word
-            kept += [word] if word == "--strategy" else []
+    """The recorded bench command with its ``--out`` pointed at ``out``, forced, one thread,
+    and its ``--strategy`` list cut to the ``strategies`` of the stored files to refresh."""
+    words = iter(shlex.split(command)[2:])  # past "clfusion bench"
+    kept: list[str] = []
+    for word in words:
+        if word == "--out":
+            next(words, None)
+        elif word == "--strategy":
+            wanted = [s for s in next(words, "").split(",") if s in strategies]
+            kept += [word, ",".join(wanted)]
         elif word != "--force":
             kept.append(word)
     return [sys.executable, "-m", "clfusion", "bench", *kept, "--out", str(out), "--force",

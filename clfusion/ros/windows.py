@@ -336,25 +336,23 @@ def extract_ahead(model: Any, window: Window, name: str, lock: Any) -> bool:
 
 
 def _ready(model: Any, window: Window, name: str) -> Ahead | None:
-    """The domain's :class:`Ahead` where it fits the window's samples now, else ``None``."""
+    """The domain's :class:`Ahead` where it fits the window's samples now and was extracted
+    and scored (both, or neither: :func:`extract_ahead`), else ``None``."""
     ahead = window.ahead.get(name)
     got = window.samples.get(name) or []
-    if ahead is None or ahead.rows is None or not ahead.fits(got, model):
+    if ahead is None or ahead.rows is None or ahead.scores is None or not ahead.fits(got, model):
         return None
     return ahead
 
 
 def domain_features(model: Any, window: Window, name: str, rate: float | None = None) -> np.ndarray:
     """The feature rows of a domain's samples in the window, in order: rows extracted while
-    it was open (:class:`Extracted`, :class:`Ahead`) and the rest extracted now."""
+    it was open (:class:`Extracted`) and the rest extracted now (a series extracted ahead,
+    :class:`Ahead`, is :func:`predict_window`'s to reuse, with its scores)."""
     got = window.samples.get(name) or []
     modality = registry.lookup("modalities", model.domains[name].modality)
     if capabilities.has(modality, "takes_waveform"):
         return extract(model, window, name, [waveform(modality, got, rate)])
-    ahead = _ready(model, window, name)
-    if ahead is not None:
-        assert ahead.rows is not None
-        return ahead.rows
     done = sum(isinstance(s, Extracted) for s in got)
     raws = window_raws(modality, [s for s in got if not isinstance(s, Extracted)])
     fresh = extract(model, window, name, raws, done) if raws else None
@@ -381,13 +379,13 @@ def predict_window(
     for name in domains:
         if not window.samples.get(name):
             continue
-        F = domain_features(model, window, name, (rates or {}).get(name))
-        window.features[name] = F
         ahead = _ready(model, window, name)
-        if ahead is not None and ahead.scores is not None:
-            scores = ahead.scores
+        if ahead is not None:  # the series extracted and scored while the window was open
+            F, scores = ahead.rows, ahead.scores
         else:
+            F = domain_features(model, window, name, (rates or {}).get(name))
             scores = _scores(model, window.samples[name], F, name)
+        window.features[name] = F
         mean = np.mean(scores, axis=0)
         p = float(model.known_pvalue(name, mean[None])[0])
         unknown = bool(fusion.unknown(p, model.alpha))
