@@ -23,7 +23,10 @@ table, from ``perf/model-av-digits.json``, ``perf/model-icub-grasp.json`` and
 ``perf/model-icub-grasp-objects.json``, which ``tools/measure_model.py`` writes) and
 ``ros-latency-table`` (docs/ros.md, from ``perf/ros-latency.json``, which
 ``perf/ros_latency.py`` writes) and ``extractor-study-table`` (docs/model.md, from
-``perf/extractor-study.json``, which ``tools/extractor_study.py`` writes). Every table is written by
+``perf/extractor-study.json``, which ``tools/extractor_study.py`` writes) and
+``unknown-score-vision-table`` / ``unknown-score-audio-table`` (docs/model.md, from
+``perf/unknown-score-study.json``, which ``tools/unknown_score_study.py`` writes). Every table is
+written by
 :func:`clfusion.experiment.comparison.markdown_rows`.
 
     python tools/doc_tables.py            # rewrite the blocks in place
@@ -287,12 +290,55 @@ def audio_study_table(root: Path = ROOT) -> str:
     return extractor_study_table(root, "extractor-study-audio.json")
 
 
+#: the unknown scores of ``tools/unknown_score_study.py``, as its table names them
+SCORES = {
+    "exfecam": "exfecam's own best class score",
+    "sum-z": "exfecam per block, standardised and summed",
+    "exfecam-l2": "exfecam on L2-normalised features",
+    "tied-l2": "one covariance shared by the classes, L2-normalised",
+}
+SCORE_HEADER = [
+    "unknown score", "blocks", "accuracy known", "AUROC (best score)", "range over seeds",
+    "AUROC, rows outside the repository", "class-held-out AUROC",
+]  # fmt: skip
+
+
+def _score_row(name: str, run: dict, library_blocks: int) -> list[str]:
+    """One candidate of the score study: means over seeds, the range of the test AUROC."""
+    kind, _, k = name.rpartition("-k")
+    blocks = f"last {k}" + (" (the library's)" if kind == "exfecam" and k == str(library_blocks)
+                            else "")  # fmt: skip
+    low, high = run["auroc_best_score_range"]
+    seeds = ", ".join(str(r["seed"]) for r in run["per_seed"])
+    return [
+        SCORES[kind], blocks, f"{run['accuracy_known']:.1f}%", _auc(run["auroc_best_score"]),
+        f"{_auc(low)}-{_auc(high)} (seeds {seeds})", _auc(run.get("outside_auroc_best_score")),
+        _auc(run["class_held_out_auroc"]),
+    ]  # fmt: skip
+
+
+def score_study_table(root: Path = ROOT, domain: str = "vision") -> str:
+    """docs/model.md's study of the unknown score on one domain's features, from
+    ``perf/unknown-score-study.json`` (``tools/unknown_score_study.py``; means over seeds)."""
+    study = json.loads((root / "perf" / "unknown-score-study.json").read_text())
+    runs = study["domains"][domain]
+    body = [_score_row(name, run, study["library_blocks"]) for name, run in runs.items()]
+    return comparison.markdown_rows(SCORE_HEADER, body, rule=" --- ")
+
+
+def audio_score_table(root: Path = ROOT) -> str:
+    """The score study on the audio domain's features."""
+    return score_study_table(root, "audio")
+
+
 #: the blocks of perf tables: ``<!-- NAME -->`` ... ``<!-- /NAME -->``, and their writers
 PERF = {
     "model-table": model_table,
     "ros-latency-table": ros_latency_table,
     "extractor-study-table": extractor_study_table,
     "extractor-study-audio-table": audio_study_table,
+    "unknown-score-vision-table": score_study_table,
+    "unknown-score-audio-table": audio_score_table,
 }
 PERF_BLOCK = re.compile(
     r"(?P<open><!-- (?P<name>" + "|".join(map(re.escape, PERF)) + r") -->\n)(?P<body>.*?)"
