@@ -102,9 +102,7 @@ def test_the_cli_turns_an_os_error_into_one_line(tmp_path, capsys, monkeypatch):
     assert len(err.strip().splitlines()) == 1
 
 
-def test_a_cache_that_cannot_be_written_warns_once_and_runs_uncached(
-    tmp_path, capsys, monkeypatch
-):
+def test_a_cache_that_cannot_be_written_warns_once_and_runs_uncached(tmp_path, capsys, monkeypatch):
     _cache_test(tmp_path / "cache", capsys, monkeypatch, patch_lock=True)
 
 

@@ -17,8 +17,20 @@ def test_the_command_goes_to_the_new_folder_for_the_stored_strategies_only():
                 "--strategy exfecam,fecam,fetril --param mode=paper")  # fmt: skip
     argv = rerun._argv(recorded, Path("/new"), ["fetril", "exfecam"])
     assert argv[:4] == [sys.executable, "-m", "clfusion", "bench"]
-    assert argv[4:] == ["--quiet", "--benchmark", "av-digits", "--strategy", "exfecam,fetril",
-                        "--param", "mode=paper", "--out", "/new", "--force", "--threads", "1"]
+    assert argv[4:] == [
+        "--quiet",
+        "--benchmark",
+        "av-digits",
+        "--strategy",
+        "exfecam,fetril",
+        "--param",
+        "mode=paper",
+        "--out",
+        "/new",
+        "--force",
+        "--threads",
+        "1",
+    ]
 
 
 def test_a_stored_run_matches_its_strategy_and_ablated_layers_only():

@@ -112,8 +112,6 @@ def add_stream_options(cmd: argparse.ArgumentParser) -> None:
     cmd.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-
-
 def add_ssl_options(cmd: argparse.ArgumentParser) -> None:
     """``--ssl`` and the options only a semi-supervised protocol takes."""
     from clfusion.experiment.ssl import DEFAULT_LABELED, PROTOCOLS, ROUTINGS
