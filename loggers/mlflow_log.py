@@ -16,6 +16,8 @@ import os
 from pathlib import Path
 from typing import Any, ClassVar
 
+from clfusion_loggers.seed_runs import SeedRuns, trained
+
 from clfusion.core.hookspecs import hookimpl
 
 
@@ -28,26 +30,18 @@ class MLflowLogger:
     needs: ClassVar[str] = "mlflow"
 
     def __init__(self) -> None:
-        self.runs: dict[tuple[Path, int], tuple[Any, str]] = {}
-
-    def _run(self, run: dict, out: Path, params: dict) -> tuple[Any, str]:
-        key = (Path(out), run["seed"])
-        if key not in self.runs:
-            tags = {"strategy": str(run.get("strategy")), "seed": str(run["seed"])}
-            name = f"{run.get('strategy')}-seed{run['seed']}"
-            self.runs[key] = _start(run, out, name, tags, params)
-        return self.runs[key]
+        self.runs: SeedRuns[tuple[Any, str]] = SeedRuns(_seed_run)
 
     @hookimpl
     def clfusion_after_pretrain(
         self, run: dict, pretrain: dict, out: Path | None, params: dict
     ) -> None:
-        trained = {d: p for d, p in pretrain.items() if p["epochs"]}
-        if out is None or not trained:
+        domains = trained(pretrain)
+        if out is None or not domains:
             return
         tags = {"strategy": str(run.get("strategy")), "stage": "pretrain"}
         client, run_id = _start(run, out, "pretrain", tags, {})
-        for domain, made in trained.items():
+        for domain, made in domains.items():
             client.log_param(run_id, f"modality_{domain}", made["modality"])
             for epoch in made["epochs"]:
                 step = int(epoch["epoch"])
@@ -63,7 +57,7 @@ class MLflowLogger:
     ) -> None:
         if out is None:
             return
-        client, run_id = self._run(run, out, params)
+        client, run_id = self.runs.get(run, out, params)
         step = experience["index"]
         client.log_metric(run_id, f"a_t_{experience['domain']}", metrics["a_t"], step=step)
 
@@ -71,11 +65,17 @@ class MLflowLogger:
     def clfusion_after_run(self, run: dict, results: dict, out: Path | None, params: dict) -> None:
         if out is None:
             return
-        client, run_id = self._run(run, out, params)
+        client, run_id = self.runs.get(run, out, params)
         client.log_metric(run_id, "A_D", results["A_D"])
         client.log_metric(run_id, "forgetting", results["forgetting"])
         client.set_terminated(run_id)
-        del self.runs[(Path(out), run["seed"])]
+        self.runs.forget(run, out)
+
+
+def _seed_run(run: dict, out: Path, params: dict) -> tuple[Any, str]:
+    """The MLflow run of one seed, named and tagged by strategy and seed."""
+    tags = {"strategy": str(run.get("strategy")), "seed": str(run["seed"])}
+    return _start(run, out, f"{run.get('strategy')}-seed{run['seed']}", tags, params)
 
 
 def _start(run: dict, out: Path, name: str, tags: dict, params: dict) -> tuple[Any, str]:

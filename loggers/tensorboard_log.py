@@ -10,6 +10,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, ClassVar
 
+from clfusion_loggers.seed_runs import SeedRuns, trained
+
 from clfusion.core.hookspecs import hookimpl
 
 
@@ -23,28 +25,18 @@ class TensorBoardLogger:
     needs: ClassVar[str] = "tensorboard"
 
     def __init__(self) -> None:
-        self.writers: dict[tuple[Path, int], Any] = {}
-
-    def _writer(self, out: Path, seed: int) -> Any:
-        from torch.utils.tensorboard import SummaryWriter
-
-        key = (Path(out), seed)
-        if key not in self.writers:
-            self.writers[key] = SummaryWriter(
-                log_dir=str(Path(out) / "tensorboard" / f"seed{seed}")
-            )
-        return self.writers[key]
+        self.writers: SeedRuns[Any] = SeedRuns(_seed_writer)
 
     @hookimpl
     def clfusion_after_pretrain(self, pretrain: dict, out: Path | None) -> None:
-        trained = {d: p for d, p in pretrain.items() if p["epochs"]}
-        if out is None or not trained:
+        domains = trained(pretrain)
+        if out is None or not domains:
             return
         from torch.utils.tensorboard import SummaryWriter
 
         writer = SummaryWriter(log_dir=str(Path(out) / "tensorboard" / "pretrain"))
         try:
-            for domain, made in trained.items():
+            for domain, made in domains.items():
                 for epoch in made["epochs"]:
                     step = int(epoch["epoch"])
                     writer.add_scalar(f"pretrain/{domain}/loss", epoch["loss"], step)
@@ -59,7 +51,7 @@ class TensorBoardLogger:
     ) -> None:
         if out is None:
             return
-        writer = self._writer(out, run["seed"])
+        writer = self.writers.get(run, out, {})
         step = experience["index"]
         writer.add_scalar(f"a_t/{experience['domain']}", metrics["a_t"], step)
         for seen, acc in enumerate(metrics["accuracy_row"]):
@@ -69,11 +61,18 @@ class TensorBoardLogger:
     def clfusion_after_run(self, run: dict, results: dict, out: Path | None) -> None:
         if out is None:
             return
-        writer = self._writer(out, run["seed"])
+        writer = self.writers.get(run, out, {})
         writer.add_scalar("A_D", results["A_D"], 0)
         writer.add_scalar("forgetting", results["forgetting"], 0)
         writer.close()
-        del self.writers[(Path(out), run["seed"])]
+        self.writers.forget(run, out)
+
+
+def _seed_writer(run: dict, out: Path, params: dict) -> Any:
+    """One seed's ``SummaryWriter``, in ``OUT/tensorboard/seed<N>`` (no parameters logged)."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    return SummaryWriter(log_dir=str(Path(out) / "tensorboard" / f"seed{run['seed']}"))
 
 
 @hookimpl

@@ -18,6 +18,8 @@ import os
 from pathlib import Path
 from typing import Any, ClassVar
 
+from clfusion_loggers.seed_runs import SeedRuns, trained
+
 from clfusion.core.errors import UsageError
 from clfusion.core.hookspecs import hookimpl
 
@@ -31,28 +33,20 @@ class WandbLogger:
     needs: ClassVar[str] = "wandb"
 
     def __init__(self) -> None:
-        self.runs: dict[tuple[Path, int], Any] = {}
-
-    def _run(self, run: dict, out: Path, params: dict) -> Any:
-        key = (Path(out), run["seed"])
-        if key not in self.runs:
-            name = f"{run.get('strategy')}-seed{run['seed']}"
-            tags = [str(run.get("strategy")), f"seed{run['seed']}"]
-            self.runs[key] = _start(run, out, name, tags, params)
-        return self.runs[key]
+        self.runs: SeedRuns[Any] = SeedRuns(_seed_run)
 
     @hookimpl
     def clfusion_after_pretrain(
         self, run: dict, pretrain: dict, out: Path | None, params: dict
     ) -> None:
-        trained = {d: p for d, p in pretrain.items() if p["epochs"]}
-        if out is None or not trained:
+        domains = trained(pretrain)
+        if out is None or not domains:
             return
         wb = _start(run, out, f"{run.get('strategy')}-pretrain", ["pretrain"], params)
         try:
             # one step per epoch holding every domain's values: W&B's steps only increase
             by_epoch: dict[int, dict[str, float]] = {}
-            for domain, made in trained.items():
+            for domain, made in domains.items():
                 for epoch in made["epochs"]:
                     values = by_epoch.setdefault(int(epoch["epoch"]), {})
                     values[f"pretrain/{domain}/loss"] = epoch["loss"]
@@ -72,17 +66,23 @@ class WandbLogger:
         values = {f"a_t/{experience['domain']}": metrics["a_t"]}
         for seen, acc in enumerate(metrics["accuracy_row"]):
             values[f"accuracy/experience_{seen}"] = acc
-        self._run(run, out, params).log(values, step=int(experience["index"]))
+        self.runs.get(run, out, params).log(values, step=int(experience["index"]))
 
     @hookimpl
     def clfusion_after_run(self, run: dict, results: dict, out: Path | None, params: dict) -> None:
         if out is None:
             return
-        wb = self._run(run, out, params)
+        wb = self.runs.get(run, out, params)
         wb.summary["A_D"] = results["A_D"]
         wb.summary["forgetting"] = results["forgetting"]
         wb.finish()
-        del self.runs[(Path(out), run["seed"])]
+        self.runs.forget(run, out)
+
+
+def _seed_run(run: dict, out: Path, params: dict) -> Any:
+    """The W&B run of one seed, named and tagged by strategy and seed."""
+    tags = [str(run.get("strategy")), f"seed{run['seed']}"]
+    return _start(run, out, f"{run.get('strategy')}-seed{run['seed']}", tags, params)
 
 
 def _start(run: dict, out: Path, name: str, tags: list[str], config: dict) -> Any:
