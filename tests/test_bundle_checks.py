@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from smallbundle import small_bundle
 
 from clfusion.cli.main import main
 from clfusion.core.bundle import MANIFEST, MAX_JSON_DEPTH, json_depth, sha256
@@ -24,21 +25,7 @@ from clfusion.model.model import Model
 @pytest.fixture(scope="module")
 def saved(tmp_path_factory) -> tuple[Path, Path]:
     """A small exfecam model (exact mode, three classes, two feature domains) and its data."""
-    root = tmp_path_factory.mktemp("checks")
-    rng = np.random.default_rng(0)
-    n, d = 60, 5
-    X = rng.normal(size=(2 * n, d)).astype(np.float32) + np.repeat(np.arange(6) % 3, 20)[:, None]
-    data = root / "small.npz"
-    np.savez(
-        data,
-        X=X,
-        y=np.tile(np.repeat(np.arange(3), 20), 2),
-        domain=np.array(["a"] * n + ["b"] * n),
-        group=np.array([""] * (2 * n)),
-        split=np.array(["train"] * (2 * n)),
-    )
-    Model.fit("exfecam", data=data, params={"mode": "exact"}).save(root / "good")
-    return root / "good", data
+    return small_bundle(tmp_path_factory.mktemp("checks"))
 
 
 def _copy(saved, tmp_path: Path) -> Path:

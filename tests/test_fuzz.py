@@ -34,6 +34,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from smallbundle import small_bundle
 
 from clfusion.core import registry
 from clfusion.core.errors import ClfusionError
@@ -343,6 +344,24 @@ def warm_audio():
     audio.prepare([audio.load(sorted((AV / "audio").glob("*.wav"))[0])], None)
 
 
+def corrupted_copy(good: Path, work: Path, target: int, ops, swap, reseal: bool) -> Path:
+    """A fresh copy ``work`` of the bundle ``good`` with one file damaged: the ``target``-th
+    (modulo the count), a JSON leaf replaced by ``swap`` ``(pick, value)`` where it is JSON and
+    ``swap`` is drawn, else its bytes mutated by ``ops`` (neither drawn: left intact); with
+    ``reseal`` the checksums are recomputed, so the damage reaches the parsers behind them."""
+    shutil.rmtree(work, ignore_errors=True)
+    shutil.copytree(good, work)
+    files = sorted(p for p in work.rglob("*") if p.is_file())
+    victim = files[target % len(files)]
+    if swap is not None and victim.suffix == ".json":
+        victim.write_text(_swap_json(victim.read_text(), *swap))
+    elif ops is not None:
+        victim.write_bytes(mutate(victim.read_bytes(), ops))
+    if reseal and victim.name != "manifest.json":
+        _reseal(work)
+    return work
+
+
 @fuzz(300, deadline_ms=5000)
 @given(
     real=st.sampled_from(range(len(WAVS))),
@@ -381,23 +400,7 @@ def test_wav_decoding(scratch, warm_audio, real, made, ops, raw):
 @pytest.fixture(scope="module")
 def small_model(scratch):
     """A fitted exfecam model over two feature domains, saved once: the good bundle."""
-    from clfusion.model.model import Model
-
-    rng = np.random.default_rng(0)
-    n, d = 60, 5
-    X = rng.normal(size=(2 * n, d)).astype(np.float32) + np.repeat(np.arange(6) % 3, 20)[:, None]
-    path = scratch / "small.npz"
-    np.savez(
-        path,
-        X=X,
-        y=np.tile(np.repeat(np.arange(3), 20), 2),
-        domain=np.array(["a"] * n + ["b"] * n),
-        group=np.array([""] * (2 * n)),
-        split=np.array(["train"] * (2 * n)),
-    )
-    model = Model.fit("exfecam", data=path, params={"mode": "exact"})
-    model.save(scratch / "good")
-    return scratch / "good"
+    return small_bundle(scratch)[0]
 
 
 def _json_leaves(obj, path=()):
@@ -456,17 +459,7 @@ def test_model_load_on_mutated_bundles(small_model, scratch, target, ops, swap, 
 
     COUNTS["bundle"] += 1
     before = digest(small_model)
-    work = scratch / "work"
-    shutil.rmtree(work, ignore_errors=True)
-    shutil.copytree(small_model, work)
-    files = sorted(p for p in work.rglob("*") if p.is_file())
-    victim = files[target % len(files)]
-    if swap is not None and victim.suffix == ".json":
-        victim.write_text(_swap_json(victim.read_text(), *swap))
-    elif ops is not None:
-        victim.write_bytes(mutate(victim.read_bytes(), ops))
-    if reseal and victim.name != "manifest.json":
-        _reseal(work)
+    work = corrupted_copy(small_model, scratch / "work", target, ops, swap, reseal)
     model = outcome(Model.load, work)
     if model is not None:
         for name, part in model.domains.items():

@@ -27,7 +27,7 @@ import pytest
 from featurefolder import feature_folder
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
-from test_fuzz import CELL, JSON_VALUES, MUTATIONS, _reseal, _swap_json, digest, mutate
+from test_fuzz import CELL, JSON_VALUES, MUTATIONS, corrupted_copy, digest
 
 LONG_SCALE = 6
 SCALE = LONG_SCALE if os.environ.get("CLFUSION_FUZZ_LONG") else 1
@@ -165,17 +165,7 @@ def test_cli_on_random_manifests(place, rows, header, raw, command):
     command=st.sampled_from(["predict", "learn", "merge"]),
 )
 def test_cli_on_mutated_bundles(place, target, ops, swap, reseal, command):
-    work = place / "work"
-    shutil.rmtree(work, ignore_errors=True)
-    shutil.copytree(place / "good", work)
-    files = sorted(p for p in work.rglob("*") if p.is_file())
-    victim = files[target % len(files)]
-    if swap is not None and victim.suffix == ".json":
-        victim.write_text(_swap_json(victim.read_text(), *swap))
-    elif ops is not None:
-        victim.write_bytes(mutate(victim.read_bytes(), ops))
-    if reseal and victim.name != "manifest.json":
-        _reseal(work)
+    work = corrupted_copy(place / "good", place / "work", target, ops, swap, reseal)
     out = _fresh(place, "out")
     data = str(place / "data")
     argv = {
