@@ -31,16 +31,17 @@ import csv
 import json
 import os
 import shutil
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # tests/roshelp.py, put on sys.path by run()
+    from roshelp import Procs
 
 ROOT = Path(__file__).resolve().parents[1]
 AV = ROOT / "benchmarks" / "data" / "av_digits"
@@ -194,86 +195,23 @@ class Listener:
             self.predicted.append((t, json.loads(msg.data)))
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        os.kill(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(10)
-
-
-class Graph:
-    """The processes of one measurement (roscore, classifier, publisher), each in a session of
-    its own with its output in ``root``, all stopped by pid on :meth:`stop_all`."""
-
-    def __init__(self, root: Path) -> None:
-        self.root, self.port = root, _free_port()
-        os.environ.update(
-            ROS_MASTER_URI=f"http://127.0.0.1:{self.port}",
-            ROS_IP="127.0.0.1",
-            ROS_HOME=str(root / "ros"),
-            ROS_LOG_DIR=str(root / "ros" / "log"),
-        )
-        self.env = {
-            **os.environ,
-            "OMP_NUM_THREADS": "1",
-            "MKL_NUM_THREADS": "1",
-            "PYTHONUNBUFFERED": "1",
-        }
-        self.cli = [sys.executable, "-m", "clfusion.cli", "ros"]
-        self.procs: list[subprocess.Popen] = []
-
-    def start(self, argv: list[str], name: str) -> subprocess.Popen:
-        root = self.root
-        with open(root / f"{name}.out", "w") as out, open(root / f"{name}.err", "w") as err:
-            proc = subprocess.Popen(
-                argv, stdout=out, stderr=err, env=self.env, start_new_session=True
-            )
-        self.procs.append(proc)
-        return proc
-
-    def stop_all(self) -> None:
-        for proc in reversed(self.procs):
-            _stop(proc)
-
-
-def replay(graph: Graph, model: Path, args: argparse.Namespace) -> tuple[Listener, dict, dict]:
-    """roscore, the classifier and the listener up, then the grasps replayed; the listener,
-    the publisher's counts sent and the classifier's summary."""
-    root = graph.root
-    graph.start(["roscore", "-p", str(graph.port)], "roscore")
-    _wait(lambda: _port_open(graph.port), 30, "roscore")
-    node = graph.start(
-        [*graph.cli, "classify", "--model", str(model), "--threads", "1"], "classify"
-    )
-    _wait(lambda: "ready" in (root / "classify.err").read_text(), 120, "classifier")
+def replay(procs: Procs, model: Path, args: argparse.Namespace) -> tuple[Listener, dict, dict]:
+    """The classifier and the listener up on the private roscore of ``procs``, then the grasps
+    replayed; the listener, the publisher's counts sent and the classifier's summary."""
+    root = procs.root
+    # this process's own node (the listener) joins the same private graph
+    os.environ.update({k: v for k, v in procs.env.items() if k.startswith("ROS")})
+    procs.clfusion("classify", "classify", "--model", str(model), "--threads", "1")
+    procs.wait_for("classify", "ready", 120)
     listener = Listener()
     flags = ["--hold", str(args.hold), "--subscribers", "2", "--gap", "1.0"]
-    pub = graph.start(
-        [
-            *graph.cli,
-            "publish",
-            "--data",
-            str(root / "replay"),
-            *flags,
-            "--groups",
-            str(args.windows),
-        ],
-        "publish",
-    )
+    data = ["--data", str(root / "replay"), "--groups", str(args.windows)]
+    pub = procs.clfusion("publish", "publish", *data, *flags)
     pub.wait(args.windows * (args.hold + 4) + 60)
     _wait(lambda: len(listener.predicted) >= args.windows, 30 + args.hold, "predictions")
-    _stop(node)
-    sent = json.loads((root / "publish.out").read_text())["replayed"]["sent"]
-    lines = (root / "classify.out").read_text().splitlines()
+    procs.stop("classify")
+    sent = json.loads(procs.out("publish"))["replayed"]["sent"]
+    lines = procs.out("classify").splitlines()
     summary = [json.loads(ln) for ln in lines if ln.startswith('{"summary"')][0]["summary"]
     return listener, sent, summary
 
@@ -282,12 +220,15 @@ def run(args: argparse.Namespace, root: Path) -> dict:
     model = fit_model(root)
     groups = range(15, 15 + -(-args.windows // len(PAIRS)))
     build_data(root / "replay", groups, "test", PAIRS, size=args.frame_size)
+    sys.path.insert(0, str(ROOT / "tests"))
+    from roshelp import roscore  # the tests' private roscore: 127.0.0.1, a free port
+
     load_before = os.getloadavg()
-    graph = Graph(root)
     try:
-        listener, sent, summary = replay(graph, model, args)
-    finally:
-        graph.stop_all()
+        with roscore(root) as procs:
+            listener, sent, summary = replay(procs, model, args)
+    except AssertionError as exc:  # a process that did not start or ended early: one line
+        raise SystemExit(f"ros_latency: {' '.join(str(exc).split())[:2000]}") from None
     load_after = os.getloadavg()
     lat_l = [1000 * (t - o) for (t, _), o in zip(listener.predicted, listener.opened, strict=False)]
     lat_n = [r["latency_ms"] for _, r in listener.predicted]
@@ -322,14 +263,6 @@ def _stats(values: list[float]) -> dict:
         "p99": round(float(np.percentile(values, 99)), 2),
         "n": len(values),
     }
-
-
-def _port_open(port: int) -> bool:
-    try:
-        with socket.create_connection(("127.0.0.1", port), timeout=0.5):
-            return True
-    except OSError:
-        return False
 
 
 def _wait(ready, timeout: float, what: str) -> None:
