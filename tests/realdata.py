@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import gzip
+import shutil
 from functools import lru_cache
 from pathlib import Path
 
@@ -78,6 +79,21 @@ def mnist_files(per_class: int, labels=range(10)) -> list[tuple[int, Path]]:
         rels = [rel for label, _, rel in _vision_index() if label == lab][:per_class]
         out += [(int(lab), AV_DIGITS / rel) for rel in rels]
     return out
+
+
+def mnist_folder(root: Path, per_class: int, labels=range(10)) -> Path:
+    """``root``: a manifest folder of the :func:`mnist_files` images copied in, one domain
+    ``camera``, groups and splits left empty (clfusion carves them); rows in that order."""
+    root.mkdir()
+    rows = []
+    for label, png in mnist_files(per_class, labels):
+        shutil.copy(png, root / png.name)
+        rows.append([png.name, label, "vision", "", "", "camera"])
+    with open(root / "manifest.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["path", "label", "modality", "group", "split", "domain"])
+        writer.writerows(rows)
+    return root
 
 
 def mnist_stack(per_class: int) -> tuple[np.ndarray, np.ndarray]:

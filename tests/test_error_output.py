@@ -6,29 +6,21 @@ from __future__ import annotations
 
 import csv
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
-from realdata import mnist_files
+from realdata import mnist_folder
 
 
 def _folder_with_a_broken_image(root: Path, broken_row: int) -> Path:
     """Real MNIST images in one domain, the image of data row ``broken_row`` (0-based) not a
     PNG: decoding fails part-way through the domain's loading bar."""
-    root.mkdir()
-    rows = []
-    for i, (label, png) in enumerate(mnist_files(4, range(3))):
-        shutil.copy(png, root / png.name)
-        if i == broken_row:
-            (root / png.name).write_bytes(b"not a png at all")
-        rows.append([png.name, label, "vision", "", "", "camera"])
-    with open(root / "manifest.csv", "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(["path", "label", "modality", "group", "split", "domain"])
-        writer.writerows(rows)
+    mnist_folder(root, 4, range(3))
+    with open(root / "manifest.csv", newline="") as fh:
+        name = list(csv.DictReader(fh))[broken_row]["path"]
+    (root / name).write_bytes(b"not a png at all")
     return root
 
 

@@ -5,33 +5,17 @@ extractor cache, so pre-training happens; a second on the warm cache trains noth
 
 from __future__ import annotations
 
-import csv
 import json
 import math
-import shutil
 from pathlib import Path
 
 import pytest
-from realdata import mnist_files
+from realdata import mnist_folder
 
 from clfusion.cli.main import main
 from clfusion.core import registry
 
 LOGGERS = "tensorboard,mlflow,wandb"
-
-
-def _vision_folder(root: Path) -> Path:
-    """One domain ``camera`` of real MNIST images; splits carved by clfusion."""
-    root.mkdir()
-    rows = []
-    for label, png in mnist_files(10, range(4)):
-        shutil.copy(png, root / png.name)
-        rows.append([png.name, label, "vision", "", "", "camera"])
-    with open(root / "manifest.csv", "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(["path", "label", "modality", "group", "split", "domain"])
-        writer.writerows(rows)
-    return root
 
 
 def _bench(data: Path, out: Path) -> None:
@@ -44,7 +28,7 @@ def _bench(data: Path, out: Path) -> None:
 def logged(tmp_path_factory) -> dict[str, Path]:
     """The cold-cache run ``cold`` and the warm-cache run ``warm``, every logger on."""
     root = tmp_path_factory.mktemp("loggers")
-    data = _vision_folder(root / "data")
+    data = mnist_folder(root / "data", 10, range(4))
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("CLFUSION_CACHE", str(root / "cache"))
         mp.setenv("WANDB_MODE", "offline")
