@@ -587,20 +587,28 @@ def test_strategy_partial_fit_and_predict(name, steps, probe):
 # -- the long run ---------------------------------------------------------------------------
 
 
+def long_run(test_file: str, env: dict[str, str]) -> float:
+    """``test_file``'s default selection again in a child pytest with ``CLFUSION_FUZZ_LONG=1``
+    (each property its file's ``LONG_SCALE`` times its examples) and ``env`` added, checked to
+    pass: the seconds it took."""
+    started = time.perf_counter()
+    done = subprocess.run(
+        [sys.executable, "-m", "pytest", test_file, "-q", "-p", "no:cacheprovider",
+         "-m", "not fuzz"],
+        env={**os.environ, "CLFUSION_FUZZ_LONG": "1", **env}, capture_output=True, text=True,
+        cwd=ROOT, timeout=1200,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return time.perf_counter() - started
+
+
 @pytest.mark.fuzz
 @pytest.mark.slow
 def test_the_long_fuzz_run(tmp_path):
     """Every property above with :data:`LONG_SCALE` times its examples (a child pytest):
     at least 10,000 examples in all, every one a result or a one-line clfusion error."""
     counts = tmp_path / "counts.json"
-    env = {**os.environ, "CLFUSION_FUZZ_LONG": "1", "CLFUSION_FUZZ_COUNTS": str(counts)}
-    started = time.perf_counter()
-    done = subprocess.run(
-        [sys.executable, "-m", "pytest", __file__, "-q", "-p", "no:cacheprovider",
-         "-m", "not fuzz"],
-        env=env, capture_output=True, text=True, cwd=ROOT, timeout=1200,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    seconds = long_run(__file__, {"CLFUSION_FUZZ_COUNTS": str(counts)})
     total = sum(json.loads(counts.read_text()).values())
-    print(f"long fuzz run: {total} examples in {time.perf_counter() - started:.0f} s")
+    print(f"long fuzz run: {total} examples in {seconds:.0f} s")
     assert total >= 10_000

@@ -19,7 +19,6 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +26,7 @@ import pytest
 from featurefolder import feature_folder
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
-from test_fuzz import CELL, JSON_VALUES, MUTATIONS, corrupted_copy, digest
+from test_fuzz import CELL, JSON_VALUES, MUTATIONS, corrupted_copy, digest, long_run
 
 LONG_SCALE = 6
 SCALE = LONG_SCALE if os.environ.get("CLFUSION_FUZZ_LONG") else 1
@@ -225,12 +224,4 @@ def test_cli_on_random_config_files(place, config, form, raw):
 @pytest.mark.slow
 def test_the_long_cli_fuzz_run():
     """Every property above with :data:`LONG_SCALE` times its examples, in a child pytest."""
-    env = {**os.environ, "CLFUSION_FUZZ_LONG": "1"}
-    started = time.perf_counter()
-    done = subprocess.run(
-        [sys.executable, "-m", "pytest", __file__, "-q", "-p", "no:cacheprovider",
-         "-m", "not fuzz"],
-        env=env, capture_output=True, text=True, cwd=ROOT, timeout=1200,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    print(f"long CLI fuzz run: {time.perf_counter() - started:.0f} s")
+    print(f"long CLI fuzz run: {long_run(__file__, {}):.0f} s")
