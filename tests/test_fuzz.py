@@ -34,6 +34,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from smallbundle import small_bundle
 
 from clfusion.core import registry
 from clfusion.core.errors import ClfusionError
@@ -343,6 +344,24 @@ def warm_audio():
     audio.prepare([audio.load(sorted((AV / "audio").glob("*.wav"))[0])], None)
 
 
+def corrupted_copy(good: Path, work: Path, target: int, ops, swap, reseal: bool) -> Path:
+    """A fresh copy ``work`` of the bundle ``good`` with one file damaged: the ``target``-th
+    (modulo the count), a JSON leaf replaced by ``swap`` ``(pick, value)`` where it is JSON and
+    ``swap`` is drawn, else its bytes mutated by ``ops`` (neither drawn: left intact); with
+    ``reseal`` the checksums are recomputed, so the damage reaches the parsers behind them."""
+    shutil.rmtree(work, ignore_errors=True)
+    shutil.copytree(good, work)
+    files = sorted(p for p in work.rglob("*") if p.is_file())
+    victim = files[target % len(files)]
+    if swap is not None and victim.suffix == ".json":
+        victim.write_text(_swap_json(victim.read_text(), *swap))
+    elif ops is not None:
+        victim.write_bytes(mutate(victim.read_bytes(), ops))
+    if reseal and victim.name != "manifest.json":
+        _reseal(work)
+    return work
+
+
 @fuzz(300, deadline_ms=5000)
 @given(
     real=st.sampled_from(range(len(WAVS))),
@@ -381,23 +400,7 @@ def test_wav_decoding(scratch, warm_audio, real, made, ops, raw):
 @pytest.fixture(scope="module")
 def small_model(scratch):
     """A fitted exfecam model over two feature domains, saved once: the good bundle."""
-    from clfusion.model.model import Model
-
-    rng = np.random.default_rng(0)
-    n, d = 60, 5
-    X = rng.normal(size=(2 * n, d)).astype(np.float32) + np.repeat(np.arange(6) % 3, 20)[:, None]
-    path = scratch / "small.npz"
-    np.savez(
-        path,
-        X=X,
-        y=np.tile(np.repeat(np.arange(3), 20), 2),
-        domain=np.array(["a"] * n + ["b"] * n),
-        group=np.array([""] * (2 * n)),
-        split=np.array(["train"] * (2 * n)),
-    )
-    model = Model.fit("exfecam", data=path, params={"mode": "exact"})
-    model.save(scratch / "good")
-    return scratch / "good"
+    return small_bundle(scratch)[0]
 
 
 def _json_leaves(obj, path=()):
@@ -456,17 +459,7 @@ def test_model_load_on_mutated_bundles(small_model, scratch, target, ops, swap, 
 
     COUNTS["bundle"] += 1
     before = digest(small_model)
-    work = scratch / "work"
-    shutil.rmtree(work, ignore_errors=True)
-    shutil.copytree(small_model, work)
-    files = sorted(p for p in work.rglob("*") if p.is_file())
-    victim = files[target % len(files)]
-    if swap is not None and victim.suffix == ".json":
-        victim.write_text(_swap_json(victim.read_text(), *swap))
-    elif ops is not None:
-        victim.write_bytes(mutate(victim.read_bytes(), ops))
-    if reseal and victim.name != "manifest.json":
-        _reseal(work)
+    work = corrupted_copy(small_model, scratch / "work", target, ops, swap, reseal)
     model = outcome(Model.load, work)
     if model is not None:
         for name, part in model.domains.items():
@@ -594,20 +587,28 @@ def test_strategy_partial_fit_and_predict(name, steps, probe):
 # -- the long run ---------------------------------------------------------------------------
 
 
+def long_run(test_file: str, env: dict[str, str]) -> float:
+    """``test_file``'s default selection again in a child pytest with ``CLFUSION_FUZZ_LONG=1``
+    (each property its file's ``LONG_SCALE`` times its examples) and ``env`` added, checked to
+    pass: the seconds it took."""
+    started = time.perf_counter()
+    done = subprocess.run(
+        [sys.executable, "-m", "pytest", test_file, "-q", "-p", "no:cacheprovider",
+         "-m", "not fuzz"],
+        env={**os.environ, "CLFUSION_FUZZ_LONG": "1", **env}, capture_output=True, text=True,
+        cwd=ROOT, timeout=1200,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return time.perf_counter() - started
+
+
 @pytest.mark.fuzz
 @pytest.mark.slow
 def test_the_long_fuzz_run(tmp_path):
     """Every property above with :data:`LONG_SCALE` times its examples (a child pytest):
     at least 10,000 examples in all, every one a result or a one-line clfusion error."""
     counts = tmp_path / "counts.json"
-    env = {**os.environ, "CLFUSION_FUZZ_LONG": "1", "CLFUSION_FUZZ_COUNTS": str(counts)}
-    started = time.perf_counter()
-    done = subprocess.run(
-        [sys.executable, "-m", "pytest", __file__, "-q", "-p", "no:cacheprovider",
-         "-m", "not fuzz"],
-        env=env, capture_output=True, text=True, cwd=ROOT, timeout=1200,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    seconds = long_run(__file__, {"CLFUSION_FUZZ_COUNTS": str(counts)})
     total = sum(json.loads(counts.read_text()).values())
-    print(f"long fuzz run: {total} examples in {time.perf_counter() - started:.0f} s")
+    print(f"long fuzz run: {total} examples in {seconds:.0f} s")
     assert total >= 10_000
