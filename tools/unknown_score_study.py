@@ -18,10 +18,10 @@ score computed from the learned classes' training rows' features:
 
 Per candidate, domain and seed: the AUROC of the best class score (known test rows against
 every row of 8 and 9), the same on the real rows outside the repository that
-``measure_model --held-out`` reads, known accuracy, and the class-held-out AUROC (each training
-row scored out of sample by five folds, against the same scores without its own class's column:
-what ``clfusion.model.calibration.scale_evidence`` checks). Only that last figure could choose a
-candidate without looking at 8 and 9.
+``measure_model --held-out`` reads, known accuracy, and the class-held-out AUROC (each
+training row scored out of sample by the model's calibration folds, against the same scores
+without its own class's column: what ``clfusion.model.calibration.scale_evidence`` checks).
+Only that last figure could choose a candidate without looking at 8 and 9.
 
     OMP_NUM_THREADS=1 python tools/unknown_score_study.py --held-out ../shared/data \\
         --out perf/unknown-score-study.json
@@ -42,7 +42,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 #: a candidate: training features and labels (and block widths) -> a scorer of feature rows
 Scorer = Callable[[np.ndarray], np.ndarray]
-FOLDS = 5
 
 
 def _tail(X: np.ndarray, widths: np.ndarray, k: int) -> np.ndarray:
@@ -119,29 +118,26 @@ def candidate(name: str, widths: np.ndarray) -> Callable[[np.ndarray, np.ndarray
 
 
 def class_held_out(fit: Callable, X: np.ndarray, y: np.ndarray) -> float:
-    """AUROC of the best score of each training row scored out of sample (:data:`FOLDS` folds)
-    against the same with its own class's column removed (a learner that never saw it)."""
-    from sklearn.metrics import roc_auc_score
+    """AUROC of the best score of each training row scored out of sample (the model's
+    calibration folds) against the same with its own class's column removed (a learner that
+    never saw it): :func:`clfusion.model.calibration.scale_evidence`'s check on raw scores."""
+    from clfusion.model import calibration
 
     classes = np.unique(y)
-    fold = np.zeros(len(y), dtype=np.int64)
-    for c in classes:
-        fold[y == c] = np.arange(int((y == c).sum())) % FOLDS
+    fold = calibration.folds(y)
     S = np.zeros((len(y), len(classes)))
-    for f in range(FOLDS):
+    for f in range(calibration.CALIBRATION_FOLDS):
         S[fold == f] = fit(X[fold != f], y[fold != f])(X[fold == f])
     novel = S.copy()
     novel[np.arange(len(y)), np.searchsorted(classes, y)] = -np.inf
-    truth = np.r_[np.zeros(len(y)), np.ones(len(y))]
-    return float(roc_auc_score(truth, -np.r_[S.max(1), novel.max(1)]))
+    return calibration.auroc(S.max(1), novel.max(1))
 
 
 def _auroc(known: np.ndarray, novel: np.ndarray) -> float:
     """AUROC of the best class score: known rows against never-seen rows."""
-    from sklearn.metrics import roc_auc_score
+    from clfusion.model import calibration
 
-    truth = np.r_[np.zeros(len(known)), np.ones(len(novel))]
-    return float(roc_auc_score(truth, -np.r_[known.max(1), novel.max(1)]))
+    return calibration.auroc(known.max(1), novel.max(1))
 
 
 def evaluate(name: str, rows: dict) -> dict:

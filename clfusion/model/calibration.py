@@ -36,10 +36,7 @@ def calibrate_domain(
     class), each scored by a fresh learner of the same parameters fitted on the other folds:
     in-sample scores would be optimistic (a prototype is closest to its own rows)."""
     classes = np.unique(y)
-    fold = np.zeros(len(y), dtype=np.int64)
-    for c in classes:
-        mine = np.flatnonzero(y == c)
-        fold[mine] = np.arange(len(mine)) % CALIBRATION_FOLDS
+    fold = folds(y)
     S = np.full((len(y), len(classes)), -np.inf)  # every row's out-of-sample class scores
     for f in range(CALIBRATION_FOLDS):
         held = fold == f
@@ -57,6 +54,16 @@ def calibrate_domain(
     own = S[np.arange(len(y)), np.searchsorted(classes, y)]
     table = {int(c): np.sort(own[(y == c) & np.isfinite(own)]) for c in classes}
     return table, scale_evidence(S, np.searchsorted(classes, y), [table[int(c)] for c in classes])
+
+
+def folds(y: np.ndarray) -> np.ndarray:
+    """Each row's calibration fold: every :data:`CALIBRATION_FOLDS`-th row of each class, in
+    row order, so every fold holds about a fifth of every class."""
+    fold = np.zeros(len(y), dtype=np.int64)
+    for c in np.unique(y):
+        mine = np.flatnonzero(y == c)
+        fold[mine] = np.arange(len(mine)) % CALIBRATION_FOLDS
+    return fold
 
 
 def recalibrate(model: Model, domain: str, F: np.ndarray, y: np.ndarray) -> dict[int, np.ndarray]:
@@ -81,12 +88,13 @@ def scale_evidence(S: np.ndarray, col: np.ndarray, cal: list[np.ndarray]) -> np.
     for per_class in (True, False):
         known = fusion.known_pvalue(fusion.class_pvalues(S, cal, per_class))
         unseen = fusion.known_pvalue(fusion.class_pvalues(novel, cal, per_class))
-        out.append(_auroc(known, unseen))
+        out.append(auroc(known, unseen))
     return np.array([*out, float(len(S))])
 
 
-def _auroc(known: np.ndarray, unseen: np.ndarray) -> float:
-    """Probability that a never-seen row's p-value is below a known row's (ties count half)."""
+def auroc(known: np.ndarray, unseen: np.ndarray) -> float:
+    """Probability that a never-seen row's p-value (or any score where higher means known) is
+    below a known row's (ties count half)."""
     from scipy.stats import rankdata
 
     ranks = rankdata(np.r_[-known, -unseen])
