@@ -212,15 +212,23 @@ def test_a_third_party_figure_plugin_sees_labelled_runs(tmp_path, capsys, monkey
 
 
 # -- the real av-digits benchmark --------------------------------------------------------
+#: the comparison run end to end: one of each kind (the prototype strategies, the trained
+#: networks that forget or replay, one Avalanche adapter). ``--strategy all`` is the same code
+#: path with every registered name (test_plugin_clashes checks what ``all`` expands to); the
+#: eleven Avalanche strategies each run in test_avalanche_strategies.
+COMPARED = ("exfecam", "fecam", "fetril", "naive-concat", "naive-add", "joint", "av-ncm")
+
+
 @pytest.fixture(scope="module")
 def av_digits_runs(tmp_path_factory):
-    """Every registered strategy on av-digits (one seed; two at once, each in its own
+    """A comparison of :data:`COMPARED` on av-digits (one seed; two at once, each in its own
     one-thread process: ``--jobs``' path end to end, and half the wall time on CI's 2 cores)
     and the exFeCAM ILFR ablation."""
     root = tmp_path_factory.mktemp("av")
     outputs = {}
+    compared = ",".join(COMPARED)
     for name, argv in {
-        "all": ["--strategy", "all", "--seeds", "1", "--jobs", "2", "--threads", "1"],
+        "all": ["--strategy", compared, "--seeds", "1", "--jobs", "2", "--threads", "1"],
         "ablation": ["--strategy", "exfecam", "--ablate-layers", "1,2", "--seeds", "1"],
     }.items():
         code = main(["bench", *argv, "--quiet", "--out", str(root / name)])
@@ -230,19 +238,10 @@ def av_digits_runs(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_all_writes_one_results_json_per_strategy(av_digits_runs):
+def test_a_comparison_writes_one_results_json_per_strategy(av_digits_runs):
     out = av_digits_runs["all"]
     names = sorted(p.parent.name for p in out.glob("*/results.json"))
-    assert names == sorted(registry.strategies())
-    assert {
-        "exfecam",
-        "fecam",
-        "fetril",
-        "naive-concat",
-        "naive-add",
-        "joint",
-        "joint-frozen",
-    } <= set(names)
+    assert names == sorted(COMPARED)
     table = (out / "comparison.md").read_text()
     for name in names:
         result = json.loads((out / name / "results.json").read_text())
@@ -279,10 +278,10 @@ def test_report_on_a_real_comparison_and_ablation(av_digits_runs, tmp_path, caps
     assert code == 0, err
     pngs = sorted(tmp_path.glob("*.png"))
     names = {p.name for p in pngs}
-    # nine runs (every strategy and two ablation values): more than a radar shows, so bars
+    # nine runs (seven strategies and two ablation values): more than a radar shows, so bars
     assert "bars-av-digits.png" in names and "radar-av-digits.png" not in names
     assert "ilfr-exfecam-av-digits.png" in names and "a_t-av-digits.png" in names
-    for name in registry.strategies():
+    for name in COMPARED:
         assert f"matrix-all_{name}.png" in names or f"matrix-{name}.png" in names
         assert f"confusion-all_{name}.png" in names or f"confusion-{name}.png" in names
     for png in pngs:

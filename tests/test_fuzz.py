@@ -587,6 +587,11 @@ def test_strategy_partial_fit_and_predict(name, steps, probe):
 # -- the long run ---------------------------------------------------------------------------
 
 
+#: the most a long fuzz run's child may take (95 s and 44 s measured); its test's own limit is
+#: a minute more, so the child's timeout is what reports a stall
+LONG_RUN_SECONDS = 600
+
+
 def long_run(test_file: str, env: dict[str, str]) -> float:
     """``test_file``'s default selection again in a child pytest with ``CLFUSION_FUZZ_LONG=1``
     (each property its file's ``LONG_SCALE`` times its examples) and ``env`` added, checked to
@@ -596,7 +601,7 @@ def long_run(test_file: str, env: dict[str, str]) -> float:
         [sys.executable, "-m", "pytest", test_file, "-q", "-p", "no:cacheprovider",
          "-m", "not fuzz"],
         env={**os.environ, "CLFUSION_FUZZ_LONG": "1", **env}, capture_output=True, text=True,
-        cwd=ROOT, timeout=1200,
+        cwd=ROOT, timeout=LONG_RUN_SECONDS,
     )  # fmt: skip
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     return time.perf_counter() - started
@@ -604,6 +609,7 @@ def long_run(test_file: str, env: dict[str, str]) -> float:
 
 @pytest.mark.fuzz
 @pytest.mark.slow
+@pytest.mark.timeout(LONG_RUN_SECONDS + 60)
 def test_the_long_fuzz_run(tmp_path):
     """Every property above with :data:`LONG_SCALE` times its examples (a child pytest):
     at least 10,000 examples in all, every one a result or a one-line clfusion error."""

@@ -26,7 +26,15 @@ import pytest
 from featurefolder import feature_folder
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
-from test_fuzz import CELL, JSON_VALUES, MUTATIONS, corrupted_copy, digest, long_run
+from test_fuzz import (
+    CELL,
+    JSON_VALUES,
+    LONG_RUN_SECONDS,
+    MUTATIONS,
+    corrupted_copy,
+    digest,
+    long_run,
+)
 
 LONG_SCALE = 6
 SCALE = LONG_SCALE if os.environ.get("CLFUSION_FUZZ_LONG") else 1
@@ -222,6 +230,7 @@ def test_cli_on_random_config_files(place, config, form, raw):
 
 @pytest.mark.fuzz
 @pytest.mark.slow
+@pytest.mark.timeout(LONG_RUN_SECONDS + 60)
 def test_the_long_cli_fuzz_run():
     """Every property above with :data:`LONG_SCALE` times its examples, in a child pytest."""
     print(f"long CLI fuzz run: {long_run(__file__, {}):.0f} s")
