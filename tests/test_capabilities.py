@@ -54,11 +54,19 @@ def test_ros_kind_comes_from_the_tags_not_the_name():
     assert series.shape == (2, 3)
 
 
-def test_fuse_rescales_each_row_then_averages_rows_then_domains():
-    a = np.array([[0.0, -2.0, -4.0], [-4.0, 0.0, -2.0]])  # rescaled: [1, .5, 0], [0, 1, .5]
-    b = np.array([[-1.0, -np.inf, 3.0]])  # a class b cannot score counts 0: [0, 0, 1]
-    fused = fusion.fuse([a, b], [np.array([0, 0]), np.array([0])])
-    np.testing.assert_allclose(fused, [[0.25, 0.375, 0.625]])
-    np.testing.assert_allclose(fusion.fuse([a[:1], b]), [[0.5, 0.25, 0.5]])
+def test_fuse_adds_tempered_log_posteriors_averaged_over_an_observations_rows():
+    a = np.array([[0.0, -2.0, -4.0], [-4.0, 0.0, -2.0]])
+    b = np.array([[-1.0, -np.inf, 3.0]])  # a class b cannot score takes b's lowest score, -1
+    fused = fusion.fuse([a, b], [2.0, 0.5], [np.array([0, 0]), np.array([0])])
+
+    def log_post(row, t):  # by hand: log softmax(row / t)
+        z = np.array(row) / t
+        return z - np.log(np.sum(np.exp(z)))
+
+    want_a = (log_post([0, -2, -4], 2.0) + log_post([-4, 0, -2], 2.0)) / 2
+    np.testing.assert_allclose(fused, [want_a + log_post([-1, -1, 3], 0.5)])
+    np.testing.assert_allclose(
+        fusion.fuse([a[:1], b], [2.0, 0.5]), [log_post([0, -2, -4], 2) + log_post([-1, -1, 3], 0.5)]
+    )
     with pytest.raises(ValueError):
-        fusion.fuse([a, b], [np.array([0, 1]), np.array([0])])
+        fusion.fuse([a, b], [2.0, 0.5], [np.array([0, 1]), np.array([0])])

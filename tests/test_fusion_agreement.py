@@ -116,12 +116,19 @@ def test_bench_fused_accuracy_and_predict_fused_labels_agree(pairing_rule, digit
     shared = pairing.shared_groups([d.groups["test"] for d in domains])
     assert bool(shared) == (pairing_rule == "group")
     results = run_seed(strategy, prepared, SEED, progress=False)
-    bench_pred, truth = evaluation.fused_predictions(strategy, domains, prepared.n_classes, SEED)
+    temps = [evaluation.fusion_temperature(strategy, d, set(d.classes.tolist())) for d in domains]
+    n = prepared.n_classes
+    bench_pred, truth = evaluation.fused_predictions(strategy, domains, n, SEED, temps)
     assert metrics.accuracy(truth, bench_pred) == results["fused"]
 
     folder = tmp_path / "test-rows"
     _write_manifest(prepared, SEED, folder)
-    records = _model(strategy, source, prepared).predict(folder)
+    model = _model(strategy, source, prepared)
+    # the model's fusion temperatures are the run's (a fitted model calibrates its own)
+    model.scale_evidence = {
+        d.name: np.array([0.5, 0.5, 0.0, np.log(t)]) for d, t in zip(domains, temps, strict=True)
+    }
+    records = model.predict(folder)
     by_group: dict[str, set[str]] = {}
     for r in records:
         by_group.setdefault(r["group"], set()).add(r["fused"])

@@ -143,14 +143,15 @@ SEED0 = {
     # forgetting of experience j: max over rows j..2 minus row 3:
     # (100 - 0) [not 75 - 0: the best row, not the first], (100 - 50), (100 - 100)
     "forgetting": 50.0,
-    # fused over the groups both domains have, 0-0 0-1 1-0 1-1 2-0 2-1. After experience 3,
-    # A is right on 1-0 only, B on all six; where they disagree the two one-hot scores tie
-    # and the lower class wins (A's wrong answer is 1 for class 0, else 0):
-    # 0-0 right, 0-1 right, 1-0 right, 1-1 wrong (0), 2-0 wrong (0), 2-1 wrong (0): 3/6.
-    # After experience 2, on the classes both learned {0, 2}: A right on p = 0, B on all:
-    # 0-0, 0-1 (tie -> 0), 2-0 right, 2-1 wrong: 3/4.
-    "fused": 50.0,
-    "fused_a_t": {"B": [75.0, 50.0]},
+    # fused over the groups both domains have, 0-0 0-1 1-0 1-1 2-0 2-1. The fusion's
+    # temperatures are fitted on each domain's training rows (p = 0, 1, 2, scored in sample:
+    # Scripted keeps the default held_out_scores): B's classes are of age 0 or 1 when fused,
+    # K[0] = 3 and K[1] = 4 make B right on every training row, so B's temperature is the
+    # search's floor (its spread / TEMPERATURE_RANGE) and A's, which errs on its old classes,
+    # far above it: B decides every group it can score. B is right on all six after experience
+    # 3, and on {0, 2} after experience 2 (its classes of age 0): 6/6 and 4/4.
+    "fused": 100.0,
+    "fused_a_t": {"B": [100.0, 100.0]},
 }
 
 # Seed 1, K = [4, 3, 2, 1]; plan A[0, 1], A[2, 3], B[0, 1], B[2]:
@@ -174,10 +175,11 @@ SEED1 = {
     "final": {"A": 100 * 6 / 12, "B": 87.5},
     # (100 - 200/6), (100 - 400/6), (100 - 500/6)
     "forgetting": (300 - 1100 / 6) / 3,
-    # after 3: A right on 0-0, 1-0, 2-0, 2-1; B right on all: only 1-1 ties to 0 -> 5/6;
-    # after 2 on {0, 1}: A right on p < 2, B on all: 4/4
-    "fused": 100 * 5 / 6,
-    "fused_a_t": {"B": [100.0, 100 * 5 / 6]},
+    # B's classes are of age 0 or 1 when fused (K[0] = 4, K[1] = 3 >= its 3 training rows a
+    # class): right on every training row, so B decides (seed 0's comment): B is right on all
+    # groups after experience 3 and on {0, 1} after experience 2
+    "fused": 100.0,
+    "fused_a_t": {"B": [100.0, 100.0]},
 }
 
 
@@ -220,9 +222,9 @@ def test_summary_is_mean_and_sample_std_over_seeds(golden):
     _close(golden["A_T"], {d: _mean_std(SEED0["A_T"][d], SEED1["A_T"][d]) for d in "AB"})
     _close(golden["final"], {d: _mean_std(SEED0["final"][d], SEED1["final"][d]) for d in "AB"})
     _close(golden["forgetting"], _mean_std(50.0, SEED1["forgetting"]))
-    _close(golden["fused"], _mean_std(50.0, SEED1["fused"]))
+    _close(golden["fused"], _mean_std(SEED0["fused"], SEED1["fused"]))
     _close(golden["a_t"], {d: [SEED0["a_t"][d], SEED1["a_t"][d]] for d in "AB"})
-    _close(golden["fused_a_t"], {"B": [[75.0, 50.0], [100.0, 100 * 5 / 6]]})
+    _close(golden["fused_a_t"], {"B": [SEED0["fused_a_t"]["B"], SEED1["fused_a_t"]["B"]]})
     assert golden["memory_bytes"] == 4 * 8 and golden["prepare_seconds"] == 2.5
 
 

@@ -37,26 +37,6 @@ def test_forgetting_is_the_drop_from_the_best_earlier_row_to_the_last():
     assert metrics.forgetting(np.array([[70.0]])).size == 0
 
 
-def test_normalise_scores_per_row_to_0_1_with_unknown_classes_0():
-    scores = np.array(
-        [
-            [-3.0, -1.0, -INF, 1.0],  # lo -3, hi 1: span 4
-            [2.0, 2.0, -INF, 2.0],  # all finite scores equal: all best
-            [10.0, -INF, 0.0, 5.0],  # another range: rows are independent
-            [-INF, 7.0, -INF, -INF],  # one known class
-        ]
-    )
-    want = np.array(
-        [
-            [0.0, 0.5, 0.0, 1.0],
-            [1.0, 1.0, 0.0, 1.0],
-            [1.0, 0.0, 0.0, 0.5],
-            [0.0, 1.0, 0.0, 0.0],
-        ]
-    )
-    np.testing.assert_array_equal(metrics.normalise_scores(scores), want)
-
-
 def test_mean_and_sample_std_over_seeds():
     # mean 7/3; squared deviations 16/9, 1/9, 25/9 sum to 42/9; ddof=1: / 2 -> std sqrt(7/3)
     got = metrics.mean_std([1.0, 2.0, 4.0])

@@ -77,7 +77,6 @@ def test_a_mapping_of_domains_is_fused_per_observation(digits):
     both = {"left": X[:, :32], "right": X[:, 32:]}
     kinds = {"left": "features", "right": "features"}
     model = Model.fit("exfecam", X=both, y=y, modalities=kinds, splits="train")
-    from clfusion.experiment import fusion
 
     pair = {"left": Xt[:, :32], "right": Xt[:, 32:]}
     fused = model.decision_function(pair)
@@ -85,7 +84,16 @@ def test_a_mapping_of_domains_is_fused_per_observation(digits):
         model.decision_function(Xt[:, :32], "left"),
         model.decision_function(Xt[:, 32:], "right"),
     ]
-    np.testing.assert_allclose(fused, fusion.fuse(parts))
+    # by hand: each domain's log softmax(scores / T), summed, as probabilities
+    temps = [np.exp(model.scale_evidence[d][3]) for d in ("left", "right")]
+    logs = [
+        p / t - np.log(np.exp(p / t).sum(axis=1, keepdims=True))
+        for p, t in zip(parts, temps, strict=True)
+    ]
+    total = logs[0] + logs[1]
+    want = np.exp(total) / np.exp(total).sum(axis=1, keepdims=True)
+    np.testing.assert_allclose(fused, want, rtol=1e-9)
+    assert np.all(np.isfinite(parts[0])) and len(set(np.round(temps, 12))) == 2
     names, unknown = model.predict(pair, return_unknown=True)
     # an observation is judged on both domains at once, as a predict group or a ROS window
     left, right = parts

@@ -176,17 +176,25 @@ def test_a_window_is_unknown_only_when_every_domain_with_samples_is():
     # window is unknown though b alone is not; class 3: a's 1/7 alone
     assert got["p_known"] == pytest.approx((1.0 + math.log(7.0)) / 7.0)
     assert got["unknown"] is True
-    # fused (clfusion.experiment.fusion): each sample's scores min-max scaled to [0, 1], a
-    # domain's samples averaged, then the domains: a's samples (-4, -6) -> (1, 0) and (-6, -4)
-    # -> (0, 1), mean (0.5, 0.5); b's one finite score is its best (1) and -inf scales to 0:
-    # (1, 0); over the two domains (0.75, 0.25)
-    assert got["scores"] == {"c0": 0.75, "c3": 0.25}
+    # fused (clfusion.experiment.fusion): each sample's scores over its domain's temperature
+    # (1: this model has no calibration evidence) as log-softmax, a domain's samples averaged,
+    # summed over domains, reported as a softmax. a: (-4, -6) and (-6, -4) average to equal
+    # log-posteriors; b's -inf takes b's lowest score, -0.5: equal too. A tie: (0.5, 0.5)
+    assert got["scores"] == pytest.approx({"c0": 0.5, "c3": 0.5})
     assert got["label"] == "c0" and got["window"] == 3 and got["closed_by"] == "duration"
     assert got["domains"] == ["a", "b"] and got["silent"] == ["c"]
     assert got["samples"] == {"a": 2, "b": 1, "c": 0}
     only_a = predict_window(model, Window(4, 0.0, 1.0, {"a": [np.array(4.0)]}), ["a", "b"])
     assert only_a["unknown"] is True and only_a["silent"] == ["b"]
-    assert only_a["scores"] == {"c0": 1.0, "c3": 0.0}  # (-4, -6) scaled
+    # (-4, -6): softmax 1 / (1 + e^-2) = 0.8808 to class 0
+    assert only_a["scores"] == pytest.approx({"c0": 1 / (1 + math.exp(-2)), "c3": 0.1192029})
+    # a's temperature 2 (its evidence's last number is log 2): (-4, -6) / 2 -> log-softmax
+    # (-0.31326, -1.31326), (-7, -3) / 2 -> (-2.12693, -0.12693), mean (-1.22010, -0.72010):
+    # class 3 ahead by 0.5, posterior (1 / (1 + e^0.5), e^0.5 / (1 + e^0.5))
+    model.scale_evidence["a"] = np.array([0.5, 0.5, 0.0, math.log(2.0)])
+    warm = predict_window(model, Window(6, 0.0, 1.0, {"a": [np.array(4.0), np.array(7.0)]}), ["a"])
+    assert warm["scores"] == pytest.approx({"c0": 0.3775407, "c3": 0.6224593})
+    assert warm["label"] == "c3"
     with pytest.raises(ValueError) as info:
         predict_window(model, Window(5, 0.0, 1.0, {"a": []}), ["a"])
     assert str(info.value) == "window has no samples"
@@ -205,8 +213,11 @@ def test_window_flag_calibration_origins_and_a_tactile_series():
     assert got["per_domain"]["a"] == {"label": "c3", "unknown": False, "p_known": 1.0}
     assert got["per_domain"]["b"] == {"label": "c3", "unknown": False, "p_known": 1.0}
     assert got["domains"] == ["a", "b"] and got["silent"] == ["t"]
-    # a and b both score (-9, -1, -11): scaled over their span of 10, (0.2, 1, 0)
-    assert got["scores"] == {"c0": 0.2, "c3": 1.0, "c4": 0.0}
+    # a and b both score (-9, -1, -11), each at temperature 1 (no evidence): the summed
+    # log-softmax is that of (-18, -2, -22), whose softmax is (e^-16, 1, e^-20) / its sum
+    total = 1 + math.exp(-16) + math.exp(-20)
+    want = {"c0": math.exp(-16) / total, "c3": 1 / total, "c4": math.exp(-20) / total}
+    assert got["scores"] == pytest.approx(want, rel=1e-9, abs=0)
     assert model.domains["a"].origins == ["window 7 a sample 0"]
     # at a calibration score is typical; the tactile series is one sample: the mean of its two
     # readings (12)
@@ -215,15 +226,17 @@ def test_window_flag_calibration_origins_and_a_tactile_series():
     # -2 to class 3: z 0, 6 of the 9 pooled at most 0: p 7/10
     assert got["per_domain"]["t"] == {"label": "c3", "unknown": False, "p_known": 0.7}
     assert model.domains["t"].origins == ["window 8 t sample 0"]
-    assert got["scores"] == pytest.approx({"c0": 0.0, "c3": 1.0, "c4": 0.4})  # (-12, -2, -8)
+    total = 1 + math.exp(-10) + math.exp(-6)  # softmax of (-12, -2, -8)
+    want = {"c0": math.exp(-10) / total, "c3": 1 / total, "c4": math.exp(-6) / total}
+    assert got["scores"] == pytest.approx(want, rel=1e-9, abs=0)
 
 
 def test_a_window_no_domain_could_score_has_no_label():
-    """Every score of every sample -inf (domain b has learned no class): the fused scores are
-    all 0 after scaling, so without the ``scored`` guard the first class would be the label."""
+    """Every score of every sample -inf (domain b has learned no class): the fused posterior is
+    uniform, so without the ``scored`` guard the first class would be the label."""
     model = _model(cal={"a": {0: [-1.0]}})
     _learn(model, "a", [0.0, 10.0], [0, 3])
     model.strategy.rows["b"] = {}  # b learned no class: its scores are all -inf
     got = predict_window(model, Window(9, 0.0, 1.0, {"b": [np.array(1.0)]}), ["a", "b"])
     assert got["label"] is None and got["unknown"] is True
-    assert got["scores"] == {"c0": 0.0, "c3": 0.0}
+    assert got["scores"] == {"c0": 0.5, "c3": 0.5}

@@ -342,7 +342,6 @@ def test_audio_chunks_at_a_declared_rate_classify_as_the_file_does(spoken, tmp_p
 
     from clfusion import Model
     from clfusion.core import registry
-    from clfusion.experiment import fusion
 
     model = Model.load(spoken.model)
     audio = registry.lookup("modalities", "audio")
@@ -363,7 +362,8 @@ def test_audio_chunks_at_a_declared_rate_classify_as_the_file_does(spoken, tmp_p
     cls.on_actuation(SimpleNamespace(data=0.0))
     cls.step(published.append)
     [record] = [json.loads(p) for p in published]
-    fused = fusion.fuse([want], [np.zeros(1, dtype=np.int64)])[0]
+    tempered = want[0] / np.exp(model.scale_evidence["voice"][3])
+    fused = np.exp(tempered - tempered.max()) / np.exp(tempered - tempered.max()).sum()
     names = [model.classes[int(c)] for c in model.strategy.classes_]
     assert record["scores"] == pytest.approx(dict(zip(names, fused, strict=True)), abs=1e-6)
     assert record["domains"] == ["voice"] and record["samples"] == {"voice": k + 1}

@@ -103,12 +103,38 @@ def test_calibrate_domain_scores_out_of_sample():
     assert sorted(table) == [0, 1, 2] and all(len(v) == 40 for v in table.values())
     assert all(np.all(np.diff(v) >= 0) and np.isfinite(v).all() for v in table.values())
     assert evidence[2] == 120 and 0.5 <= evidence[0] <= 1.0 and 0.5 <= evidence[1] <= 1.0
+    # the fusion temperature: the minimum of the held-out rows' own-class NLL over a grid
+    S, own = _held_out_matrix(strategy, F, y)
+    grid = np.exp(np.linspace(np.log(1e-6), np.log(1e2), 4001))
+    nll = [-np.mean(_log_softmax(S / t)[np.arange(len(own)), own]) for t in grid]
+    assert np.exp(evidence[3]) == pytest.approx(grid[int(np.argmin(nll))], rel=0.01)
     for c in range(3):
         strategy.partial_fit(F[y == c], y[y == c], "d")
     strategy.end_experience("d")
     inside = strategy.decision_function(F, "d")[np.arange(len(y)), y]
     for c in range(3):
         assert np.median(table[c]) < np.median(inside[y == c])
+
+
+def _log_softmax(z: np.ndarray) -> np.ndarray:
+    z = z - z.max(axis=1, keepdims=True)
+    return z - np.log(np.exp(z).sum(axis=1, keepdims=True))
+
+
+def _held_out_matrix(strategy, F, y):
+    """Every row's scores by a learner of the other four fifths of each class (rows k, k+5, ...
+    of a class held out together), computed here apart from calibrate_domain."""
+    S = np.zeros((len(y), 3))
+    for f in range(5):
+        held = np.zeros(len(y), bool)
+        for c in range(3):
+            held[np.flatnonzero(y == c)[f::5]] = True
+        learner = type(strategy).from_params({})
+        for c in range(3):
+            learner.partial_fit(F[~held & (y == c)], y[~held & (y == c)], "d")
+        learner.end_experience("d")
+        S[held] = learner.decision_function(F[held], "d")
+    return S, y
 
 
 def _digits_model(classes: list[str]):
@@ -130,7 +156,7 @@ def test_the_scale_is_saved_loaded_and_pooled_by_merge(tmp_path):
 
     model, X, y, n = _digits_model(["0", "1", "2", "3", "4", "5"])
     evidence = model.scale_evidence["pixels"]
-    assert evidence.shape == (3,) and evidence[2] == n
+    assert evidence.shape == (4,) and evidence[2] == n
     loaded = Model.load(model.save(tmp_path / "m"))
     np.testing.assert_array_equal(loaded.scale_evidence["pixels"], evidence)
     test = X[np.arange(len(y)) % 4 == 0]
@@ -154,8 +180,9 @@ def test_an_older_bundle_keeps_the_class_scale_and_a_damaged_scale_is_one_line()
 
     old = {"d": {"classes": np.array([0]), "counts": np.array([2]), "scores": np.zeros(2)}}
     assert read_scales(FakeBundle(old)) == {}
-    good = {"d": {**old["d"], "scale": np.array([0.7, 0.8, 2.0])}}
-    np.testing.assert_array_equal(read_scales(FakeBundle(good))["d"], [0.7, 0.8, 2.0])
-    for bad in (np.array([0.7, 0.8]), np.array([0.7, np.nan, 2.0]), np.array([0.7, 0.8, -1.0])):
+    good = {"d": {**old["d"], "scale": np.array([0.7, 0.8, 2.0, -1.5])}}
+    np.testing.assert_array_equal(read_scales(FakeBundle(good))["d"], [0.7, 0.8, 2.0, -1.5])
+    bads = ([0.7, 0.8, 2.0], [0.7, np.nan, 2.0, 0.0], [0.7, 0.8, -1.0, 0.0], [0, 0, 2, np.inf])
+    for bad in map(np.array, bads):
         with pytest.raises(DataError, match="unknown.safetensors: not the model's unknown"):
             read_scales(FakeBundle({"d": {**old["d"], "scale": bad}}))

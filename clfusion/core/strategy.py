@@ -301,6 +301,15 @@ class Strategy(metaclass=_Checked):
         scores = self.decision_function(X, domain)
         return self.classes_[np.argmax(scores, axis=1)]
 
+    def held_out_scores(self, X: np.ndarray, y: np.ndarray, domain: str) -> np.ndarray:
+        """Scores ``(n, len(classes_))`` of rows this strategy has learned (with their labels
+        ``y``), as a learner that had not seen them would give them: what the fusion's
+        temperature is fitted on (:func:`clfusion.experiment.fusion.temperature`), where
+        in-sample scores would be too sure of the rows' own classes. This default is the
+        in-sample :meth:`decision_function`; a strategy that can take rows back out of what it
+        learned (exact statistics) overrides it."""
+        return self.decision_function(X, domain)
+
     # -- scikit-learn tooling on one domain -----------------------------------------------
     _estimator_type = "classifier"  # scikit-learn < 1.6 reads this to stratify its folds
 

@@ -204,9 +204,22 @@ class Evaluator:
             so_far = [self.domains[name] for name in exp.test]
             self.fused_a_t[exp.domain].append(
                 fused_accuracy(
-                    strategy, so_far, self.n_classes, self.seed, set.intersection(*learned)
+                    strategy, so_far, self.n_classes, self.seed,
+                    self.temperatures(strategy, exp.test), set.intersection(*learned),
                 )
-            )
+            )  # fmt: skip
+
+    def temperatures(self, strategy: Any, names: Any) -> list[float]:
+        """Each named domain's fusion temperature (:func:`fusion_temperature`) now; none for a
+        ``fuses_domains`` strategy, which fuses by itself."""
+        if capabilities.has(strategy, "fuses_domains"):
+            return [1.0 for _ in names]
+        return [fusion_temperature(strategy, self.domains[n], self.learned(n)) for n in names]
+
+    def learned(self, domain: str) -> set[int]:
+        """The classes learned so far in ``domain`` (by the plan)."""
+        done = self.plan[: self.done]
+        return {int(c) for e in done if e.domain == domain for c in e.classes}
 
     @hookimpl
     def clfusion_after_stream(self, run: dict, strategy: Any) -> None:
@@ -217,8 +230,9 @@ class Evaluator:
         }
         self.final = {name: metrics.accuracy(*p) for name, p in self.predictions.items()}
         self.fused = fused_accuracy(
-            strategy, list(self.domains.values()), self.n_classes, self.seed
-        )
+            strategy, list(self.domains.values()), self.n_classes, self.seed,
+            self.temperatures(strategy, self.domains),
+        )  # fmt: skip
         self.memory_bytes = int(strategy.memory_bytes())
 
     def measured(self) -> Measured:
@@ -286,12 +300,14 @@ def fused_accuracy(
     domains: list[DomainFeatures],
     n_classes: int,
     seed: int,
+    temperatures: list[float],
     classes: set[int] | None = None,
 ) -> float:
     """Accuracy when every observation is seen by all ``domains`` and their class scores are
-    fused (:func:`clfusion.experiment.fusion.fuse`, the rule ``predict`` and ROS use too), on
-    the observations of :func:`fused_predictions`. ``classes`` keeps only the observations of
-    those classes (all when ``None``); the pairing is drawn the same way either way.
+    fused (:func:`clfusion.experiment.fusion.fuse` with the domains' ``temperatures``, the
+    rule ``predict`` and ROS use too), on the observations of :func:`fused_predictions`.
+    ``classes`` keeps only the observations of those classes (all when ``None``); the pairing
+    is drawn the same way either way.
 
     A ``fuses_domains`` strategy already holds these observations as its test rows (the last
     domain's entry, whose learned classes are the widest): it is scored on them directly."""
@@ -305,7 +321,7 @@ def fused_accuracy(
         return metrics.accuracy(
             last.y["test"][keep], strategy.predict(last.X["test"][keep], last.name)
         )
-    pred, truth = fused_predictions(strategy, domains, n_classes, seed, classes)
+    pred, truth = fused_predictions(strategy, domains, n_classes, seed, temperatures, classes)
     return metrics.accuracy(truth, pred) if len(truth) else float("nan")
 
 
@@ -314,6 +330,7 @@ def fused_predictions(
     domains: list[DomainFeatures],
     n_classes: int,
     seed: int,
+    temperatures: list[float],
     classes: set[int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The fused prediction and the class of every test observation of ``domains``: the
@@ -328,8 +345,24 @@ def fused_predictions(
         rows, members, truth = _by_class(domains, n_classes, seed, classes)
     if not len(truth):
         return np.zeros(0, dtype=np.int64), truth
-    fused = fusion.fuse([s[r] for s, r in zip(scores, rows, strict=True)], members)
+    fused = fusion.fuse([s[r] for s, r in zip(scores, rows, strict=True)], temperatures, members)
     return strategy.classes_[np.argmax(fused, axis=1)], truth
+
+
+def fusion_temperature(strategy: Any, domain: DomainFeatures, classes: set[int]) -> float:
+    """A domain's :func:`clfusion.experiment.fusion.temperature` from the held-out scores
+    (``Strategy.held_out_scores``) of its training rows of the ``classes`` it has learned.
+    Only the learner's own labeled training rows are read, with the labels it was given
+    them with; never a test row, never a hidden label."""
+    X, y = domain.X["train"], domain.y["train"]
+    learned = np.isin(y, sorted(classes))
+    if not learned.any():
+        return 1.0
+    X, y = X[learned], y[learned]
+    scores = np.asarray(strategy.held_out_scores(X, y, domain.name), dtype=np.float64)
+    own = np.searchsorted(strategy.classes_, y)
+    scored = np.isfinite(scores[np.arange(len(y)), own])
+    return fusion.temperature(scores[scored], own[scored])
 
 
 def _by_group(

@@ -2,13 +2,20 @@
 ``bench``'s fused accuracy (:mod:`clfusion.experiment.evaluation`), ``predict``
 (:class:`clfusion.model.model.Model`) and ROS (:mod:`clfusion.ros.windows`).
 
-The fusion rule is the min-max-normalised average: each row's scores are rescaled to [0, 1]
-(:func:`clfusion.experiment.metrics.normalise_scores`: 1 the row's best class, 0 its worst and
-any class the domain cannot score), averaged over a domain's rows of the observation, then
-over the domains. Raw scores are not comparable across domains (a Mahalanobis distance over
-a 2,000-wide feature is not one over 64) nor across strategies; the rescaled ones are, so
-every domain weighs the same and a class one domain does not know can still win on the
-others.
+The fusion rule adds calibrated log-posteriors. Raw scores are not comparable across domains
+(a Mahalanobis distance over a 2,000-wide feature is not one over 64) nor across strategies,
+and a domain that is often wrong should count less than one that is rarely wrong. Each domain
+therefore has a temperature ``T`` (:func:`temperature`), fitted on scores of its training rows
+that a learner without those rows gives them (held out: ``Model``'s calibration folds,
+``Strategy.held_out_scores`` in ``bench``): the ``T`` under which ``softmax(scores / T)`` best
+predicts the rows' own classes (Guo et al. 2017's temperature scaling). A domain's
+``log_softmax(scores / T)`` (:func:`log_posteriors`) are then its class log-posteriors on one
+scale, averaged over its rows of an observation and summed over the domains: the product of
+the domains' posteriors, as if the senses erred independently. A sure domain (one class far
+ahead on that scale) outweighs an unsure one, which the min-max average that was the rule
+before could not see: it weighed every domain the same however sure it was, and lost to the
+camera alone on av-digits (docs/experiments.md). A class one domain cannot score takes the
+lowest score the domain gives the row, so it can still win on the others.
 """
 
 from __future__ import annotations
@@ -18,32 +25,100 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from clfusion.experiment.metrics import normalise_scores
+#: the temperature's search range, as a factor of the scores' own spread either way: held-out
+#: rows that every T separates perfectly leave T at the bottom of it, the domain's spread
+#: over 1,000, so such domains weigh as their spreads say rather than without bound
+TEMPERATURE_RANGE = 1e3
+
+
+def log_softmax(z: np.ndarray, axis: int = -1) -> np.ndarray:
+    """``z - logsumexp(z)`` along ``axis``, shifted by the maximum first (no overflow)."""
+    z = z - np.max(z, axis=axis, keepdims=True)
+    return z - np.log(np.sum(np.exp(z), axis=axis, keepdims=True))
+
+
+def filled(scores: np.ndarray) -> np.ndarray:
+    """``scores`` ``(n, C)`` with every non-finite score (a class the domain cannot score)
+    replaced by the row's lowest finite one (0 where the row has none)."""
+    scores = np.asarray(scores, dtype=np.float64)
+    ok = np.isfinite(scores)
+    lowest = np.min(np.where(ok, scores, np.inf), axis=-1, keepdims=True)
+    return np.where(ok, scores, np.where(np.isfinite(lowest), lowest, 0.0))
+
+
+def spread(scores: np.ndarray) -> float:
+    """The typical size of a score difference within a row: the standard deviation of the
+    row-centred :func:`filled` scores (1 where they are all equal)."""
+    S = filled(scores)
+    if S.size == 0:
+        return 1.0
+    value = float(np.std(S - S.mean(axis=-1, keepdims=True)))
+    return value if value > 0 else 1.0
+
+
+def temperature(scores: np.ndarray, own: np.ndarray) -> float:
+    """The temperature that minimises the negative log-likelihood of the rows' own classes
+    (column ``own[i]`` of row ``i``) under ``softmax(scores / T)``: one number, so the domain's
+    ranking of classes is unchanged. ``scores`` should be held out (a row scored by a learner
+    that had not seen it): in-sample scores are too sure and give too small a ``T``. Searched
+    within :data:`TEMPERATURE_RANGE` of :func:`spread`; 1 with no rows."""
+    from scipy.optimize import minimize_scalar  # scipy.optimize costs a start-up second
+
+    S, own = filled(scores), np.asarray(own, dtype=np.int64)
+    if len(S) == 0 or S.shape[1] < 2:
+        return spread(S) if len(S) else 1.0
+    scale = spread(S)
+    S = S - S.max(axis=1, keepdims=True)
+    rows = np.arange(len(S))
+
+    def nll(log_t: float) -> float:
+        return float(-np.mean(log_softmax(S / (scale * np.exp(log_t)), axis=1)[rows, own]))
+
+    bound = float(np.log(TEMPERATURE_RANGE))
+    found = minimize_scalar(nll, bounds=(-bound, bound), method="bounded")
+    return float(scale * np.exp(found.x))
+
+
+def log_posteriors(scores: np.ndarray, temp: float) -> np.ndarray:
+    """A domain's raw scores ``(n, C)`` as class log-posteriors: ``log_softmax(filled / T)``."""
+    return log_softmax(filled(scores) / temp, axis=-1)
+
+
+def posterior(fused: np.ndarray) -> np.ndarray:
+    """:func:`fuse`'s summed log-posteriors as the fused posterior probabilities (rows sum to
+    1): what ``predict`` and ROS report."""
+    return np.exp(log_softmax(np.asarray(fused, dtype=np.float64), axis=-1))
 
 
 def fuse(
-    per_domain: Sequence[np.ndarray], members: Sequence[np.ndarray] | None = None
+    per_domain: Sequence[np.ndarray],
+    temperatures: Sequence[float],
+    members: Sequence[np.ndarray] | None = None,
 ) -> np.ndarray:
-    """The fused class scores ``(n, C)`` of ``n`` observations that every domain saw.
+    """The fused class scores ``(n, C)`` of ``n`` observations that every domain saw: the sum
+    over domains of each domain's :func:`log_posteriors` (the module docstring).
 
     ``per_domain[j]`` holds domain ``j``'s raw scores (``decision_function``) of its rows,
-    ``(rows_j, C)``. Without ``members`` row ``r`` of every domain is observation ``r``; with
-    them ``members[j][i]`` is the observation row ``i`` of domain ``j`` belongs to, and every
-    observation needs at least one row in every domain (a group's rows, a window's samples)."""
-    norm = [normalise_scores(np.asarray(s, dtype=np.float64)) for s in per_domain]
+    ``(rows_j, C)``, and ``temperatures[j]`` its :func:`temperature`. Without ``members`` row
+    ``r`` of every domain is observation ``r``; with them ``members[j][i]`` is the observation
+    row ``i`` of domain ``j`` belongs to, and every observation needs at least one row in every
+    domain (a group's rows, a window's samples), whose log-posteriors are averaged."""
+    if len(temperatures) != len(per_domain):
+        raise ValueError(f"{len(per_domain)} domains' scores but {len(temperatures)} temperatures")
+    logs = [log_posteriors(s, t) for s, t in zip(per_domain, temperatures, strict=True)]
     if members is None:
-        return np.mean(norm, axis=0)
+        return np.sum(logs, axis=0)
     n = 1 + max((int(np.max(m)) for m in members if len(m)), default=-1)
-    parts = []
-    for scores, member in zip(norm, members, strict=True):
+    total = np.zeros((n, logs[0].shape[1]))
+    for part, member in zip(logs, members, strict=True):
         member = np.asarray(member, dtype=np.int64)
         count = np.bincount(member, minlength=n)
         if (count == 0).any():
             raise ValueError("every observation needs a row in every domain")
-        total = np.zeros((n, scores.shape[1]))
-        np.add.at(total, member, scores)
-        parts.append(total / count[:, None])
-    return np.mean(parts, axis=0)
+        summed = np.zeros((n, part.shape[1]))
+        np.add.at(summed, member, part)
+        total += summed / count[:, None]
+    return total
 
 
 #: fewest calibration scores a class needs to be judged (fewer: every finite score fits it)

@@ -32,17 +32,6 @@ def forgetting(matrix: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
-def normalise_scores(scores: np.ndarray) -> np.ndarray:
-    """Per sample, finite scores rescaled to [0, 1] (1 = best class), unknown classes 0, so
-    scores of different domains and strategies can be averaged."""
-    finite = np.isfinite(scores)
-    lo = np.where(finite, scores, np.inf).min(axis=1, keepdims=True)
-    hi = np.where(finite, scores, -np.inf).max(axis=1, keepdims=True)
-    span = np.where(hi > lo, hi - lo, 1.0)
-    out = np.where(finite, (scores - lo) / span, 0.0)
-    return np.where(finite & (hi == lo), 1.0, out)
-
-
 def mean_std(values: list[float]) -> dict[str, float]:
     """Mean and sample standard deviation (0 for one value) over seeds."""
     arr = np.asarray(values, dtype=float)

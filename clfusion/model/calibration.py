@@ -21,6 +21,9 @@ CALIBRATION_FOLDS = 5
 
 #: the p-value scales :func:`choose_scale` compares, in the order of a domain's evidence
 SCALES = ("class", "pooled")
+#: a domain's evidence: the two scales' AUROCs, its rows, its fusion temperature's log
+ROWS, LOG_TEMPERATURE = 2, 3
+EVIDENCE_FIELDS = 4
 
 
 def calibrate(strategy: Any, domain: str, F: np.ndarray, y: np.ndarray) -> dict[int, np.ndarray]:
@@ -31,10 +34,12 @@ def calibrate(strategy: Any, domain: str, F: np.ndarray, y: np.ndarray) -> dict[
 def calibrate_domain(
     strategy: Any, domain: str, F: np.ndarray, y: np.ndarray
 ) -> tuple[dict[int, np.ndarray], np.ndarray]:
-    """Per class its rows' out-of-sample own-class scores, sorted, and the domain's scale
-    evidence (:func:`choose_scale`). :data:`CALIBRATION_FOLDS` folds (every fifth row of each
-    class), each scored by a fresh learner of the same parameters fitted on the other folds:
-    in-sample scores would be optimistic (a prototype is closest to its own rows)."""
+    """Per class its rows' out-of-sample own-class scores, sorted, and the domain's evidence:
+    what picks its p-values' scale (:func:`choose_scale`) and the log of its fusion temperature
+    (:func:`clfusion.experiment.fusion.temperature` of the same out-of-sample scores).
+    :data:`CALIBRATION_FOLDS` folds (every fifth row of each class), each scored by a fresh
+    learner of the same parameters fitted on the other folds: in-sample scores would be
+    optimistic (a prototype is closest to its own rows)."""
     classes = np.unique(y)
     fold = folds(y)
     S = np.full((len(y), len(classes)), -np.inf)  # every row's out-of-sample class scores
@@ -51,9 +56,13 @@ def calibrate_domain(
         ok = np.isin(helper.classes_, classes)
         cols = np.searchsorted(classes, helper.classes_[ok])
         S[np.ix_(np.flatnonzero(held), cols)] = scores[:, ok]
-    own = S[np.arange(len(y)), np.searchsorted(classes, y)]
+    col = np.searchsorted(classes, y)
+    own = S[np.arange(len(y)), col]
     table = {int(c): np.sort(own[(y == c) & np.isfinite(own)]) for c in classes}
-    return table, scale_evidence(S, np.searchsorted(classes, y), [table[int(c)] for c in classes])
+    evidence = scale_evidence(S, col, [table[int(c)] for c in classes])
+    scored = np.isfinite(own)
+    temp = fusion.temperature(S[scored], col[scored])
+    return table, np.append(evidence, np.log(temp))
 
 
 def folds(y: np.ndarray) -> np.ndarray:
@@ -107,21 +116,28 @@ def choose_scale(evidence: np.ndarray | None) -> bool:
     calibration scores, :func:`clfusion.experiment.fusion.standardise`) or pool the raw scores
     (False): the scale whose class-held-out AUROC (:func:`scale_evidence`) is higher; the class
     scale where there is no evidence (bundles saved before the choice) or a tie."""
-    if evidence is None or evidence[2] <= 0:
+    if evidence is None or evidence[ROWS] <= 0:
         return True
     return not evidence[1] > evidence[0]
 
 
 def pool_evidence(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
     """Two evidences of one domain (a learn's new rows, a merged model's) as one: the AUROCs
-    averaged weighted by their rows (an approximation: the class-held-out check is not rerun
-    over the union)."""
+    and the log temperatures averaged weighted by their rows (an approximation: neither the
+    class-held-out check nor the temperature's fit is rerun over the union)."""
     if a is None or b is None:
         return b if a is None else a
-    rows = a[2] + b[2]
+    rows = a[ROWS] + b[ROWS]
     if rows <= 0:
         return a
-    return np.array([(a[0] * a[2] + b[0] * b[2]) / rows, (a[1] * a[2] + b[1] * b[2]) / rows, rows])
+    out = (a * a[ROWS] + b * b[ROWS]) / rows
+    out[ROWS] = rows
+    return out
+
+
+def temperature(evidence: np.ndarray | None) -> float:
+    """A domain's fusion temperature from its evidence (1 where it has none)."""
+    return 1.0 if evidence is None else float(np.exp(evidence[LOG_TEMPERATURE]))
 
 
 def calibration_state(model: Model) -> dict[str, dict[str, np.ndarray]]:
@@ -142,15 +158,16 @@ def calibration_state(model: Model) -> dict[str, dict[str, np.ndarray]]:
 
 
 def read_scale_evidence(domains: dict[str, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """Per domain the saved :func:`scale_evidence` (``unknown.safetensors``' ``scale``); a
-    domain saved without one has none (its p-values keep the class scale they were saved
-    with). A ``scale`` that is not three finite numbers with rows >= 0 is an error."""
+    """Per domain the saved evidence (``unknown.safetensors``' ``scale``: the
+    :func:`scale_evidence` and the log fusion temperature); a domain saved without one has none
+    (its p-values keep the class scale, its fusion temperature 1). A ``scale`` that is not four
+    finite numbers with rows >= 0 is an error."""
     out = {}
     for name, arrays in domains.items():
         if "scale" not in arrays:
             continue
         value = np.asarray(arrays["scale"], dtype=np.float64).ravel()
-        if value.shape != (3,) or not np.isfinite(value).all() or value[2] < 0:
-            raise ValueError(f"domain {name!r}: scale is not [auroc, auroc, rows]")
+        if value.shape != (EVIDENCE_FIELDS,) or not np.isfinite(value).all() or value[ROWS] < 0:
+            raise ValueError(f"domain {name!r}: scale is not [auroc, auroc, rows, log temperature]")
         out[name] = value
     return out

@@ -16,8 +16,8 @@ training rows are kept (``calibration``); a row's conformal p-value to a class i
 them at least as far, and a row whose best p-value is below ``1 - unknown_quantile`` is
 flagged unknown (:func:`clfusion.experiment.fusion.unknown_rows`); a group's or window's
 domains are judged together (:func:`clfusion.experiment.fusion.combine_pvalues`). A group's
-rows are fused by :func:`clfusion.experiment.fusion.fuse`, the rule of ``bench``'s fused
-accuracy and of ROS: each domain's scores rescaled per row to [0, 1] and averaged.
+rows are fused by :meth:`Model.fuse`, the rule of ``bench``'s fused accuracy and of ROS: each
+domain's class log-posteriors at the temperature its calibration folds gave it, summed.
 """
 
 from __future__ import annotations
@@ -35,7 +35,12 @@ from clfusion.core.bundle import BundleReader, BundleWriter
 from clfusion.core.errors import ClfusionError, DataError, UsageError
 from clfusion.core.strategy import Strategy, flatten_state
 from clfusion.experiment import fusion
-from clfusion.model.calibration import calibration_state, choose_scale, recalibrate
+from clfusion.model.calibration import (
+    calibration_state,
+    choose_scale,
+    recalibrate,
+    temperature,
+)
 from clfusion.model.domain import DomainPart, fit_domain, held_classes, weights_digest
 from clfusion.model.reading import (
     STRATEGY_FILE,
@@ -353,9 +358,8 @@ class Model:
     def decision_function(self, X: Any, domain: str | None = None) -> np.ndarray:
         """Class scores ``(n, len(classes_))``, higher is closer. One domain's samples: the
         strategy's raw scores (exfecam: minus the Mahalanobis distance); a mapping of several
-        domains, whose sample ``i`` is one observation: the fused scores in [0, 1]
-        (:func:`clfusion.experiment.fusion.fuse`, each domain's rescaled per row and averaged,
-        the rule of ``bench``'s fused accuracy and of ROS)."""
+        domains, whose sample ``i`` is one observation: the fused posterior in [0, 1] (rows sum
+        to 1; :meth:`fuse`, the rule of ``bench``'s fused accuracy and of ROS)."""
         return self._decide(X, domain)[0]
 
     def predict(self, X: Any, domain: str | None = None, *, return_unknown: bool = False) -> Any:
@@ -396,10 +400,20 @@ class Model:
         per = [self.classify(name, raws) for name, raws in samples.items()]
         if len(per) == 1:
             return per[0][3], per[0][2]
-        fused = fusion.fuse([p[3] for p in per])
+        fused = self.fuse({name: p[3] for name, p in zip(samples, per, strict=True)})
         parts = [self.class_pvalues(name, p[3]) for name, p in zip(samples, per, strict=True)]
         known = fusion.known_pvalue(fusion.combine_pvalues(parts))
         return fused, fusion.unknown(known, self.alpha)
+
+    def fuse(self, per_domain: dict[str, np.ndarray], one: bool = False) -> np.ndarray:
+        """The fused posterior of observations from their scores ``(rows, C)`` per domain
+        (:func:`clfusion.experiment.fusion.fuse` with each domain's fusion temperature, the rule
+        of ``bench``'s fused accuracy): row ``r`` of every domain is observation ``r``, or with
+        ``one`` every row is of one observation (a group's or a window's samples)."""
+        temps = [temperature(self.scale_evidence.get(name)) for name in per_domain]
+        parts = list(per_domain.values())
+        members = [np.zeros(len(p), dtype=np.int64) for p in parts] if one else None
+        return fusion.posterior(fusion.fuse(parts, temps, members))
 
     def classify(
         self, domain: str, raws: list[np.ndarray], origins: list[str] | None = None

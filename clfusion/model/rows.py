@@ -133,12 +133,10 @@ def predict_folder(model: Model, data: Path, domain: str | None = None) -> list[
 
 def _fuse(model: Model, out: list[dict[str, Any]], scores_of: dict[int, np.ndarray]) -> None:
     """``fused``: per group with rows in several domains, the domains' scores of its rows
-    fused by :func:`clfusion.experiment.fusion.fuse` (the rule of ``bench``'s fused
+    fused by :meth:`Model.fuse` (the rule of ``bench``'s fused
     accuracy, over the domains the group has rows in), and ``fused_unknown`` by
     :meth:`Model.observation_unknown`; a row without such a group keeps its own prediction and
     flag."""
-    from clfusion.experiment import fusion
-
     groups: dict[str, list[int]] = {}
     for i, r in enumerate(out):
         r["fused"], r["fused_unknown"] = r["prediction"], r["unknown"]
@@ -150,8 +148,7 @@ def _fuse(model: Model, out: list[dict[str, Any]], scores_of: dict[int, np.ndarr
             per_domain.setdefault(out[i]["domain"], []).append(scores_of[i])
         if len(per_domain) < 2:  # one sensor's rows of a group: not a fused observation
             continue
-        parts = [np.stack(v) for v in per_domain.values()]
-        fused = fusion.fuse(parts, [np.zeros(len(p), dtype=np.int64) for p in parts])[0]
+        fused = model.fuse({d: np.stack(v) for d, v in per_domain.items()}, one=True)[0]
         name = model.classes[int(model.strategy.classes_[int(np.argmax(fused))])]
         _, flag = model.observation_unknown({d: np.stack(v) for d, v in per_domain.items()})
         for i in members:

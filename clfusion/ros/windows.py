@@ -368,7 +368,7 @@ def predict_window(
 ) -> dict[str, Any]:
     """The JSON record of one window: per domain with samples the mean of its samples'
     scores, its p-value and flag (:meth:`Model.known_pvalue`), and the domains' samples fused
-    by :func:`clfusion.experiment.fusion.fuse`, as ``clfusion predict`` fuses a group and
+    by :meth:`Model.fuse` (the fused posterior), as ``clfusion predict`` fuses a group and
     ``bench`` its fused accuracy; the window is unknown by every domain's p-values combined
     (:meth:`Model.observation_unknown`, ``predict``'s ``fused_unknown``). The feature rows
     used are kept in ``window.features`` (``ros learn`` learns them). ``rates``: a waveform
@@ -394,7 +394,7 @@ def predict_window(
         seen[name] = scores
     if not parts:
         raise ValueError("window has no samples")
-    fused = fusion.fuse(parts, [np.zeros(len(p), dtype=np.int64) for p in parts])[0]
+    fused = model.fuse(seen, one=True)[0]
     scored = any(np.isfinite(p).any() for p in parts)
     classes = model.strategy.classes_
     p_known, unknown = model.observation_unknown(seen)
