@@ -3,22 +3,19 @@ strategy on an Avalanche benchmark, and no Avalanche on the path of the command 
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
 
 import numpy as np
-import pytest
+from needs import installed
 from test_golden import SCRIPTS, SEED0, Scripted, _close, _domain
 from test_stream import _domains
 
 from clfusion.experiment.stream import experience_plan
 
 # found, not imported: Avalanche is imported only through clfusion.interop.compat (torchvision shim)
-pytestmark = pytest.mark.skipif(
-    importlib.util.find_spec("avalanche") is None, reason="the avalanche extra is not installed"
-)
+pytestmark = installed("avalanche")
 
 
 def test_stream_is_an_avalanche_scenario():

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from needs import installed
 from realdata import mnist_images
 
 from clfusion.cli.main import main
@@ -25,6 +26,8 @@ NAMES = [
 REHEARSAL = {"av-replay", "av-icarl", "av-gdumb", "av-agem", "av-der"}
 #: the short run: one epoch of a 16-wide network, 5 rows per class per buffer
 SMALL = {"epochs": 1, "hidden": 16, "per_class": 5}
+#: the tests that learn through Avalanche (the others check what clfusion says without it)
+needs_avalanche = installed("avalanche")
 
 
 @pytest.fixture(scope="module")
@@ -61,6 +64,7 @@ def _learn(strategy, X, y):
     return ~train
 
 
+@needs_avalanche
 @pytest.mark.parametrize("name", NAMES)
 def test_each_runs_a_stream_with_the_right_shapes(name, pixels, one_thread):
     X, y = pixels
@@ -82,6 +86,7 @@ def test_each_runs_a_stream_with_the_right_shapes(name, pixels, one_thread):
         assert rows is None
 
 
+@needs_avalanche
 @pytest.mark.parametrize("name", ["av-slda", "av-ncm"])
 def test_the_statistics_classifiers_learn_the_digits(name, pixels, one_thread):
     """No network, no epochs: class statistics of the features, well above chance (25%)."""
@@ -91,6 +96,7 @@ def test_the_statistics_classifiers_learn_the_digits(name, pixels, one_thread):
     assert np.mean(strategy.predict(X[test], "a") == y[test]) > 0.6
 
 
+@needs_avalanche
 @pytest.mark.parametrize("name", ["av-replay", "av-icarl", "av-slda", "av-fecam"])
 def test_a_saved_model_predicts_as_the_learned_one(name, pixels, tmp_path, one_thread):
     from clfusion.core.strategy import load_strategy
@@ -106,6 +112,7 @@ def test_a_saved_model_predicts_as_the_learned_one(name, pixels, tmp_path, one_t
     )  # fmt: skip
 
 
+@needs_avalanche
 def test_avalanche_fecam_on_negative_features_is_one_clear_line(pixels, one_thread):
     """Avalanche's FeCAM Tukey-transforms with ``x ** 0.5``: a negative feature (a LeakyReLU
     extractor's) is NaN, so are the covariances, and their pseudo-inverse fails; clfusion's
@@ -121,6 +128,7 @@ def test_avalanche_fecam_on_negative_features_is_one_clear_line(pixels, one_thre
     assert "\n" not in str(err.value)
 
 
+@needs_avalanche
 def test_seeds_reproduce_and_leave_the_global_generators_alone(pixels, one_thread):
     import torch
 
@@ -164,6 +172,7 @@ def test_a_class_beyond_the_head_is_a_clear_error(pixels):
         _build("av-naive", outputs=4).partial_fit(X[:2], np.array([0, 4]), "a")
 
 
+@needs_avalanche
 def test_bench_records_the_rehearsal_buffer_and_the_table_tells_it(pixels, tmp_path, capsys):
     X, y = pixels
     data = tmp_path / "digits.npz"
@@ -184,6 +193,7 @@ def test_bench_records_the_rehearsal_buffer_and_the_table_tells_it(pixels, tmp_p
     assert f"| {20 * learned} rows |" in table and "| none |" in table
 
 
+@needs_avalanche
 def test_list_shows_them_and_the_extra_they_need_when_avalanche_is_missing():
     code = """
 import contextlib, io, sys
@@ -256,6 +266,7 @@ def test_joint_frozen_counts_every_row_it_keeps_as_its_rehearsal_buffer(pixels, 
     assert registry.strategies()["exfecam"]().rehearsal_rows() is None
 
 
+@needs_avalanche
 @pytest.mark.slow
 def test_tune_searches_a_declared_parameter(pixels, tmp_path):
     X, y = pixels

@@ -6,6 +6,7 @@ refuses in one line; ``fit --out`` over an existing bundle needs ``--force``."""
 from __future__ import annotations
 
 import csv
+import json
 import os
 import subprocess
 import sys
@@ -124,13 +125,18 @@ def _rows_of(*folders: Path) -> tuple[np.ndarray, np.ndarray]:
     return np.array(X), np.array(y)
 
 
-def test_ros_learn_adds_to_the_bundle_as_it_is_when_it_learns(bundle, capsys):
+def test_ros_learn_adds_to_the_bundle_as_it_is_when_it_learns(bundle, capsys, monkeypatch):
     """``ros learn`` into the bundle it loaded: a ``learn`` that wrote into it meanwhile is
-    kept (the node reloads it under the lock), and the windows' class is added."""
+    kept (the node reloads it under the lock), and the windows' class is added. The node's
+    learn path runs without ROS: its log lines (rospy's, in a running node) are collected."""
     from types import SimpleNamespace
 
+    from clfusion.ros import node as ros_node
     from clfusion.ros.node import ClassifierNode, Learning
     from clfusion.ros.windows import Window, domain_features
+
+    said: list[tuple[str, str]] = []
+    monkeypatch.setattr(ros_node, "_log", lambda level, text: said.append((level, text)))
 
     path, eights, nines = bundle
     running = Model.load(path)  # what the node serves
@@ -150,3 +156,5 @@ def test_ros_learn_adds_to_the_bundle_as_it_is_when_it_learns(bundle, capsys):
     node._learn()
     learned = set(Model.load(path).learned_classes)
     assert {"0", "1", "2", "3", "8", "9"} <= learned and set(node.model.learned_classes) == learned
+    [(level, text)] = said
+    assert level == "loginfo" and json.loads(text.removeprefix("clfusion: "))["learned"] == "8"

@@ -156,6 +156,8 @@ def small_fs(tmp_path):
     """An 8 MiB tmpfs at ``tmp_path/fs`` (unmounted afterwards)."""
     if os.geteuid() != 0:
         pytest.skip("mounting a tmpfs needs root (CI runs as root; chmod would not stop root)")
+    if shutil.which("mount") is None:
+        pytest.skip("mounting a tmpfs needs the mount command (util-linux), not found")
     mount = tmp_path / "fs"
     mount.mkdir()
     done = subprocess.run(

@@ -35,8 +35,11 @@ from clfusion_strategies.common.prototypes import (
     tukey,
 )
 from clfusion_strategies.fecam import FeCAM
+from needs import installed
 
 VISION = Path(__file__).resolve().parents[1] / "benchmarks" / "data" / "av_digits"
+
+pytestmark = installed("avalanche")  # the reference is Avalanche's FeCAMClassifier
 
 
 @pytest.fixture(scope="module")

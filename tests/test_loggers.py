@@ -10,12 +10,15 @@ import math
 from pathlib import Path
 
 import pytest
+from needs import installed
 from realdata import mnist_folder
 
 from clfusion.cli.main import main
 from clfusion.core import registry
 
 LOGGERS = "tensorboard,mlflow,wandb"
+#: the runs of ``logged`` log to all three
+needs_all = installed(*LOGGERS.split(","))
 
 
 def _bench(data: Path, out: Path) -> None:
@@ -64,6 +67,7 @@ def _mlflow_runs(out: Path) -> dict[str, object]:
     return client, {r.info.run_name: r for r in client.search_runs([experiment.experiment_id])}
 
 
+@needs_all
 @pytest.mark.slow  # pre-trains a small CNN once and starts five offline W&B runs
 def test_tensorboard_and_mlflow_receive_the_pretraining_loss_per_epoch(logged):
     board = _tensorboard(logged["cold"] / "tensorboard" / "pretrain")
@@ -154,6 +158,7 @@ def _key(item) -> str:
     return item.key or "/".join(item.nested_key)
 
 
+@needs_all
 @pytest.mark.slow
 def test_wandb_offline_runs_hold_the_runs_numbers(logged):
     result = json.loads((logged["cold"] / "results.json").read_text())
@@ -173,6 +178,7 @@ def test_wandb_offline_runs_hold_the_runs_numbers(logged):
     assert set(_offline_runs(logged["root"] / "wandb-warm")) == {"fecam-seed0"}
 
 
+@installed("wandb")
 @pytest.mark.slow  # starts W&B's service process
 def test_wandb_refusing_to_start_is_one_line(digits_npz, tmp_path, capsys, monkeypatch):
     """Online without an API key, W&B refuses the run: one line naming both ways out."""

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from needs import has, installed
 
 from clfusion.cli.main import main
 
@@ -22,13 +23,17 @@ def _bench(capsys, *argv: str) -> tuple[int, str]:
     return code, capsys.readouterr().err
 
 
+#: the optional loggers the run uses: those installed (the tests that read one skip without it)
+LOGGERS = [name for name in ("tensorboard", "mlflow") if has(name)]
+
+
 @pytest.fixture(scope="module")
 def run(digits_npz, tmp_path_factory) -> Path:
-    """One fecam run with every logger."""
+    """One fecam run with every installed logger."""
     out = tmp_path_factory.mktemp("prov") / "run"
     argv = ["bench", "--strategy", "fecam", "--data", str(digits_npz), *FAST, "--out", str(out)]
-    argv += ["--logger", "tensorboard,mlflow", "--param", "beta=0.5"]
-    assert main(argv) == 0
+    argv += ["--logger", ",".join(LOGGERS)] if LOGGERS else []
+    assert main([*argv, "--param", "beta=0.5"]) == 0
     return out
 
 
@@ -38,12 +43,12 @@ def test_results_record_provenance(run, digits_npz):
     prov = json.loads((run / "results.json").read_text())["provenance"]
     assert prov["torch"] == torch.__version__ and prov["numpy"] == np.__version__
     assert prov["command"].startswith("clfusion bench --strategy fecam --data ")
-    assert "--logger tensorboard,mlflow" in prov["command"]
+    assert ("--logger " + ",".join(LOGGERS) in prov["command"]) == bool(LOGGERS)
     options = prov["options"]
     assert options["experiences"] == 2 and options["batch-size"] == 32
     assert options["threads"] == 1 and options["pretrain"] == "disjoint"
     assert options["param"] == {"beta": 0.5} and options["data"] == str(digits_npz.resolve())
-    assert options["logger"] == ["tensorboard,mlflow"]
+    assert options["logger"] == ([",".join(LOGGERS)] if LOGGERS else [])
     assert prov["extractor_cache"] == {"pixels": None, "voice": None}  # features: no extractor
     assert prov["timestamp"].endswith("+00:00")
     head = subprocess.run(
@@ -113,6 +118,7 @@ def test_the_csv_logger_writes_every_experience(run):
         assert int(mine[-1]["memory_bytes"]) == per_seed["memory_bytes"]
 
 
+@installed("tensorboard")
 def test_tensorboard_events_hold_the_runs_numbers(run):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -127,6 +133,7 @@ def test_tensorboard_events_hold_the_runs_numbers(run):
         )
 
 
+@installed("mlflow")
 def test_mlflow_runs_hold_the_runs_numbers(run):
     from mlflow.tracking import MlflowClient
 

@@ -18,6 +18,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from needs import installed
 from realdata import icub_grasp, icub_manifest, mnist_files
 from roshelp import ROS_AVAILABLE, fit_digits, fit_icub, roscore
 
@@ -25,6 +26,8 @@ from clfusion.ros import decode
 from clfusion.ros.windows import Windower
 
 needs_ros = pytest.mark.skipif(not ROS_AVAILABLE, reason="ROS 1 (Debian ros-core) not installed")
+#: ``ros record`` and ``ros export`` write and read bags through the rosbags package
+needs_bags = installed("rosbags")
 FAST = ("--sensor-rate", "100", "--gap", "0.1")
 
 
@@ -96,6 +99,7 @@ def test_a_long_window_keeps_its_frames_evenly():
     assert len(kept) <= 8 and kept[0] == 0 and np.all(np.diff(kept) == kept[1] - kept[0])
 
 
+@needs_bags
 def test_export_of_a_missing_bag_is_one_line(tmp_path, capsys):
     from clfusion.cli.main import main
 
@@ -165,6 +169,7 @@ def _right_share(records: list[dict], data) -> float:
     return float(np.mean([r["label"] == t for r, t in zip(records, truths, strict=True)]))
 
 
+@needs_bags
 @needs_ros
 @pytest.mark.slow  # the icub fixture pre-trains two tactile extractors (~25 s)
 def test_pipeline_predicts_every_held_out_grasp(icub, pipeline):
@@ -272,6 +277,7 @@ def test_learn_a_new_object_then_classify_it(icub, tmp_path):
     assert "book" not in Model.load(icub.model).learned_classes  # --out: the old one kept
 
 
+@needs_bags
 @needs_ros
 @pytest.mark.slow
 def test_recorded_bag_exports_a_folder_fit_accepts(icub, pipeline, tmp_path):
@@ -405,6 +411,7 @@ def test_a_domain_no_message_carries_is_refused_at_start(digits_npz, tmp_path, c
     assert "a modality that takes readings, frames or a waveform" in err and "\n" not in err
 
 
+@needs_bags
 @needs_ros
 def test_no_master_is_one_line_not_a_wait(tmp_path):
     """rospy waits for a master forever; the commands say there is none and exit 1."""

@@ -18,6 +18,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from needs import installed
 from realdata import AV_DIGITS, mnist_files
 from roshelp import fit_digits, fit_icub
 
@@ -441,6 +442,7 @@ def _bag_of_chunks(path: Path, wave: np.ndarray, rate: int, chunk: int) -> None:
         writer.write(act, end, store.serialize_ros1(store.types[f32](data=0.0), f32))
 
 
+@installed("rosbags")
 def test_export_writes_a_waveform_domain_as_one_wav_per_window(tmp_path, capsys):
     """A bag of 16 kHz chunks exported with ``--modality mic=audio --audio-rate 16000``: one
     WAV for the grasp, which the audio modality loads as the node's joined, resampled chunks;

@@ -8,6 +8,7 @@ import json
 import numpy as np
 import optuna
 import pytest
+from needs import has
 
 from clfusion.cli.main import main
 from clfusion.core import registry
@@ -283,7 +284,8 @@ def test_bench_reads_best_params_and_param_wins(digits_npz, tmp_path, capsys):
                 "--storage",
                 "postgresql://nobody@127.0.0.1:1/none",
             ],
-            "cannot open the study storage",
+            # without its driver, the storage is refused before any connection is tried
+            "cannot open the study storage" if has("psycopg2") else "install clfusion[postgres]",
         ),
     ],
 )
