@@ -114,6 +114,34 @@ def test_disjoint_refuses_too_few_classes_and_unknown_protocols():
         pretrain_plan([labels], [np.array([""] * 30)], 3, "sometimes")
 
 
+@pytest.mark.parametrize(
+    "first_rows, overlap, said",
+    [
+        ("pretrain", True, "pre-training shares classes with the stream"),
+        ("train", False, "no stream class was pre-trained on"),
+    ],
+)
+def test_a_declared_pretrain_row_of_a_stream_class_is_recorded_as_overlap(
+    tmp_path, capsys, first_rows, overlap, said
+):
+    """An ``.npz`` (the ``features`` modality: no extractor, so no class is held out) whose
+    class 3 rows all pre-train, and whose first row, of stream class 0, is declared
+    ``first_rows``: results.json's ``pretrain_overlap`` and the summary say whether a stream
+    class was pre-trained on (the default selection's check of prepare's record)."""
+    rng = np.random.default_rng(0)
+    y = np.repeat(np.arange(4), 8)
+    split = np.array((["train"] * 6 + ["test"] * 2) * 3 + ["pretrain"] * 8)
+    split[0] = first_rows
+    data = tmp_path / "d.npz"
+    np.savez(data, X=rng.normal(size=(32, 3)) + y[:, None], y=y, split=split)
+    argv = ["bench", "--strategy", "fecam", "--data", str(data), "--seeds", "1"]
+    assert main([*argv, "--out", str(tmp_path / "run")]) == 0
+    result = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert result["pretrain_overlap"] is overlap and result["pretrain_protocol"] == "disjoint"
+    assert result["pretrain_classes"] == []  # nothing held out: no domain has an extractor
+    assert said in capsys.readouterr().out
+
+
 @pytest.mark.slow
 def test_icub_grasp_default_is_disjoint_and_recorded(tmp_path, capsys, one_thread):
     """The vendored iCub grasps under the default protocol: at least 5 stream classes in at
