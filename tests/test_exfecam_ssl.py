@@ -47,6 +47,42 @@ def test_pseudo_labels_follow_the_cosine_rule_on_a_hand_made_case():
     assert edge.partial_fit_unlabeled(np.array([[3.0, 4.0]]), "d").tolist() == [-1]
 
 
+def test_a_class_that_returns_in_a_later_experience_is_buffered_afresh():
+    """Class 0 is learned in experience 1 (12 rows, more than the buffer's 3) and again in
+    experience 3 of the same domain (as ``clfusion learn`` adds rows of a class a model
+    knows). The reservoir starts again from nothing: experience 3's buffer holds 3 of its own
+    rows and labels its unlabeled rows. A reservoir count kept from experience 1 would index
+    the emptied buffer (a KeyError) or leave the class unbuffered."""
+    rng = np.random.default_rng(0)
+
+    def along(axis: int, n: int, scale: float = 1.0) -> np.ndarray:
+        """``n`` non-negative rows close to the ``axis`` direction (cosine above 0.95)."""
+        rows = np.abs(rng.normal(scale=0.05, size=(n, 3)))
+        rows[:, axis] = scale * (1.0 + rng.random(n))
+        return rows
+
+    model = ExFeCAM(threshold=0.9, buffer_per_class=3, gate=0, seed=0)
+    first = np.vstack([along(0, 12), along(1, 12)])
+    labels = np.repeat([0, 1], 12)
+    order = np.arange(24).reshape(2, 12).T.ravel()  # 0, 12, 1, 13, ...: both in every batch
+    for b in range(0, 24, 4):
+        model.partial_fit(first[order[b : b + 4]], labels[order[b : b + 4]], "d")
+    assert model.partial_fit_unlabeled(along(0, 2), "d").tolist() == [0, 0]
+    model.end_experience("d")
+    model.partial_fit(along(2, 6), np.full(6, 2), "d")
+    model.end_experience("d")
+    again = along(0, 8, scale=5.0)  # experience 3: class 0's new rows, told apart by scale
+    for b in range(0, 8, 2):
+        model.partial_fit(again[b : b + 2], np.zeros(2, dtype=np.int64), "d")
+    assert list(model.buffer_) == [("d", 0)]
+    buffered = model.buffer_[("d", 0)]
+    assert len(buffered) == 3 and all((again == row).all(axis=1).any() for row in buffered)
+    unlabeled = np.vstack([along(0, 3), along(1, 2)])  # class 1 is not in this experience
+    assert model.partial_fit_unlabeled(unlabeled, "d").tolist() == [0, 0, 0, -1, -1]
+    model.end_experience("d")
+    assert model.buffer_ == {}
+
+
 def test_exact_mode_prototype_equals_offline_prototype_of_labeled_and_accepted_rows():
     rng = np.random.default_rng(0)
     means = np.eye(6)[:2] * 3 + 0.5
