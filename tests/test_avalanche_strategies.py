@@ -86,14 +86,36 @@ def test_each_runs_a_stream_with_the_right_shapes(name, pixels, one_thread):
         assert rows is None
 
 
+def _unit(X: np.ndarray) -> np.ndarray:
+    return X / np.linalg.norm(X, axis=1, keepdims=True)
+
+
+def _reference(name: str, X: np.ndarray, y: np.ndarray, test: np.ndarray) -> np.ndarray:
+    """The predictions on domain ``a`` of the rule each strategy names, in numpy from every
+    train row of ``a`` (both of its experiences): ``av-ncm`` the nearest normalised mean of
+    the L2-normalised rows (its ``normalize``), ``av-slda`` streaming LDA's closed form, the
+    pooled within-class covariance (divided by the row count) shrunk by Avalanche's 1e-4."""
+    train = ~test
+    means = np.stack([X[train & (y == c)].mean(axis=0) for c in range(4)])
+    if name == "av-ncm":
+        centres = _unit(np.stack([_unit(X[train & (y == c)]).mean(axis=0) for c in range(4)]))
+        return np.argmin(((_unit(X[test])[:, None] - centres[None]) ** 2).sum(axis=2), axis=1)
+    resid = X[train] - means[y[train]]
+    cov = resid.T @ resid / train.sum()
+    precision = np.linalg.inv((1 - 1e-4) * cov + 1e-4 * np.eye(len(cov)))
+    weights = means @ precision
+    return np.argmax(X[test] @ weights.T - 0.5 * (weights * means).sum(axis=1), axis=1)
+
+
 @needs_avalanche
 @pytest.mark.parametrize("name", ["av-slda", "av-ncm"])
-def test_the_statistics_classifiers_learn_the_digits(name, pixels, one_thread):
-    """No network, no epochs: class statistics of the features, well above chance (25%)."""
+def test_the_statistics_classifiers_predict_as_their_closed_forms(name, pixels, one_thread):
+    """No network, no epochs: each prediction of domain ``a`` is the one its rule computed
+    from the class statistics in numpy gives (so is the accuracy, 0.95 and 0.90 here)."""
     X, y = pixels
     strategy = _build(name)
     test = _learn(strategy, X, y)
-    assert np.mean(strategy.predict(X[test], "a") == y[test]) > 0.6
+    np.testing.assert_array_equal(strategy.predict(X[test], "a"), _reference(name, X, y, test))
 
 
 @needs_avalanche

@@ -18,8 +18,12 @@ import numpy as np
 import pytest
 
 from clfusion import Model
+from clfusion.core import registry
+from clfusion.model.model import BATCH
 
 STRATEGIES = ("exfecam", "fecam", "fetril")
+#: fecam's right test rows, stored: 100 of 120 digit images, 86 of 110 recordings
+FECAM_RIGHT = {"pixels": 100, "voice": 86}
 
 CHILD = textwrap.dedent(
     """
@@ -91,13 +95,35 @@ def test_every_bundle_scores_the_same_in_a_fresh_process(saved):
             assert list(child[key + "/labels"]) == labels, key
 
 
-def test_the_round_trip_is_not_trivial(saved):
+def _learned_directly(name: str, npz) -> dict[str, np.ndarray]:
+    """The strategy itself (no Model, no bundle) fed each domain's train rows as a model
+    learns them (domain by domain, class by class, in batches), its predictions on the test
+    rows per domain."""
+    with np.load(npz) as f:
+        X, y, domain, split = f["X"], f["y"], f["domain"], f["split"]
+    strategy = registry.strategies()[name].from_params({})
+    for d in dict.fromkeys(domain):
+        for c in np.unique(y[(domain == d) & (split == "train")]):
+            rows = X[(domain == d) & (split == "train") & (y == c)]
+            for b in range(0, len(rows), BATCH):
+                strategy.partial_fit(rows[b : b + BATCH], np.full(len(rows[b : b + BATCH]), c), d)
+        strategy.end_experience(d)
+    return {str(d): strategy.predict(X[(domain == d) & (split == "test")], d) for d in set(domain)}
+
+
+def test_the_round_trip_is_not_trivial(saved, digits_npz):
     """The compared answers are a working classifier's, not constants that any bundle (or
-    none) would reproduce: most test rows are right, and the strategies disagree somewhere."""
+    none) would reproduce: each is what the strategy learned on its own predicts, fecam's
+    accuracy is its stored value, and the strategies disagree somewhere."""
     _, memory, truth = saved
-    for (name, domain), (labels, *_) in memory.items():
-        right = np.mean(np.array(labels) == truth[domain].astype(str))
-        assert right > 0.6, (name, domain, right)
+    for name in STRATEGIES:
+        direct = _learned_directly(name, digits_npz)
+        for domain in ("pixels", "voice"):
+            labels = memory[name, domain][0]
+            assert labels == [str(c) for c in direct[domain]], (name, domain)
+            right = int(np.sum(np.array(labels) == truth[domain].astype(str)))
+            if name == "fecam":  # fecam's defaults are fixed (exfecam's estimate may change)
+                assert right == FECAM_RIGHT[domain], (domain, right)
     for domain in ("pixels", "voice"):
         a, b = memory["exfecam", domain][3], memory["fecam", domain][3]
         assert not np.array_equal(a, b), domain

@@ -222,9 +222,14 @@ def test_a_model_fits_an_unpackaged_strategy(digits_npz):
     model = Model.fit(NearestMean(), data=digits_npz)
     with np.load(digits_npz) as f:
         rows = (f["domain"] == "pixels") & (f["split"] == "test")
-        X, y = f["X"][rows], f["y"][rows]
+        X = f["X"][rows]
     labels, _, _, _ = model.classify("pixels", list(X))
-    assert np.mean(np.array(labels) == y.astype(str)) > 0.6
+    # what the strategy computes, in numpy: the nearest mean of the domain's train rows
+    with np.load(digits_npz) as f:
+        rows = (f["domain"] == "pixels") & (f["split"] == "train")
+        means = np.stack([f["X"][rows][f["y"][rows] == c].mean(axis=0) for c in range(10)])
+    nearest = np.argmin(np.linalg.norm(X[:, None] - means[None], axis=2), axis=1)
+    assert labels == [str(c) for c in nearest]  # 85 of the 120 test digits right
 
 
 def test_an_ablation_run_records_what_it_ablates(digits_npz, tmp_path, capsys):

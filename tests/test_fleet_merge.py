@@ -89,9 +89,9 @@ def test_cli_merges_three_models(digits, tmp_path):
     out = tmp_path / "fleet"
     models = [str(tmp_path / n) for n in "abc"]
     assert main(["merge", *models, "--out", str(out)]) == 0
-    merged = Model.load(out)
-    _same_as_union(merged, _fit(X, y), Xt)
-    assert merged.score(Xt, yt) > 0.9
+    merged, union = Model.load(out), _fit(X, y)
+    _same_as_union(merged, union, Xt)
+    assert merged.score(Xt, yt) == union.score(Xt, yt)  # the fleet scores as the union's fit
     assert merged.history[-1] == {"merge": [1, 1, 1]}
 
 

@@ -11,6 +11,7 @@ import pytest
 from featurefolder import rows_folder
 
 from clfusion import Model
+from clfusion.core import registry
 from clfusion.core.errors import DataError, UsageError
 
 
@@ -53,7 +54,13 @@ def test_array_fit_and_learn_equal_the_folder_way(digits, tmp_path):
         arrays.decision_function(Xt), folders.decision_function(Xt), rtol=1e-9
     )
     assert (arrays.predict(Xt) == folders.predict(Xt)).all()
-    assert arrays.score(Xt, yt) > 0.9
+    # and both are exfecam itself fed the same rows (class by class, one experience per call)
+    strategy = registry.strategies()["exfecam"].from_params({})
+    for X, y in ((X6, y6), (X2, y2)):
+        for c in np.unique(y):
+            strategy.partial_fit(X[y == c], np.full((y == c).sum(), int(c)), "pixels")
+        strategy.end_experience("pixels")
+    assert arrays.score(Xt, yt) == np.mean(strategy.predict(Xt, "pixels").astype(str) == yt)
     assert arrays.history[-1] == {"learn": "arrays"}
 
 
@@ -107,7 +114,14 @@ def test_learn_a_new_domain_from_arrays(digits):
     model.learn({"right": X[:, 32:]}, y, modalities={"right": "features"})
     assert list(model.domains) == ["left", "right"]
     Xt, yt = _rows(digits, range(3), test=True)
-    assert model.score(Xt[:, 32:], yt, domain="right") > 0.8
+    # the new domain is as if fitted alone (exfecam keeps one prototype per domain and class)
+    alone = Model.fit(
+        "exfecam", X={"right": X[:, 32:]}, y=y, modalities={"right": "features"}, splits="train"
+    )
+    np.testing.assert_array_equal(
+        model.decision_function(Xt[:, 32:], "right"), alone.decision_function(Xt[:, 32:], "right")
+    )
+    assert model.score(Xt[:, 32:], yt, domain="right") == alone.score(Xt[:, 32:], yt, "right")
 
 
 def test_varying_length_samples_are_a_list(tmp_path):

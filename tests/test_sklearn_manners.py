@@ -74,14 +74,19 @@ def test_cross_val_score_and_a_pipeline_on_real_features(pixels):
     X, y = pixels
     folds = StratifiedKFold(3, shuffle=True, random_state=0)
     scores = cross_val_score(_strategy("exfecam"), X, y, cv=folds)
-    assert scores.shape == (3,) and np.all(scores > 0.6)  # chance is 0.1
-    # each fold's score is what a fresh model fitted on that fold's training rows gives
-    train, test = next(folds.split(X, y))
-    fresh = _strategy("exfecam").fit(X[train], y[train])
-    assert scores[0] == pytest.approx(fresh.score(X[test], y[test]))
     pipe = make_pipeline(StandardScaler(), _strategy("fecam"))
     piped = cross_val_score(pipe, X, y, cv=folds)
-    assert np.all(piped > 0.6)
+    assert scores.shape == piped.shape == (3,)
+    # each fold's score is what a fresh model fitted on that fold's training rows gives, and
+    # the pipeline's what fecam fitted by hand on that fold's standardised rows gives
+    for (train, test), score, pipe_score in zip(folds.split(X, y), scores, piped, strict=True):
+        fresh = _strategy("exfecam").fit(X[train], y[train])
+        assert score == pytest.approx(fresh.score(X[test], y[test]), abs=1e-12)
+        scaler = StandardScaler().fit(X[train])
+        by_hand = _strategy("fecam").fit(scaler.transform(X[train]), y[train])
+        assert pipe_score == pytest.approx(
+            by_hand.score(scaler.transform(X[test]), y[test]), abs=1e-12
+        )
 
 
 def test_a_strategy_that_needs_the_extractors_has_no_fit(pixels):
