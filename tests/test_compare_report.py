@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import needs
 import numpy as np
 import pytest
 from realdata import mnist_images
@@ -216,7 +217,9 @@ def test_a_third_party_figure_plugin_sees_labelled_runs(tmp_path, capsys, monkey
 #: networks that forget or replay, one Avalanche adapter). ``--strategy all`` is the same code
 #: path with every registered name (test_plugin_clashes checks what ``all`` expands to); the
 #: eleven Avalanche strategies each run in test_avalanche_strategies.
-COMPARED = ("exfecam", "fecam", "fetril", "naive-concat", "naive-add", "joint", "av-ncm")
+COMPARED = ("exfecam", "fecam", "fetril", "naive-concat", "naive-add", "joint") + (
+    ("av-ncm",) if needs.has("avalanche") else ()
+)
 
 
 @pytest.fixture(scope="module")
@@ -278,7 +281,7 @@ def test_report_on_a_real_comparison_and_ablation(av_digits_runs, tmp_path, caps
     assert code == 0, err
     pngs = sorted(tmp_path.glob("*.png"))
     names = {p.name for p in pngs}
-    # nine runs (seven strategies and two ablation values): more than a radar shows, so bars
+    # eight or nine runs (the strategies and two ablation values): more than a radar shows
     assert "bars-av-digits.png" in names and "radar-av-digits.png" not in names
     assert "ilfr-exfecam-av-digits.png" in names and "a_t-av-digits.png" in names
     for name in COMPARED:
