@@ -42,6 +42,34 @@ are plentiful the intensity is small and FeCAM's gain is kept. The intensity nee
 correlation matrix and ``n``, which the streaming statistics hold exactly, so ``exact`` stays
 online and exact. ``shrinkage="fixed"`` is the estimator without the blend.
 
+Pooled covariance and the unit space (``exact`` mode, issue 32). With few rows per class
+(icub-grasp: about 15 in 1024 dimensions) a class's own covariance says little, and per-class
+OAS intensities put the classes' metrics on different scales. Two options:
+
+* ``pool``: each class's covariance becomes ``(1 - a) S_c + a S_pooled``, regularised
+  discriminant analysis with the domain's pooled within-class covariance (the sum of its
+  classes' scatters over ``sum(n_c) - C`` degrees of freedom: a sum of sufficient
+  statistics, so exact under any batching, ``merge`` and reload, and never saved). ``a`` is
+  ``pool``, or with ``pool`` unset in the unit space the rule ``a = d / (d + n_c - 1)``
+  (:func:`~clfusion_strategies.common.prototypes.pool_weight`: the pool as a prior worth ``d``
+  degrees of freedom, so a class's own covariance takes over only once its rows reach the
+  dimension). The OAS intensity then reads the blend's Satterthwaite row count
+  (:func:`~clfusion_strategies.common.prototypes.blend_pooled`). A class's covariance now
+  depends on every class of its domain, so :meth:`ExFeCAM.finalise` re-estimates them all
+  when one changes. ``pool=0`` is the per-class estimate exactly.
+* ``space="unit"``: the moments are of the L2-normalised Tukey rows, the rows the distance
+  is taken between, and the covariance is divided by its mean variance (``trace``) instead
+  of being turned into a correlation matrix: the metric keeps which directions vary little
+  within the classes (the evidence a pooled covariance brings, which the correlation
+  normalisation throws away), and every class's metric has the same trace. Measured on
+  fresh extractors (3 seeds, docs/strategies.md): icub-grasp A_D 91.43 -> 99.46, av-digits
+  97.36 -> 98.03. It is not the default: an L2-normalised row turns a feature constant within
+  a class into ``value / |x|``, which varies with the row's norm, and on issue 23's
+  degenerate event data the metric fitted to that variation falls below nearest-class-mean
+  (encoders 93.7 against 98.4). ``space="tukey"`` (default) is FeCAM's space and scale, where
+  ``pool`` defaults to 0 (there it moved icub-grasp's A_D from 91.43 to 90.07 and
+  av-digits' from 97.36 to 97.89).
+
 Pseudo-labelling (the paper's semi-supervised part): during an experience a few labeled
 feature vectors per class (``buffer_per_class``, a seeded reservoir sample over the batches, so
 it stays online) sit in a temporary buffer. Each unlabeled feature is compared with every
@@ -82,6 +110,7 @@ from clfusion_strategies.common.gate import calibrated_limit, distance_gate
 from clfusion_strategies.common.prototypes import (
     PrototypeScorer,
     RunningMoments,
+    blend_pooled,
     correlation,
     definite_inverse,
     definite_inverse_factor,
@@ -92,6 +121,8 @@ from clfusion_strategies.common.prototypes import (
     normalize_cov,
     oas_intensity,
     official_pinv,
+    pool_weight,
+    pooled_scatter,
     sample_covariance,
     shrink_definite,
     shrink_published,
@@ -114,6 +145,8 @@ from clfusion.core.strategy import (
 
 MODES = ("exact", "paper", "authors")
 SHRINKAGES = ("oas", "fixed")
+#: where ``exact`` mode's moments live and how a covariance is scaled (see :class:`ExFeCAM`)
+SPACES = ("unit", "tukey")
 #: parameters ``mode="authors"`` fixes, with the defaults they must keep
 AUTHORS_FIXED = {"beta": 0.5, "gamma2": 1.0, "shrinkage": "oas", "floor": 1e-4}
 #: saved fields of a class's streaming statistics (``m2``: models saved before the thin forms)
@@ -129,13 +162,21 @@ def process_covariance(
     floor: float,
     shrinkage: str,
     mean: np.ndarray | None = None,
+    scale: str = "correlation",
 ) -> np.ndarray:
     """exFeCAM's covariance estimate from a class's unbiased sample covariance of ``n`` rows
-    (see the module docstring): definite shrinkage, correlation normalisation, and for
-    ``oas`` the data-driven blend towards the identity. The class's ``mean``, where given,
-    lets the intensity tell a constant feature of any magnitude from a live one
-    (:func:`~clfusion_strategies.common.prototypes.dead_features`)."""
-    processed = normalize_cov(shrink_definite(cov, gamma1, gamma2, floor))
+    (see the module docstring): definite shrinkage, normalisation, and for ``oas`` the
+    data-driven blend towards the identity. The class's ``mean``, where given, lets the
+    intensity tell a constant feature of any magnitude from a live one
+    (:func:`~clfusion_strategies.common.prototypes.dead_features`). ``scale``:
+    ``correlation`` (FeCAM's: each feature to unit variance) or ``trace`` (the matrix divided
+    by its mean variance: the metric keeps which features vary little, the evidence a
+    shared covariance brings, while every class's metric has the same trace)."""
+    shrunk = shrink_definite(cov, gamma1, gamma2, floor)
+    if scale == "trace":
+        processed = shrunk / max(float(np.mean(np.diag(shrunk))), np.finfo(float).tiny)
+    else:
+        processed = normalize_cov(shrunk)
     if shrinkage == "fixed":
         return processed
     return shrink_to_identity(processed, oas_intensity(correlation(cov, mean), n))
@@ -149,6 +190,7 @@ def processed_diagonal(
     gamma2: float,
     shrinkage: str,
     mean: np.ndarray | None = None,
+    scale: str = "correlation",
 ) -> np.ndarray:
     """The diagonal part of :func:`process_covariance`'s result: the processed matrix is this
     diagonal plus the normalised, blended scatter and constant off-diagonal, whose rank is at
@@ -159,8 +201,11 @@ def processed_diagonal(
     v2 = float((cov.sum() - np.trace(cov)) / (d * d - d)) if d > 1 else 0.0
     ridge = gamma1 * v1 - gamma2 * v2  # what the shrinkage adds to the diagonal beyond gamma2 v2
     var = np.diag(cov) + gamma1 * v1
-    sd2 = np.where(np.sqrt(np.clip(var, 0.0, None)) > 0, np.clip(var, 0.0, None), 1.0)
-    base = ridge / sd2
+    if scale == "trace":
+        base = np.full(d, ridge / max(float(np.mean(var)), np.finfo(float).tiny))
+    else:
+        sd2 = np.where(np.sqrt(np.clip(var, 0.0, None)) > 0, np.clip(var, 0.0, None), 1.0)
+        base = ridge / sd2
     if shrinkage == "fixed":
         return base
     rho = oas_intensity(correlation(cov, mean), n)
@@ -189,6 +234,12 @@ class ExFeCAM(ModeDefaults, Strategy):
         buffer_per_class: labeled features per class of the current experience kept for
             pseudo-labelling (0 turns pseudo-labelling off: every unlabeled row is rejected;
             default 10, 6 in ``authors`` mode).
+        pool: weight of the domain's pooled within-class covariance in each class's, in
+            [0, 1] (``exact`` mode; default: the rule ``d / (d + n - 1)`` with
+            ``space=unit``, 0 otherwise; module docstring).
+        space: ``tukey`` (default: moments of the Tukey rows, correlation-normalised) or
+            ``unit`` (``exact`` mode: moments of the L2-normalised Tukey rows,
+            trace-scaled; module docstring).
         seed: seed of the buffer's reservoir sampling.
     """
 
@@ -205,6 +256,10 @@ class ExFeCAM(ModeDefaults, Strategy):
         "threshold": Interval(Real, -1, 1, none=True, doc="is a cosine similarity in [-1, 1]"),
         "buffer_per_class": Interval(int, 0, None, none=True),
         "gate": Interval(Real, 0, 1, none=True, doc="is a quantile in [0, 1] (0: off)"),
+        "pool": Interval(
+            Real, 0, 1, none=True, doc="is a blend weight in [0, 1] (0: per-class) or None"
+        ),
+        "space": Options((None, *SPACES)),
         "seed": SEED,
     }
 
@@ -224,6 +279,16 @@ class ExFeCAM(ModeDefaults, Strategy):
                 f"exfecam gate needs mode=exact (it holds rows out of the streaming statistics), "
                 f"got mode={params['mode']}; leave gate unset or 0"
             )
+        if params["pool"] and params["mode"] != "exact":
+            raise UsageError(
+                f"exfecam pool needs mode=exact (it sums the classes' streaming scatters), "
+                f"got mode={params['mode']}; leave pool unset or 0"
+            )
+        if params["space"] == "unit" and params["mode"] != "exact":
+            raise UsageError(
+                f"exfecam space=unit needs mode=exact, got mode={params['mode']}; "
+                "leave space unset or tukey"
+            )
 
     def __init__(
         self,
@@ -237,6 +302,8 @@ class ExFeCAM(ModeDefaults, Strategy):
         threshold: float | None = None,
         buffer_per_class: int | None = None,
         gate: float | None = None,
+        pool: float | None = None,
+        space: str | None = None,
         seed: int = 0,
     ) -> None:
         self.mode = mode
@@ -249,6 +316,8 @@ class ExFeCAM(ModeDefaults, Strategy):
         self.threshold = threshold
         self.buffer_per_class = buffer_per_class
         self.gate = gate
+        self.pool = pool
+        self.space = space
         self.seed = seed
         self.moments_: dict[tuple[str, int], RunningMoments] = {}
         self.paper_: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
@@ -270,7 +339,13 @@ class ExFeCAM(ModeDefaults, Strategy):
         self._pending: set[tuple[str, int]] = set()
 
     # -- learning -------------------------------------------------------------------------
-    def _process(self, cov: np.ndarray, n: int, mean: np.ndarray | None = None) -> np.ndarray:
+    @property
+    def unit_space(self) -> bool:
+        """Whether the moments are of the L2-normalised Tukey rows and the covariance is
+        trace-scaled (``space=unit``, ``exact`` mode only; see the class docstring)."""
+        return self.mode == "exact" and (self.space or "tukey") == "unit"
+
+    def _process(self, cov: np.ndarray, n: float, mean: np.ndarray | None = None) -> np.ndarray:
         """The processed covariance of ``n`` rows whose sample covariance is ``cov`` and mean
         ``mean``."""
         if self.mode == "authors":
@@ -283,38 +358,87 @@ class ExFeCAM(ModeDefaults, Strategy):
             floor=self.floor,
             shrinkage=self.shrinkage,
             mean=mean,
+            scale="trace" if self.unit_space else "correlation",
         )
 
     def _features(self, X: np.ndarray) -> np.ndarray:
         """Rows in the space the prototypes are estimated in (and test rows scored in)."""
         if self.mode == "authors":
             return l2_normalize(X)
+        if self.unit_space:  # the rows the distance is taken between
+            return l2_normalize(tukey(X, self.beta))
         return tukey(X, self.beta)
 
     def _inverse(self, cov: np.ndarray) -> np.ndarray:
         # the authors' estimate can be singular (a class whose features are all constant)
         return official_pinv(cov) if self.mode == "authors" else definite_inverse(cov)
 
-    def _factor(self, key: tuple[str, int], cov: np.ndarray) -> tuple[np.ndarray, ...]:
+    def _factor(
+        self, cov: np.ndarray, basis: tuple[np.ndarray, float, np.ndarray, int] | None = None
+    ) -> tuple[np.ndarray, ...]:
         """:meth:`_inverse` of a prototype's processed ``cov``, factored for the scorer; in
-        ``exact`` mode with fewer rows than a third of the dimensions, as a diagonal plus a
-        thin factor (the scatter is then of low rank: about a tenth of the dense bytes)."""
+        ``exact`` mode (``basis``: the unprocessed covariance, its row count and mean, and
+        the rank the scatter behind it can have at most) with that rank under a third of the
+        dimensions, as a diagonal plus a thin factor (about a tenth of the dense bytes). With
+        pooling the rank is the domain's pooled degrees of freedom, not the class's rows."""
         if self.mode == "authors":
             return inverse_factor(official_pinv(cov))
-        moments = self.moments_.get(key) if self.mode == "exact" else None
-        if moments is not None and 3 * (moments.n + 1) < cov.shape[0]:
+        if basis is not None and 3 * (basis[3] + 1) < cov.shape[0]:
+            raw, n, mean, _ = basis
             diagonal = processed_diagonal(
-                moments.covariance(),
-                moments.n,
+                raw,
+                n,
                 gamma1=self.gamma1,
                 gamma2=self.gamma2,
                 shrinkage=self.shrinkage,
-                mean=moments.mean,
+                mean=mean,
+                scale="trace" if self.unit_space else "correlation",
             )
             thin = diagonal_low_rank_factor(cov, diagonal)
             if thin is not None:
                 return thin
         return definite_inverse_factor(cov)
+
+    @property
+    def pool_in_force(self) -> float | None:
+        """``pool``, else by default the row-count rule (``None``) with ``space=unit`` and 0
+        (per-class covariances) with ``space=tukey`` and in the other modes."""
+        if self.pool is not None:
+            return float(self.pool)
+        return None if self.unit_space else 0.0
+
+    @property
+    def pooling(self) -> bool:
+        """Whether a class's covariance is blended with its domain's pooled one (``exact``
+        mode, pool in force not 0): then every class of a domain depends on all of them."""
+        return self.mode == "exact" and self.pool_in_force != 0
+
+    def _pooled(self, domain: str) -> tuple[np.ndarray, int] | None:
+        """The domain's pooled within-class scatter and degrees of freedom, where pooling."""
+        if not self.pooling:
+            return None
+        classes = [m for (dom, _), m in sorted(self.moments_.items()) if dom == domain]
+        return pooled_scatter(classes, classes[0].dim) if classes else None
+
+    def _estimate(
+        self, moments: RunningMoments, pooled: tuple[np.ndarray, int] | None
+    ) -> tuple[np.ndarray, float]:
+        """A class's covariance before processing and the rows it is worth: its own, or
+        (pooling) its blend with the pooled one (:func:`~clfusion_strategies.common.
+        prototypes.pool_weight`, :func:`~clfusion_strategies.common.prototypes.blend_pooled`)."""
+        if pooled is None:
+            return moments.covariance(), moments.n
+        weight = pool_weight(moments.n, pooled[1], moments.dim, self.pool_in_force)
+        return blend_pooled(moments, pooled, weight)
+
+    def _exact_prototype(
+        self, moments: RunningMoments, pooled: tuple[np.ndarray, int] | None
+    ) -> tuple[np.ndarray, tuple[np.ndarray, float, np.ndarray, int]]:
+        """The processed covariance of an ``exact`` class and the ``basis`` :meth:`_factor`
+        reads."""
+        raw, n = self._estimate(moments, pooled)
+        rank = moments.n if pooled is None else max(pooled[1], moments.n - 1) + 1
+        return self._process(raw, n, moments.mean), (raw, n, moments.mean, rank)
 
     def partial_fit(self, X: Any, y: Any, domain: str) -> ExFeCAM:
         X = check_features(X, n_features=self.scorer_.dim(domain) or self._dim(domain))
@@ -409,12 +533,28 @@ class ExFeCAM(ModeDefaults, Strategy):
             for half in (rows[0::2], rows[1::2]):
                 rest = self.moments_[key].without(half)
                 if len(half) and rest.n >= 2:
-                    inverse = self._inverse(self._process(rest.covariance(), rest.n, rest.mean))
+                    pooled = self._pooled_without(key, rest)
+                    cov, _ = self._exact_prototype(rest, pooled)
+                    inverse = self._inverse(cov)
                     held_out.append(mahalanobis(half, rest.mean[None], inverse[None])[:, 0])
             found = np.concatenate(held_out) if held_out else np.zeros(0)
             limits[key[1]] = calibrated_limit(found, self.gate_quantile)
         self._limits = (keys, limits)
         return limits
+
+    def _pooled_without(
+        self, key: tuple[str, int], rest: RunningMoments
+    ) -> tuple[np.ndarray, int] | None:
+        """The domain's pooled scatter with class ``key``'s moments replaced by ``rest``
+        (the class without held-out rows), so held-out rows are out of the pool too."""
+        pooled = self._pooled(key[0])
+        if pooled is None:
+            return None
+        scatter, dof = pooled
+        full = self.moments_[key]
+        if full.n >= 2:
+            scatter, dof = scatter - full.m2, dof - (full.n - 1)
+        return scatter + rest.m2, dof + rest.n - 1
 
     def _learn(self, Xt: np.ndarray, y: np.ndarray, domain: str) -> None:
         """The prototype update of one batch of transformed rows (labeled or pseudo-labeled
@@ -464,7 +604,7 @@ class ExFeCAM(ModeDefaults, Strategy):
         key = (domain, cls)
         if self.mode == "exact":
             moments = self.moments_[key]
-            return moments.mean.copy(), self._process(moments.covariance(), moments.n, moments.mean)
+            return moments.mean.copy(), self._exact_prototype(moments, self._pooled(domain))[0]
         return self.paper_[key]
 
     def end_experience(self, domain: str) -> None:
@@ -478,10 +618,24 @@ class ExFeCAM(ModeDefaults, Strategy):
         self.finalise()
 
     def finalise(self) -> None:
-        """Invert the covariances that changed since the last call (the buffer stays)."""
-        for key in sorted(self._dirty):
-            mean, cov = self.prototype(*key)
-            self.scorer_.set_factor(key[0], key[1], mean, self._factor(key, cov))
+        """Invert the covariances that changed since the last call (the buffer stays); with
+        pooling, every class of a domain where any class changed (the pool moved)."""
+        dirty = set(self._dirty)
+        if self.pooling:
+            domains = {domain for domain, _ in dirty}
+            dirty |= {key for key in self.moments_ if key[0] in domains}
+        pools: dict[str, tuple[np.ndarray, int] | None] = {}
+        for key in sorted(dirty):
+            if self.mode == "exact":
+                moments = self.moments_[key]
+                if key[0] not in pools:
+                    pools[key[0]] = self._pooled(key[0])
+                cov, basis = self._exact_prototype(moments, pools[key[0]])
+                mean, factor = moments.mean.copy(), self._factor(cov, basis)
+            else:
+                mean, cov = self.prototype(*key)
+                factor = self._factor(cov)
+            self.scorer_.set_factor(key[0], key[1], mean, factor)
         self._dirty.clear()
 
     @property

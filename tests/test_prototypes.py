@@ -109,6 +109,9 @@ def _offline_exfecam(X, y, shrinkage):
 
 @pytest.mark.parametrize("shrinkage", ["oas", "fixed"])
 def test_exact_mode_equals_offline_estimator_for_any_batches(shrinkage):
+    """``pool=0, space="tukey"``: each class's own covariance of its Tukey rows, correlation-
+    normalised: exactly the estimator before pooling (tests/test_exfecam_pool.py checks the
+    pooled default against its offline form)."""
     X, y = _correlated_blobs()
     offline = _offline_exfecam(X, y, shrinkage)
     if shrinkage == "oas":  # the intensity depends on n here: a wrong count would show
@@ -120,7 +123,7 @@ def test_exact_mode_equals_offline_estimator_for_any_batches(shrinkage):
     rng = np.random.default_rng(1)
     for batch in (1, 7, 64, len(X)):
         order = rng.permutation(len(X))
-        online = ExFeCAM(mode="exact", shrinkage=shrinkage)
+        online = ExFeCAM(mode="exact", shrinkage=shrinkage, pool=0, space="tukey")
         for start in range(0, len(X), batch):
             idx = order[start : start + batch]
             online.partial_fit(X[idx], y[idx], "d")
@@ -489,12 +492,13 @@ def test_factored_scoring_predicts_as_the_direct_formula(dtype):
 def test_few_rows_keep_a_diagonal_and_thin_inverse_with_the_direct_predictions(shrinkage):
     """Fewer rows than dimensions: the processed covariance is a diagonal plus a low-rank
     part, so its inverse is kept as Woodbury's diagonal plus thin factor, a small fraction of
-    the dense bytes, and scores as the dense inverse does."""
+    the dense bytes, and scores as the dense inverse does. (Per-class covariances, ``pool=0``:
+    a pooled one has the rank of the domain's rows, tests/test_exfecam_pool.py.)"""
     rng = np.random.default_rng(5)
     d = 90
     X = np.abs(rng.normal(size=(80, d)) + rng.normal(size=(4, d))[np.repeat(np.arange(4), 20)])
     y = np.repeat(np.arange(4), 20)
-    model = ExFeCAM(shrinkage=shrinkage)
+    model = ExFeCAM(shrinkage=shrinkage, pool=0)
     model.partial_fit(X, y, "d")
     model.end_experience("d")
     means, inverses = [], []

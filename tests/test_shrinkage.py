@@ -95,9 +95,25 @@ def test_the_data_is_degenerate(grasps):
         assert np.bincount(ytr).max() < Xtr.shape[1] / 5  # far fewer rows than dimensions
 
 
-@pytest.mark.parametrize("mode", ["exact", "paper"])
-def test_exfecam_is_never_below_nearest_class_mean(grasps, mode, one_thread):
-    ours = _stream(ExFeCAM(mode=mode, layers=1), grasps)
+@pytest.mark.parametrize(
+    "params",
+    [
+        {"mode": "exact"},
+        {"mode": "paper"},
+        pytest.param(
+            {"mode": "exact", "space": "unit"},
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="space=unit: the L2-normalised event rows lose their within-class "
+                "constants (an always-on event becomes 1/|x|, which varies with the row's "
+                "norm), and the metric fitted to that variation scores encoders 93.7 against "
+                "nearest-class-mean's 98.4 (taxels 88.9, NCM's); open, issue 32",
+            ),
+        ),
+    ],
+)
+def test_exfecam_is_never_below_nearest_class_mean(grasps, params, one_thread):
+    ours = _stream(ExFeCAM(layers=1, **params), grasps)
     for domain, data in grasps.items():
         ncm = _ncm(*data)
         assert ncm > 50
