@@ -323,7 +323,8 @@ class ExFeCAM(ModeDefaults, Strategy):
         self.paper_: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
         # float32 factors for prediction: a quarter of the float64 inverse's bytes with the
         # scatter's thin factor, and A_D within rounding of float64 (perf/README.md)
-        self.scorer_ = PrototypeScorer(dtype=np.float32)
+        # the authors' code scores against the stored mean as it is, not L2-normalised
+        self.scorer_ = PrototypeScorer(dtype=np.float32, unit_means=mode != "authors")
         self._dirty: set[tuple[str, int]] = set()
         # the temporary pseudo-labelling buffer: raw labeled features of the current
         # experience per (domain, class), and how many rows each reservoir has seen
@@ -651,6 +652,31 @@ class ExFeCAM(ModeDefaults, Strategy):
         self.check_finalised("predicting")
         X = check_features(X, n_features=self.scorer_.dim(domain))
         return self.scorer_.scores(X, domain, self._features)
+
+    def held_out_scores(self, X: Any, y: Any, domain: str) -> np.ndarray:
+        """:meth:`decision_function` of rows this model learned, each row's own-class score
+        from its class's statistics without the half of the class's given rows it is in
+        (:meth:`RunningMoments.without`, out of the pool too; the gate's two halves), so the
+        fusion's temperature sees what a new row of the class gets. Exact mode only (the
+        other modes keep no statistics to take rows out of: in-sample). The other classes'
+        columns are the model's own: their prototypes never held these rows."""
+        scores = np.array(self.decision_function(X, domain), dtype=np.float64)
+        if self.mode != "exact":
+            return scores
+        y = check_labels(y, scores.shape[0])
+        rows = self._features(check_features(X))
+        columns = {int(c): j for j, c in enumerate(self.classes_)}
+        for cls in np.unique(y):
+            key = (domain, int(cls))
+            mine = np.flatnonzero(y == cls)
+            for half in (mine[0::2], mine[1::2]):
+                rest = self.moments_[key].without(rows[half]) if key in self.moments_ else None
+                if len(half) and rest is not None and rest.n >= 2:
+                    cov, _ = self._exact_prototype(rest, self._pooled_without(key, rest))
+                    inverse = self._inverse(cov)[None]
+                    own = mahalanobis(rows[half], rest.mean[None], inverse)[:, 0]
+                    scores[half, columns[int(cls)]] = -own
+        return scores
 
     # -- state ----------------------------------------------------------------------------
     def state_arrays(self) -> dict[str, np.ndarray]:

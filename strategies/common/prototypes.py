@@ -513,9 +513,14 @@ class PrototypeScorer:
     held once, not twice (:meth:`workspace` lists what is held, :func:`unique_nbytes` counts it).
     """
 
-    def __init__(self, field: str = "mean", dtype: type = np.float64) -> None:
+    def __init__(
+        self, field: str = "mean", dtype: type = np.float64, unit_means: bool = True
+    ) -> None:
         self.field = field
         self.dtype = np.dtype(dtype)
+        #: whether a mean is L2-normalised before a distance (FeCAM's rule; the authors' code
+        #: of the paper compares the L2-normalised row with the mean as it is)
+        self.unit_means = unit_means
         self.means: dict[str, dict[int, np.ndarray]] = {}
         self.factors: dict[str, dict[int, tuple[np.ndarray, ...] | None]] = {}
         self._stacked: dict[str, tuple[np.ndarray, ...]] = {}
@@ -569,7 +574,7 @@ class PrototypeScorer:
         rank = max(f[0].shape[1] for f in factors)  # thinner factors padded with sign 0
         padded = [np.pad(f[0], ((0, 0), (0, rank - f[0].shape[1]))) for f in factors]
         weights = np.concatenate(padded, axis=1)  # (d, C * r)
-        unit = l2_normalize(means)
+        unit = l2_normalize(means) if self.unit_means else means
         shifts = [-(m @ w.astype(np.float64)) for m, w in zip(unit, padded, strict=True)]
         weights = np.vstack([weights, np.concatenate(shifts)[None]]).astype(self.dtype)
         signs = np.stack([np.pad(f[1], (0, rank - len(f[1]))) for f in factors])
