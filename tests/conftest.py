@@ -17,6 +17,10 @@ import numpy as np
 import pytest
 from realdata import fsdd, mnist_stack
 
+#: the mutated strategy modules (``[tool.mutmut]``'s ``only_mutate``), prototypes first: the
+#: others import it by its installed name
+MUTATED_STRATEGY_MODULES = ("common.prototypes", "fetril", "exfecam")
+
 
 def _alias_mutated_strategy_modules() -> None:
     """Under mutmut (tools/mutation.py) the mutated copy of ``strategies/common/prototypes.py``
@@ -26,8 +30,11 @@ def _alias_mutated_strategy_modules() -> None:
     import importlib
     import sys
 
-    module = importlib.import_module("strategies.common.prototypes")
-    sys.modules["clfusion_strategies.common.prototypes"] = module
+    for name in MUTATED_STRATEGY_MODULES:
+        module = importlib.import_module(f"strategies.{name}")
+        sys.modules[f"clfusion_strategies.{name}"] = module
+        parent, _, leaf = f"clfusion_strategies.{name}".rpartition(".")
+        setattr(importlib.import_module(parent), leaf, module)
 
 
 if os.environ.get("MUTANT_UNDER_TEST"):

@@ -44,6 +44,13 @@ MODULES = {
         "clfusion.model.model.xǁModelǁclass_pvalues__mutmut_*",
         "clfusion.ros.windows.x_predict_window__mutmut_*",
     ],
+    "prepare": ["clfusion.experiment.prepare.*"],
+    "recorders": ["clfusion.experiment.recorders.*"],
+    "fingerprint": ["clfusion.experiment.fingerprint.*"],
+    "merging": ["clfusion.model.merging.*"],
+    "avalanche": ["clfusion.interop.avalanche.*"],
+    "fetril": ["strategies.fetril.*"],
+    "exfecam": ["strategies.exfecam.*"],
 }
 ROOT = Path(__file__).resolve().parent.parent
 
