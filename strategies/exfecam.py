@@ -1,20 +1,14 @@
 """exFeCAM: FeCAM made online, batch-wise and per domain (the paper's method).
 
-Nothing of the data is kept after an experience: each (domain, class) prototype is a running
-summary. Three update modes:
+Nothing of the data outlives its experience; three update modes:
 
 * ``exact`` (default): streaming sufficient statistics (count, mean, scatter), so each
-  prototype equals what exFeCAM's estimator gives offline on all the class's rows, for any
-  batch size or order. This is a lossless improvement of the paper's rule: it loses nothing
-  to batching, and keeps less than a covariance per class: the scatter as a thin factor while
-  the class has fewer rows than dimensions, else a packed triangle
-  (:class:`~clfusion_strategies.common.prototypes.RunningMoments`), and for prediction a float32
-  factor of the
-  inverse, a diagonal plus a thin factor where the rows are under a third of the dimensions
-  (:meth:`ExFeCAM._factor`).
-* ``paper``: the paper's rule: a new class stores the batch prototype, a seen class averages the
-  stored prototype with the batch's (mean and processed covariance), giving recent batches more
-  weight.
+  prototype equals what the estimator gives offline on all the class's rows, for any batch
+  size or order (a lossless improvement of the paper's rule), kept as a thin factor or a
+  packed triangle (:class:`~clfusion_strategies.common.prototypes.RunningMoments`), and for
+  prediction a float32 factor of the inverse (:meth:`ExFeCAM._factor`).
+* ``paper``: a new class stores the batch prototype, a seen class averages the stored one with
+  the batch's (mean and processed covariance), giving recent batches more weight.
 * ``authors``: the procedure of the authors' published code (github.com/nilay121/
   Multimodal-Fusion-using-CL, ``train_test.py`` and ``utility.py``; docs/strategies.md cites
   each rule): rows L2-normalised before any statistic, no Tukey transform; a new class stores
@@ -42,33 +36,18 @@ are plentiful the intensity is small and FeCAM's gain is kept. The intensity nee
 correlation matrix and ``n``, which the streaming statistics hold exactly, so ``exact`` stays
 online and exact. ``shrinkage="fixed"`` is the estimator without the blend.
 
-Pooled covariance and the unit space (``exact`` mode, issue 32). With few rows per class
-(icub-grasp: about 15 in 1024 dimensions) a class's own covariance says little, and per-class
-OAS intensities put the classes' metrics on different scales. Two options:
-
-* ``pool``: each class's covariance becomes ``(1 - a) S_c + a S_pooled``, regularised
-  discriminant analysis with the domain's pooled within-class covariance (the sum of its
-  classes' scatters over ``sum(n_c) - C`` degrees of freedom: a sum of sufficient
-  statistics, so exact under any batching, ``merge`` and reload, and never saved). ``a`` is
-  ``pool``, or with ``pool`` unset in the unit space the rule ``a = d / (d + n_c - 1)``
-  (:func:`~clfusion_strategies.common.prototypes.pool_weight`: the pool as a prior worth ``d``
-  degrees of freedom, so a class's own covariance takes over only once its rows reach the
-  dimension). The OAS intensity then reads the blend's Satterthwaite row count
-  (:func:`~clfusion_strategies.common.prototypes.blend_pooled`). A class's covariance now
-  depends on every class of its domain, so :meth:`ExFeCAM.finalise` re-estimates them all
-  when one changes. ``pool=0`` is the per-class estimate exactly.
-* ``space="unit"``: the moments are of the L2-normalised Tukey rows, the rows the distance
-  is taken between, and the covariance is divided by its mean variance (``trace``) instead
-  of being turned into a correlation matrix: the metric keeps which directions vary little
-  within the classes (the evidence a pooled covariance brings, which the correlation
-  normalisation throws away), and every class's metric has the same trace. Measured on
-  fresh extractors (3 seeds, docs/strategies.md): icub-grasp A_D 91.43 -> 99.46, av-digits
-  97.36 -> 98.03. It is not the default: an L2-normalised row turns a feature constant within
-  a class into ``value / |x|``, which varies with the row's norm, and on issue 23's
-  degenerate event data the metric fitted to that variation falls below nearest-class-mean
-  (encoders 93.7 against 98.4). ``space="tukey"`` (default) is FeCAM's space and scale, where
-  ``pool`` defaults to 0 (there it moved icub-grasp's A_D from 91.43 to 90.07 and
-  av-digits' from 97.36 to 97.89).
+The unit space and pooling (``exact`` mode, the default; issue 32, docs/strategies.md). With
+``space="unit"`` the moments are of the L2-normalised Tukey rows, the rows the distance is
+taken between, and a covariance is divided by its mean variance instead of turned into a
+correlation matrix, so the metric keeps which directions vary little within the classes and
+every class's metric has the same trace; each class's covariance is blended with its domain's
+pooled one, ``(1 - a) S_c + a S_pooled`` (:mod:`~clfusion_strategies.common.pooling`: ``a`` is
+``pool``, unset ``d / (d + n_c - 1)``), so a class of few rows (icub-grasp: about 15 in 1024
+dimensions) borrows its domain's shape; the pooled scatter is a sum of the moments, exact and
+never saved. The price: a feature constant within a class becomes ``value / |x|`` on the unit
+sphere, and on such data the metric can fall below nearest-class-mean. ``space="tukey"`` is
+FeCAM's space and correlation scale, where ``pool`` defaults to 0 (the estimate before pooling,
+which keeps issue 23's guarantee of never falling below nearest-class-mean).
 
 Pseudo-labelling (the paper's semi-supervised part): during an experience a few labeled
 feature vectors per class (``buffer_per_class``, a seeded reservoir sample over the batches, so
@@ -78,19 +57,14 @@ takes the label of the most similar buffered feature and updates that class's pr
 same rule as labeled data. The buffer is emptied when the experience ends and is never part of
 the saved state, so no raw feature outlives its experience.
 
-Rejecting rows of other classes (``gate``, ``exact`` mode). ReLU features are all positive,
-so their cosine similarities are high for every pair and the threshold alone lets rows of
-classes outside the buffer through: when the whole unlabeled pool is offered (the authors'
-protocol) most of them are of other classes. The gate adds two checks built from the
-prototypes. The candidate class must be the row's nearest prototype among every class of the
-domain (a row of an earlier experience's class goes to that class, so it is rejected), and
-its distance to the candidate must not exceed the ``gate`` quantile of the *held-out*
-distances of the candidate's buffered rows: each half of the buffer is scored against the
-class's statistics without that half
-(:meth:`~clfusion_strategies.common.prototypes.RunningMoments.without`),
-which is what an unseen row of the class looks like. The limits are computed once per
-experience, when the first unlabeled batch comes. ``gate=0`` is the paper's rule alone; the
-other modes have no streaming statistics to hold rows out of, so there the default is off.
+Rejecting rows of other classes (``gate``, ``exact`` mode). ReLU features make every cosine
+similarity high, so the threshold alone lets rows of classes outside the buffer through. The
+gate adds two checks: the candidate must be the row's nearest prototype among every class of
+the domain, and the row's distance must not exceed the ``gate`` quantile of the candidate's
+buffered rows' *held-out* distances (each half of the buffer against the class's statistics
+without it, :mod:`~clfusion_strategies.common.holdout`): what an unseen row of the class looks
+like. ``gate=0`` is the paper's rule alone; the other modes hold no statistics to take rows out
+of, so there the default is off.
 """
 
 from __future__ import annotations
@@ -106,27 +80,24 @@ from clfusion_strategies.common.authors import (
     paired_pseudo_labels,
     remember_one,
 )
-from clfusion_strategies.common.gate import calibrated_limit, distance_gate
+from clfusion_strategies.common.estimates import (
+    process_authors,
+    process_covariance,
+    processed_diagonal,
+)
+from clfusion_strategies.common.gate import distance_gate
+from clfusion_strategies.common.holdout import HoldOut
+from clfusion_strategies.common.pooling import blend_pooled, pool_weight, pooled_scatter
 from clfusion_strategies.common.prototypes import (
     PrototypeScorer,
     RunningMoments,
-    blend_pooled,
-    correlation,
     definite_inverse,
     definite_inverse_factor,
     diagonal_low_rank_factor,
     inverse_factor,
     l2_normalize,
-    mahalanobis,
-    normalize_cov,
-    oas_intensity,
     official_pinv,
-    pool_weight,
-    pooled_scatter,
     sample_covariance,
-    shrink_definite,
-    shrink_published,
-    shrink_to_identity,
     tukey,
     unique_nbytes,
 )
@@ -153,71 +124,7 @@ AUTHORS_FIXED = {"beta": 0.5, "gamma2": 1.0, "shrinkage": "oas", "floor": 1e-4}
 MOMENT_FIELDS = ("n", "factor", "packed", "m2")
 
 
-def process_covariance(
-    cov: np.ndarray,
-    n: int,
-    *,
-    gamma1: float,
-    gamma2: float,
-    floor: float,
-    shrinkage: str,
-    mean: np.ndarray | None = None,
-    scale: str = "correlation",
-) -> np.ndarray:
-    """exFeCAM's covariance estimate from a class's unbiased sample covariance of ``n`` rows
-    (see the module docstring): definite shrinkage, normalisation, and for ``oas`` the
-    data-driven blend towards the identity. The class's ``mean``, where given, lets the
-    intensity tell a constant feature of any magnitude from a live one
-    (:func:`~clfusion_strategies.common.prototypes.dead_features`). ``scale``:
-    ``correlation`` (FeCAM's: each feature to unit variance) or ``trace`` (the matrix divided
-    by its mean variance: the metric keeps which features vary little, the evidence a
-    shared covariance brings, while every class's metric has the same trace)."""
-    shrunk = shrink_definite(cov, gamma1, gamma2, floor)
-    if scale == "trace":
-        processed = shrunk / max(float(np.mean(np.diag(shrunk))), np.finfo(float).tiny)
-    else:
-        processed = normalize_cov(shrunk)
-    if shrinkage == "fixed":
-        return processed
-    return shrink_to_identity(processed, oas_intensity(correlation(cov, mean), n))
-
-
-def processed_diagonal(
-    cov: np.ndarray,
-    n: int,
-    *,
-    gamma1: float,
-    gamma2: float,
-    shrinkage: str,
-    mean: np.ndarray | None = None,
-    scale: str = "correlation",
-) -> np.ndarray:
-    """The diagonal part of :func:`process_covariance`'s result: the processed matrix is this
-    diagonal plus the normalised, blended scatter and constant off-diagonal, whose rank is at
-    most ``n + 1`` (where the eigenvalue floor did not clip; otherwise the rest is of full
-    rank and :func:`~clfusion_strategies.common.prototypes.diagonal_low_rank_factor` declines)."""
-    d = cov.shape[0]
-    v1 = float(np.mean(np.diag(cov)))
-    v2 = float((cov.sum() - np.trace(cov)) / (d * d - d)) if d > 1 else 0.0
-    ridge = gamma1 * v1 - gamma2 * v2  # what the shrinkage adds to the diagonal beyond gamma2 v2
-    var = np.diag(cov) + gamma1 * v1
-    if scale == "trace":
-        base = np.full(d, ridge / max(float(np.mean(var)), np.finfo(float).tiny))
-    else:
-        sd2 = np.where(np.sqrt(np.clip(var, 0.0, None)) > 0, np.clip(var, 0.0, None), 1.0)
-        base = ridge / sd2
-    if shrinkage == "fixed":
-        return base
-    rho = oas_intensity(correlation(cov, mean), n)
-    return (1.0 - rho) * base + rho
-
-
-def process_authors(cov: np.ndarray, gamma1: float) -> np.ndarray:
-    """The authors' estimate: the published shrinkage once with gamma2 = 0, normalised."""
-    return normalize_cov(shrink_published(cov, gamma1, 0.0))
-
-
-class ExFeCAM(ModeDefaults, Strategy):
+class ExFeCAM(HoldOut, ModeDefaults, Strategy):
     """Online Gaussian prototypes per (domain, class), Mahalanobis argmin.
 
     Parameters:
@@ -344,7 +251,7 @@ class ExFeCAM(ModeDefaults, Strategy):
     def unit_space(self) -> bool:
         """Whether the moments are of the L2-normalised Tukey rows and the covariance is
         trace-scaled (``space=unit``, ``exact`` mode only; see the class docstring)."""
-        return self.mode == "exact" and (self.space or "tukey") == "unit"
+        return self.mode == "exact" and (self.space or "unit") == "unit"
 
     def _process(self, cov: np.ndarray, n: float, mean: np.ndarray | None = None) -> np.ndarray:
         """The processed covariance of ``n`` rows whose sample covariance is ``cov`` and mean
@@ -426,7 +333,7 @@ class ExFeCAM(ModeDefaults, Strategy):
     ) -> tuple[np.ndarray, float]:
         """A class's covariance before processing and the rows it is worth: its own, or
         (pooling) its blend with the pooled one (:func:`~clfusion_strategies.common.
-        prototypes.pool_weight`, :func:`~clfusion_strategies.common.prototypes.blend_pooled`)."""
+        pooling.pool_weight`, :func:`~clfusion_strategies.common.pooling.blend_pooled`)."""
         if pooled is None:
             return moments.covariance(), moments.n
         weight = pool_weight(moments.n, pooled[1], moments.dim, self.pool_in_force)
@@ -520,42 +427,6 @@ class ExFeCAM(ModeDefaults, Strategy):
         self.finalise()  # mid-experience, on purpose: the gate needs the current prototypes
         dist, cls = self.scorer_.distances(self._features(X), domain)
         return distance_gate(dist, cls, candidate, limits)
-
-    def _gate_limits(self, keys: list[tuple[str, int]]) -> dict[int, float]:
-        """Per buffered class, the gate quantile of its buffered rows' distances to the
-        class's statistics without them (two halves, each held out once). Cached for the
-        experience: labeled learning is over when the unlabeled rows come."""
-        if self._limits is not None and self._limits[0] == keys:
-            return self._limits[1]
-        limits = {}
-        for key in keys:
-            rows = self._features(self.buffer_[key])
-            held_out = []
-            for half in (rows[0::2], rows[1::2]):
-                rest = self.moments_[key].without(half)
-                if len(half) and rest.n >= 2:
-                    pooled = self._pooled_without(key, rest)
-                    cov, _ = self._exact_prototype(rest, pooled)
-                    inverse = self._inverse(cov)
-                    held_out.append(mahalanobis(half, rest.mean[None], inverse[None])[:, 0])
-            found = np.concatenate(held_out) if held_out else np.zeros(0)
-            limits[key[1]] = calibrated_limit(found, self.gate_quantile)
-        self._limits = (keys, limits)
-        return limits
-
-    def _pooled_without(
-        self, key: tuple[str, int], rest: RunningMoments
-    ) -> tuple[np.ndarray, int] | None:
-        """The domain's pooled scatter with class ``key``'s moments replaced by ``rest``
-        (the class without held-out rows), so held-out rows are out of the pool too."""
-        pooled = self._pooled(key[0])
-        if pooled is None:
-            return None
-        scatter, dof = pooled
-        full = self.moments_[key]
-        if full.n >= 2:
-            scatter, dof = scatter - full.m2, dof - (full.n - 1)
-        return scatter + rest.m2, dof + rest.n - 1
 
     def _learn(self, Xt: np.ndarray, y: np.ndarray, domain: str) -> None:
         """The prototype update of one batch of transformed rows (labeled or pseudo-labeled
@@ -652,31 +523,6 @@ class ExFeCAM(ModeDefaults, Strategy):
         self.check_finalised("predicting")
         X = check_features(X, n_features=self.scorer_.dim(domain))
         return self.scorer_.scores(X, domain, self._features)
-
-    def held_out_scores(self, X: Any, y: Any, domain: str) -> np.ndarray:
-        """:meth:`decision_function` of rows this model learned, each row's own-class score
-        from its class's statistics without the half of the class's given rows it is in
-        (:meth:`RunningMoments.without`, out of the pool too; the gate's two halves), so the
-        fusion's temperature sees what a new row of the class gets. Exact mode only (the
-        other modes keep no statistics to take rows out of: in-sample). The other classes'
-        columns are the model's own: their prototypes never held these rows."""
-        scores = np.array(self.decision_function(X, domain), dtype=np.float64)
-        if self.mode != "exact":
-            return scores
-        y = check_labels(y, scores.shape[0])
-        rows = self._features(check_features(X))
-        columns = {int(c): j for j, c in enumerate(self.classes_)}
-        for cls in np.unique(y):
-            key = (domain, int(cls))
-            mine = np.flatnonzero(y == cls)
-            for half in (mine[0::2], mine[1::2]):
-                rest = self.moments_[key].without(rows[half]) if key in self.moments_ else None
-                if len(half) and rest is not None and rest.n >= 2:
-                    cov, _ = self._exact_prototype(rest, self._pooled_without(key, rest))
-                    inverse = self._inverse(cov)[None]
-                    own = mahalanobis(rows[half], rest.mean[None], inverse)[:, 0]
-                    scores[half, columns[int(cls)]] = -own
-        return scores
 
     # -- state ----------------------------------------------------------------------------
     def state_arrays(self) -> dict[str, np.ndarray]:

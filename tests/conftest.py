@@ -19,7 +19,14 @@ from realdata import fsdd, mnist_stack
 
 #: the mutated strategy modules (``[tool.mutmut]``'s ``only_mutate``), prototypes first: the
 #: others import it by its installed name
-MUTATED_STRATEGY_MODULES = ("common.prototypes", "fetril", "exfecam")
+MUTATED_STRATEGY_MODULES = (
+    "common.prototypes",
+    "common.pooling",
+    "common.estimates",
+    "common.holdout",
+    "fetril",
+    "exfecam",
+)
 
 
 def _alias_mutated_strategy_modules() -> None:

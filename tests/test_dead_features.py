@@ -52,8 +52,10 @@ def nearest_class_mean(Xtr, ytr, Xte, yte, beta: float = 0.5) -> float:
 
 
 def exfecam(Xtr, ytr, Xte, yte, batch: int | None = None, **params) -> float:
-    """Accuracy of exFeCAM learning one domain (in batches of ``batch`` rows, shuffled)."""
-    model = ExFeCAM(**params)
+    """Accuracy of exFeCAM learning one domain (in batches of ``batch`` rows, shuffled), in
+    ``space=tukey`` unless told: the space where a constant stays constant (the unit space's
+    L2 normalisation makes it ``value / |x|``; ``test_the_unit_space_loses_the_guarantee``)."""
+    model = ExFeCAM(**{"space": "tukey", **params})
     order = np.random.default_rng(1).permutation(len(ytr))
     step = batch or len(ytr)
     for start in range(0, len(ytr), step):
@@ -155,7 +157,20 @@ def scaled_grasps() -> dict[str, tuple[np.ndarray, ...]]:
 @pytest.mark.parametrize("mode", ["exact", "paper"])
 def test_scaled_events_are_never_below_nearest_class_mean(scaled_grasps, mode, one_thread):
     """Before the fix (exact mode): encoders 93.7 against 98.4, taxels 87.3 against 88.9."""
-    ours = _stream(ExFeCAM(mode=mode, layers=1), scaled_grasps)
+    space = {"space": "tukey"} if mode == "exact" else {}
+    ours = _stream(ExFeCAM(mode=mode, layers=1, **space), scaled_grasps)
     for domain, data in scaled_grasps.items():
         ncm = _ncm(*data)
         assert ours[domain] >= ncm - SLACK, (domain, ours[domain], ncm)
+
+
+def test_the_unit_space_loses_the_guarantee():
+    """The default ``space=unit`` estimates on L2-normalised rows, where 80% of features
+    constant at 0.3 become ``0.3 / |x|``: measured 47.8 against nearest-class-mean's 60.6
+    (``space=tukey``: 60.6). The limitation the docs state (docs/strategies.md); the day it is
+    mended this fails, and the docs and this test change together."""
+    data = constant_features(0.3)
+    ncm = nearest_class_mean(*data)
+    assert ncm == pytest.approx(60.6, abs=0.1)
+    assert exfecam(*data, space="unit") == pytest.approx(47.8, abs=0.1)
+    assert exfecam(*data) >= ncm - SLACK

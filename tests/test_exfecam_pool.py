@@ -208,13 +208,20 @@ def test_paper_and_authors_modes_take_pool_unset_or_zero():
         assert ExFeCAM(mode=mode).pooling is False
 
 
-def test_the_default_is_the_per_class_estimate_of_the_tukey_rows():
-    """Unset ``pool`` and ``space``: exactly ``pool=0, space="tukey"``, the estimator before
-    pooling (the unit space breaks issue 23's dead-feature guarantees, test_shrinkage.py)."""
+def test_the_default_is_the_pooled_unit_space_and_tukey_is_the_estimate_before():
+    """Unset ``pool`` and ``space``: the unit space with the pooling rule; ``space="tukey"``
+    unset ``pool`` is exactly ``pool=0``, the estimator before pooling (which keeps issue 23's
+    dead-feature guarantee, test_dead_features.py)."""
     X, y = _classes()
     default = _fit(ExFeCAM(), X, y, 10, np.arange(len(X)))
+    explicit = _fit(ExFeCAM(space="unit"), X, y, 10, np.arange(len(X)))
+    assert default.pooling and default.unit_space
+    np.testing.assert_array_equal(
+        default.decision_function(X, "d"), explicit.decision_function(X, "d")
+    )
+    tukey = _fit(ExFeCAM(space="tukey"), X, y, 10, np.arange(len(X)))
     old = _fit(ExFeCAM(pool=0, space="tukey"), X, y, 10, np.arange(len(X)))
-    assert not default.pooling and not default.unit_space
-    np.testing.assert_array_equal(default.decision_function(X, "d"), old.decision_function(X, "d"))
-    unit = _fit(ExFeCAM(space="unit"), X, y, 10, np.arange(len(X)))
+    assert not tukey.pooling and not tukey.unit_space
+    np.testing.assert_array_equal(tukey.decision_function(X, "d"), old.decision_function(X, "d"))
+    unit = explicit
     assert unit.pooling and unit.pool_in_force is None

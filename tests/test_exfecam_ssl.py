@@ -89,7 +89,8 @@ def test_exact_mode_prototype_equals_offline_prototype_of_labeled_and_accepted_r
     y = np.repeat([0, 1], 40)
     X = np.abs(means[y] + rng.normal(scale=0.4, size=(80, 6)))
     U = np.abs(means[np.repeat([0, 1], 30)] + rng.normal(scale=0.6, size=(60, 6)))
-    model = ExFeCAM(threshold=0.95, buffer_per_class=6, seed=3)
+    # the Tukey space, where a prototype is the Tukey rows' own mean and processed covariance
+    model = ExFeCAM(threshold=0.95, buffer_per_class=6, seed=3, space="tukey")
     order = rng.permutation(80)
     for b in range(0, 80, 16):  # online: labeled batches in random order
         model.partial_fit(X[order[b : b + 16]], y[order[b : b + 16]], "d")

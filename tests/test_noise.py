@@ -20,6 +20,7 @@ from clfusion_benchmarks.icub_grasp import load_grasps
 from clfusion.cli.main import main
 from clfusion.core import hookspecs, registry
 from clfusion.core.errors import UsageError
+from clfusion.experiment import evaluation
 from clfusion.experiment.data import load_npz
 from clfusion.experiment.loop import run_seed, summarise
 from clfusion.experiment.prepare import prepare
@@ -144,7 +145,9 @@ def test_fused_a_t_per_experience_of_the_later_domain(grasp_vectors: Path, one_t
 
     # the first point recomputed by hand: all encoder classes and the first taxel experience
     # learned (exact mode does not depend on batch order), then each test grasp's two
-    # per-domain scores min-max normalised, averaged and argmaxed, on that experience's classes
+    # per-domain scores as log-softmax at the domain's temperature (fitted on the held-out
+    # scores of the domain's training rows of its learned classes), summed and argmaxed, on
+    # that experience's classes
     enc, tax = prepared.domains(1)
     first = per_seed[0]["plan"][5]
     assert first["domain"] == "taxels"
@@ -153,16 +156,17 @@ def test_fused_a_t_per_experience_of_the_later_domain(grasp_vectors: Path, one_t
     sel = np.isin(tax.y["train"], first["classes"])
     model.partial_fit(tax.X["train"][sel], tax.y["train"][sel], "taxels")
     model.end_experience("taxels")
+    learned = {"encoders": set(enc.classes.tolist()), "taxels": set(first["classes"])}
+    temps = {d.name: evaluation.fusion_temperature(model, d, learned[d.name]) for d in (enc, tax)}
     correct = []
     for group in tax.groups["test"][np.isin(tax.y["test"], first["classes"])]:
-        parts = []
+        total = 0.0
         for dom in (enc, tax):
             s = model.decision_function(dom.X["test"][dom.groups["test"] == group], dom.name)[0]
-            finite = np.isfinite(s)
-            lo, hi = s[finite].min(), s[finite].max()
-            parts.append(np.where(finite, (s - lo) / (hi - lo) if hi > lo else 1.0, 0.0))
+            s = np.where(np.isfinite(s), s, s[np.isfinite(s)].min()) / temps[dom.name]
+            total = total + s - np.log(np.sum(np.exp(s - s.max()))) - s.max()
         truth = tax.y["test"][tax.groups["test"] == group][0]
-        correct.append(model.classes_[np.argmax(np.mean(parts, axis=0))] == truth)
+        correct.append(model.classes_[np.argmax(total)] == truth)
     assert result["fused_a_t"]["taxels"][0][0] == pytest.approx(100 * np.mean(correct))
 
 

@@ -98,10 +98,10 @@ def test_the_data_is_degenerate(grasps):
 @pytest.mark.parametrize(
     "params",
     [
-        {"mode": "exact"},
+        {"mode": "exact", "space": "tukey"},
         {"mode": "paper"},
         pytest.param(
-            {"mode": "exact", "space": "unit"},
+            {"mode": "exact"},  # the default space, unit
             marks=pytest.mark.xfail(
                 strict=True,
                 reason="space=unit: the L2-normalised event rows lose their within-class "
@@ -124,7 +124,7 @@ def test_exfecam_is_never_below_nearest_class_mean(grasps, params, one_thread):
 def test_fixed_and_published_shrinkage_fall_far_below_on_the_same_data(grasps, one_thread):
     """What the data-driven intensity fixes: the fixed-weight estimate (exFeCAM's previous
     default) and the published one (faithful FeCAM) both lose to nearest-class-mean here."""
-    fixed = _stream(ExFeCAM(layers=1, shrinkage="fixed"), grasps)
+    fixed = _stream(ExFeCAM(layers=1, shrinkage="fixed", space="tukey"), grasps)
     published = _stream(FeCAM(), grasps)
     for domain, data in grasps.items():
         ncm = _ncm(*data)

@@ -50,7 +50,12 @@ MODULES = {
     "merging": ["clfusion.model.merging.*"],
     "avalanche": ["clfusion.interop.avalanche.*"],
     "fetril": ["strategies.fetril.*"],
-    "exfecam": ["strategies.exfecam.*"],
+    "exfecam": [
+        "strategies.exfecam.*",
+        "strategies.common.pooling.*",
+        "strategies.common.estimates.*",
+        "strategies.common.holdout.*",
+    ],
 }
 ROOT = Path(__file__).resolve().parent.parent
 
