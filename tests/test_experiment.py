@@ -240,3 +240,35 @@ def test_an_ablation_run_records_what_it_ablates(digits_npz, tmp_path, capsys):
     result = json.loads((out / "exfecam-k1" / "results.json").read_text())
     assert result["ablation"] == {"param": "layers", "value": 1}
     assert result["params"]["layers"] == 1
+
+
+def test_the_python_path_and_bench_pre_train_one_extractor_and_agree(tmp_path, monkeypatch):
+    """``Experiment(...).run()`` in a process on two threads gives bit for bit what
+    ``clfusion bench`` gives: both run on the one default thread count, which keys the
+    extractor cache (another count would pre-train other weights), and the caller's own
+    count is put back after the run."""
+    import torch
+    from realdata import mnist_folder
+
+    from clfusion.core import registry
+    from clfusion.experiment import results
+
+    folder = mnist_folder(tmp_path / "digits", 10)
+    monkeypatch.setenv("CLFUSION_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(registry.lookup("modalities", "vision"), "epochs", 1)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        exp = Experiment("exfecam", data=folder, seeds=1, progress=False).run()
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    out = tmp_path / "bench"
+    argv = ["bench", "--strategy", "exfecam", "--data", str(folder), "--seeds", "1"]
+    assert main([*argv, "--quiet", "--out", str(out)]) == 0
+    bench = json.loads((out / "results.json").read_text())
+    mine = json.loads(results.dumps(exp.data))
+    assert bench["provenance"]["extractor_cache"] == mine["provenance"]["extractor_cache"]
+    assert bench["threads"] == mine["threads"] == 1
+    for key in ("A_D", "A_T", "a_t", "final", "fused", "forgetting", "memory_bytes"):
+        assert bench[key] == mine[key], key

@@ -17,7 +17,12 @@ gives different weights, and so features, with another count, and so other accur
 
 from __future__ import annotations
 
-#: ``--threads`` when it is not given (see the module docstring)
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+#: ``--threads`` when it is not given, and :class:`~clfusion.Experiment`'s ``threads`` (see the
+#: module docstring): one default for both, so a notebook's run and ``clfusion bench``'s
+#: pre-train the same extractor (the count keys the cache) and give the same numbers
 DEFAULT_THREADS = 1
 
 
@@ -31,6 +36,26 @@ def limit_threads(threads: int | None) -> None:
 
     threadpool_limits(threads)
     torch.set_num_threads(threads)
+
+
+@contextmanager
+def threads_limited(threads: int | None) -> Iterator[None]:
+    """:func:`limit_threads` for the body only: the caller's torch and BLAS thread counts are
+    put back after it (an :class:`~clfusion.Experiment` in a notebook must not change the
+    notebook's). ``None`` leaves them as they are."""
+    if threads is None:
+        yield
+        return
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    before = torch.get_num_threads()
+    with threadpool_limits(threads):
+        torch.set_num_threads(threads)
+        try:
+            yield
+        finally:
+            torch.set_num_threads(before)
 
 
 def per_worker(threads: int, workers: int) -> int:

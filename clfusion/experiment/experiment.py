@@ -23,6 +23,7 @@ from typing import Any
 
 from clfusion.core import capabilities
 from clfusion.core.errors import UsageError
+from clfusion.core.threads import DEFAULT_THREADS, threads_limited
 from clfusion.experiment import provenance
 from clfusion.experiment.evaluation import Evaluator
 from clfusion.experiment.hooks import Hooks
@@ -66,6 +67,10 @@ class Experiment:
     ``split="validation"`` evaluates on a validation split of the training rows (tuning).
     ``source``: the :class:`~clfusion.core.source.Source` ``benchmark`` and ``data`` already
     built (the runs of one bench share one build; the names are still checked and recorded).
+    ``threads``: torch and BLAS threads while it prepares and runs, ``clfusion bench``'s
+    default (:data:`~clfusion.core.threads.DEFAULT_THREADS`), so both pre-train the same
+    extractor and give the same numbers; the caller's counts are put back after; ``None``
+    runs on the process's own counts (``clfusion tune``'s workers set theirs).
     """
 
     def __init__(
@@ -91,7 +96,7 @@ class Experiment:
         split: str = "test",
         progress: bool = True,
         cache: Path | None = None,
-        threads: int | None = None,
+        threads: int | None = DEFAULT_THREADS,
         tuning: bool = False,
         source: Any = None,
     ) -> None:
@@ -100,6 +105,7 @@ class Experiment:
             experiences=experiences,
             classes_per_experience=classes_per_experience,
             batch_size=batch_size,
+            threads=threads,
         )
         if experiences is not None and classes_per_experience is not None:
             raise UsageError("give --experiences or --classes-per-experience, not both")
@@ -184,15 +190,16 @@ class Experiment:
         the test rows are replaced by a validation split of the training rows."""
         uses = capabilities.has(self.strategy_cls, "uses_inputs")
         keep = uses if keep_inputs is None else keep_inputs
-        prepared = prepare(
-            self.source,
-            layers or {self.layers},
-            progress=self.progress,
-            cache=self.cache,
-            noise=self.noise,
-            pretrain_protocol=self.pretrain,
-            keep_inputs=keep,
-        )
+        with threads_limited(self.threads):  # the count keys the extractor cache
+            prepared = prepare(
+                self.source,
+                layers or {self.layers},
+                progress=self.progress,
+                cache=self.cache,
+                noise=self.noise,
+                pretrain_protocol=self.pretrain,
+                keep_inputs=keep,
+            )
         return validation_view(prepared) if self.split == "validation" else prepared
 
     # -- the run ----------------------------------------------------------------------------
@@ -200,6 +207,10 @@ class Experiment:
         """Every seed not yet done (all of them, unless resuming); the summarised results,
         written to ``out`` when there is one. ``prepared`` (from :meth:`prepare`, shared by
         several experiments on one benchmark) saves preparing again."""
+        with threads_limited(self.threads):
+            return self._run(prepared)
+
+    def _run(self, prepared: Prepared | None) -> Results:
         prepared = prepared if prepared is not None else self.prepare()
         per_seed, current, strategy = self._resume_point()
         info = {"strategy": self.name, "benchmark": self.benchmark}

@@ -186,6 +186,7 @@ def experiment(job: TuneJob, params: dict[str, Any], source: Any = None) -> Any:
         split="validation",
         progress=False,
         tuning=True,
+        threads=None,  # the worker's own share (Worker.run set it): per_worker(threads, workers)
     )
 
 
