@@ -270,5 +270,8 @@ def test_the_python_path_and_bench_pre_train_one_extractor_and_agree(tmp_path, m
     mine = json.loads(results.dumps(exp.data))
     assert bench["provenance"]["extractor_cache"] == mine["provenance"]["extractor_cache"]
     assert bench["threads"] == mine["threads"] == 1
+    digest = mine["provenance"]["extractors"]["camera"]
+    assert len(digest) == 64 and bench["provenance"]["extractors"]["camera"] == digest
+    assert bench["provenance"]["data"] == mine["provenance"]["data"]
     for key in ("A_D", "A_T", "a_t", "final", "fused", "forgetting", "memory_bytes"):
         assert bench[key] == mine[key], key

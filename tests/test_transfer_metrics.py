@@ -175,7 +175,7 @@ def test_bwt_and_fwt_so_far_are_columns_of_experiences_csv(digits_npz, tmp_path)
         assert float(r["bwt"]) == pytest.approx(want, abs=2e-4)
         assert float(r["fwt"]) <= 0.0  # fecam predicts no class it has not learned
     data = json.loads((out / "results.json").read_text())
-    assert data["schema_version"] == 2
+    assert data["schema_version"] >= 2  # the version that brought the metrics, or later
     assert {"bwt", "fwt", "per_class", "confusion"} <= set(data["metrics"])
     last_pixels = [r for r in rows if r["domain"] == "pixels"][-1]
     assert float(last_pixels["bwt"]) == pytest.approx(
@@ -278,7 +278,7 @@ def test_a_failing_metric_names_itself_in_one_line():
                  metrics={"broken": Broken})  # fmt: skip
 
 
-def test_results_of_schema_2_are_validated_and_version_1_files_still_fit_their_own(golden_runs):
+def test_results_of_schema_2_on_are_validated_and_version_1_files_still_fit_their_own(golden_runs):
     import json
 
     from clfusion.core.errors import DataError
@@ -286,10 +286,11 @@ def test_results_of_schema_2_are_validated_and_version_1_files_still_fit_their_o
 
     _, summary = golden_runs
     data = json.loads(results.dumps(summary))
-    assert data["schema_version"] == results.SCHEMA_VERSION == 2
+    assert data["schema_version"] == results.SCHEMA_VERSION
     results.validate(data)
     assert data["metrics"]["bwt"]["domains"]["A"]["mean"] == pytest.approx((25 - 100 / 6) / 2)
-    with pytest.raises(DataError, match=r"\$\.metrics\.bwt\.value: 'high'.*schema 2"):
+    version = results.SCHEMA_VERSION
+    with pytest.raises(DataError, match=rf"\$\.metrics\.bwt\.value: 'high'.*schema {version}"):
         results.validate({**data, "metrics": {**data["metrics"], "bwt": {**data["metrics"][
             "bwt"], "value": "high"}}})  # fmt: skip
     counts = json.loads(json.dumps(data["per_seed"][0]["metrics"]["confusion"]))
@@ -298,13 +299,16 @@ def test_results_of_schema_2_are_validated_and_version_1_files_still_fit_their_o
     with pytest.raises(DataError, match=r"per_seed\[0\]\.metrics\.confusion\.A\[0\]\[0\]"):
         results.validate(broken)
     results.validate({**data, "metrics": {**data["metrics"], "mine": [1, "any JSON"]}})
-    old = {k: v for k, v in data.items() if k != "metrics"}
-    old["per_seed"] = [{k: v for k, v in r.items() if k != "metrics"} for r in data["per_seed"]]
+    v2 = {k: v for k, v in data.items() if k != "test_rows"}  # before digests and correctness
+    v2["per_seed"] = [{k: v for k, v in r.items() if k != "correct"} for r in data["per_seed"]]
+    results.validate({**v2, "schema_version": 2})
+    old = {k: v for k, v in v2.items() if k != "metrics"}
+    old["per_seed"] = [{k: v for k, v in r.items() if k != "metrics"} for r in v2["per_seed"]]
     with pytest.raises(DataError, match="'metrics' is a required property"):
-        results.validate(old)  # version 2 without metrics
+        results.validate({**old, "schema_version": 2})  # version 2 without metrics
     results.validate({**old, "schema_version": 1})  # a file of version 1 fits version 1
     with pytest.raises(DataError, match="schema 1"):
-        results.validate({**data, "schema_version": 1})  # per_seed entries: no metrics then
+        results.validate({**v2, "schema_version": 1})  # per_seed entries: no metrics then
 
 
 @pytest.fixture

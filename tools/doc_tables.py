@@ -15,7 +15,12 @@ Besides the comparison table's columns, ``columns=`` may name the semi-supervise
 ``results.json``'s ``ssl`` (:data:`EXTRA`): ``accepted`` (pseudo-labels kept a seed, mean ±
 std), ``right%`` (pooled over seeds) and ``unknown`` (accepted rows of classes not learned
 yet, a seed); a run without SSL shows ``—``. With ``base=LABEL`` the column ``dA_D`` is each
-row's A_D minus that row's (means over seeds), the change a setting makes.
+row's A_D minus that row's (means over seeds), the change a setting makes. The columns
+``final_95%_CI`` and ``vs_first`` are the bootstrap's (:mod:`clfusion.experiment.uncertainty`;
+a results file stored before per-row correctness was recorded says ``no interval (re-run)``),
+and a table that shows them is followed by how they are made; one whose runs used different
+extractors or differently prepared data says so under it
+(:func:`clfusion.experiment.comparison.measured_line`).
 
 The measurements of ``perf/`` have their own blocks (:data:`PERF`), one per table, between
 ``<!-- NAME -->`` and ``<!-- /NAME -->``: ``model-table`` (docs/model.md, the unknown-object
@@ -133,7 +138,9 @@ def render(spec: str, root: Path = ROOT) -> str:
             cells + [f"{run['A_D']['mean'] - ref:+.2f}"]
             for cells, run in zip(body, runs, strict=True)
         ]
-    return _select(header, body, options.get("columns"))
+    shown = options.get("columns") or header
+    intervals = any(c.replace("_", " ") in (comparison.INTERVAL, comparison.VERSUS) for c in shown)
+    return _select(header, body, options.get("columns")) + comparison.footer(runs, intervals)
 
 
 #: the perf results of the model table, by file name ``perf/model-NAME.json``;

@@ -376,6 +376,7 @@ def print_table(result: dict[str, Any]) -> None:
         per_exp = " ".join(f"{sum(col) / len(col):5.1f}" for col in zip(*runs, strict=True))
         print(f"  fused a_t[{dom}] {per_exp}")
     print(f"  A_D            {_fmt(result['A_D'])}")
+    print(f"  final 95% CI   {_interval_line(result)}")
     print(f"  pre-training   {comparison.pretrain_line(result)}")
     print(f"  fused          {_fmt(result.get('fused'))}")
     print(f"  forgetting     {_fmt(result['forgetting'])}")
@@ -402,6 +403,17 @@ def print_table(result: dict[str, Any]) -> None:
             if off:
                 cells.append(f"{col[0]['domain']}:{acc:.0f}/{off:.0f}")
         print(f"  accepted/exp   {' '.join(cells)}")
+
+
+def _interval_line(result: dict[str, Any]) -> str:
+    """The run's final accuracy (mean over domains) with its bootstrap interval and the test
+    rows it rests on (:mod:`clfusion.experiment.uncertainty`)."""
+    from clfusion.experiment import uncertainty
+
+    rows = result.get("test_rows") or {}
+    counted = ", ".join(f"{d} {n}" for d, n in rows.items())
+    on = f" over test rows and seeds (test rows: {counted})" if counted else ""
+    return f"{uncertainty.interval_cell(result)}{on}"
 
 
 def _write_comparison(

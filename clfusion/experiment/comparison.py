@@ -4,7 +4,10 @@
 the list of runs. The table (rows: runs, columns: the metrics) is printed and written as
 ``comparison.md`` by ``clfusion bench`` and as part of ``report.md`` by ``clfusion report``,
 so both show the same numbers the same way (:func:`clfusion.core.formatting.mean_std`):
-mean ± std over seeds, in percent, memory in MB, stream seconds per seed.
+mean ± std over seeds, in percent, memory in MB, stream seconds per seed; and each run's final
+accuracy with its 95% interval and whether it differs from the first row's, by a paired
+bootstrap over test rows and seeds (:mod:`clfusion.experiment.uncertainty`). :func:`measured_line`
+says when the runs compared used different extractors or differently prepared data.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from typing import Any
 from clfusion.core import registry
 from clfusion.core.errors import UsageError
 from clfusion.core.formatting import mean_std
+from clfusion.experiment import uncertainty
 
 
 def strategy_names(spec: str) -> list[str]:
@@ -115,9 +119,10 @@ def rows(results: list[dict[str, Any]], labels: list[str]) -> tuple[list[str], l
         + ["A_D"]
         + [f"final {d}" for d in doms]
         + ["fused", "forgetting", "BWT", "rehearsal", "memory MB", "s/seed"]
+        + [INTERVAL, VERSUS]
     )
     out = []
-    for label, r in zip(labels, results, strict=True):
+    for i, (label, r) in enumerate(zip(labels, results, strict=True)):
         cells = [label]
         cells += [mean_std(r.get("A_T", {}).get(d)) for d in doms]
         cells.append(mean_std(r.get("A_D")))
@@ -128,8 +133,78 @@ def rows(results: list[dict[str, Any]], labels: list[str]) -> tuple[list[str], l
         cells.append(rehearsal_cell(r))
         cells.append(f"{r.get('memory_bytes', 0) / 1e6:.3f}")
         cells.append(mean_std(r.get("seconds")))
+        cells.append(uncertainty.interval_cell(r))
+        cells.append(uncertainty.versus_cell(results[0], r, i == 0))
         out.append(cells)
     return header, out
+
+
+#: the columns of the bootstrap (:mod:`clfusion.experiment.uncertainty`): the final accuracy
+#: (mean over domains) with its 95% interval, and the difference from the first row
+INTERVAL = "final 95% CI"
+VERSUS = "vs first"
+#: how the two columns are computed, in one line under every table that shows them
+INTERVAL_NOTE = (
+    f"{INTERVAL}: final accuracy (mean over domains and seeds) and its 95% interval; "
+    f"{VERSUS}: the difference from the first row, *differs* where its 95% interval excludes "
+    "0 (paired bootstrap over test rows and seeds, docs/results.md)"
+)
+
+
+def measured_line(results: list[dict[str, Any]]) -> str | None:
+    """One line when the runs compared used different extractors (weight digests, else
+    extractor cache keys for files before digests were recorded) or differently prepared
+    data (digests of the prepared inputs), naming the domains; ``None`` when they agree or
+    nothing says otherwise."""
+    parts = []
+    for what, found in (
+        ("different extractors", _differing(results, "extractors")),
+        ("differently prepared data", _differing(results, "data")),
+    ):
+        if found:
+            parts.append(f"{what} ({', '.join(f'{d}: {n} of them' for d, n in found.items())})")
+    if not parts:
+        return None
+    return "note: the runs compared used " + " and ".join(parts) + "; their gaps mix both"
+
+
+def _extractor_of(result: dict[str, Any], domain: str) -> tuple[str | None, str | None]:
+    """The run's extractor of ``domain``: its weight digest and its cache key (either
+    ``None`` where not recorded)."""
+    prov = result.get("provenance") or {}
+    digest = (prov.get("extractors") or {}).get(domain)
+    return digest, (prov.get("extractor_cache") or {}).get(domain)
+
+
+def _extractors_differ(results: list[dict[str, Any]], domain: str) -> int:
+    """How many extractors of ``domain`` the runs used: by weight digest where every run
+    recorded one, else by cache key (files before digests were recorded); 0 when they do not
+    say."""
+    found = [_extractor_of(r, domain) for r in results]
+    digests = {d for d, _ in found}
+    if None not in digests:
+        return len(digests)
+    keys = {k for _, k in found if k is not None}
+    return len(keys)
+
+
+def _prepared_of(result: dict[str, Any], domain: str) -> str | None:
+    entry = ((result.get("provenance") or {}).get("data") or {}).get(domain) or {}
+    return entry.get("prepared")
+
+
+def _differing(results: list[dict[str, Any]], what: str) -> dict[str, int]:
+    """Per domain where the runs used more than one extractor (``what="extractors"``) or
+    prepared inputs (``"data"``, over the runs that recorded them): how many."""
+    out = {}
+    for d in domains_of(results):
+        if what == "extractors":
+            count = _extractors_differ(results, d)
+        else:
+            count = len({v for r in results if (v := _prepared_of(r, d)) is not None})
+        if count > 1:
+            out[d] = count
+    return out
 
 
 def bwt_of(result: dict[str, Any]) -> dict[str, Any] | None:
@@ -165,8 +240,18 @@ def rehearsal_cell(result: dict[str, Any]) -> str:
 
 
 def markdown(results: list[dict[str, Any]], labels: list[str]) -> str:
-    """The table as GitHub markdown."""
-    return markdown_rows(*rows(results, labels))
+    """The table as GitHub markdown, then how its intervals are made and, where the runs
+    used different extractors or data, :func:`measured_line`."""
+    return markdown_rows(*rows(results, labels)) + footer(results)
+
+
+def footer(results: list[dict[str, Any]], intervals: bool = True) -> str:
+    """The lines under a table: :data:`INTERVAL_NOTE` (when it shows the intervals) and
+    :func:`measured_line` (when it has something to say), each its own paragraph."""
+    lines = ([INTERVAL_NOTE] if intervals else []) + [
+        line for line in [measured_line(results)] if line
+    ]
+    return "".join(f"\n{line}\n" for line in lines)
 
 
 def markdown_rows(header: list[str], body: list[list[str]], rule: str = "---") -> str:
@@ -184,7 +269,7 @@ def text(results: list[dict[str, Any]], labels: list[str]) -> str:
     header, body = rows(results, labels)
     widths = [max(len(row[i]) for row in [header, *body]) for i in range(len(header))]
     fmt = "  ".join(f"{{:<{w}}}" if i == 0 else f"{{:>{w}}}" for i, w in enumerate(widths))
-    return "\n".join(fmt.format(*row) for row in [header, *body]) + "\n"
+    return "\n".join(fmt.format(*row) for row in [header, *body]) + "\n" + footer(results)
 
 
 def csv_text(results: list[dict[str, Any]], labels: list[str]) -> str:

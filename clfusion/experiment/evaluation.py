@@ -283,6 +283,14 @@ class Evaluator:
         measured = self.measured()
         return {name: _plugin_call(name, p.result, measured) for name, p in self.plugins.items()}
 
+    def correct_rows(self) -> dict[str, dict[str, Any]]:
+        """Per domain, which test rows the final predictions got right (results.json's
+        per-seed ``correct``, :func:`clfusion.experiment.uncertainty.correct_record`): what
+        the comparison's bootstrap resamples. Empty before the stream has ended."""
+        from clfusion.experiment.uncertainty import correct_record
+
+        return {name: correct_record(*pair) for name, pair in self.predictions.items()}
+
 
 def _plugin_call(name: str, method: Any, measured: Measured) -> Any:
     """``method(measured)`` of metric plugin ``name``; a plugin that raises is one line naming

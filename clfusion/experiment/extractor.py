@@ -45,6 +45,28 @@ def fingerprint(X: np.ndarray, y: np.ndarray) -> str:
     return h.hexdigest()
 
 
+def weights_digest(weights: dict[str, np.ndarray]) -> str:
+    """SHA-256 over arrays' names, dtypes, shapes and bytes, in name order: an extractor's
+    identity in results.json (:meth:`Extractor.digest`) and in a model bundle."""
+    h = hashlib.sha256()
+    for name in sorted(weights):
+        arr = np.ascontiguousarray(weights[name])
+        h.update(f"{name}|{arr.dtype}|{arr.shape}|".encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
+
+
+def arrays_digest(arrays: Any) -> str:
+    """SHA-256 over a sequence of arrays' dtypes, shapes and bytes, in order: the decoded or
+    prepared inputs of a domain (results.json's ``provenance.data``)."""
+    h = hashlib.sha256()
+    for arr in arrays:
+        arr = np.ascontiguousarray(arr)
+        h.update(f"{arr.dtype.str}|{arr.shape}|".encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
+
+
 def _pool_to_budget(h: Any) -> Any:
     """Flatten one block's output, average-pooling its spatial axes first if it is too large."""
     import torch.nn.functional as F
@@ -78,6 +100,15 @@ class Extractor:
     @property
     def n_blocks(self) -> int:
         return 0 if self.blocks is None else len(self.blocks)
+
+    def digest(self) -> str | None:
+        """:func:`weights_digest` of the frozen blocks' state, as a model bundle records it
+        (``None`` for an identity extractor): which weights made the features, whatever the
+        cache key said."""
+        if self.blocks is None:
+            return None
+        state = self.blocks.state_dict()
+        return weights_digest({k: v.detach().cpu().numpy() for k, v in state.items()})
 
     def features(self, X: np.ndarray, layers: int, batch_size: int = 256) -> np.ndarray:
         """Concatenated flattened outputs of the last ``layers`` blocks (intra-layer feature

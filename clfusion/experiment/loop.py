@@ -121,11 +121,19 @@ def run_seed(
         ssl_rows = _replay(stream, len(plan), measure, ctx, batch_size, progress, resume)
         ctx.call("clfusion_after_stream")
     result = measure.results()
+    _record_rows(result, measure)
     result["rehearsal_buffer"] = _rehearsal(strategy)
     if hidden:
         result["ssl"] = ssl_seed_record(ssl, [d.name for d in domains], ssl_rows)
     ctx.call("clfusion_after_run", results=result)
     return result
+
+
+def _record_rows(result: dict[str, Any], measure: Any) -> None:
+    """The seed's per-row correctness (``correct``: what the comparison's bootstrap draws);
+    an evaluator written before it lacks ``correct_rows``: its tables then say so."""
+    if hasattr(measure, "correct_rows"):
+        result["correct"] = measure.correct_rows()
 
 
 def _seed_domains(
@@ -266,7 +274,15 @@ def summarise(
         "per_seed": per_seed,
         "notes": prepared.notes,
         "ssl": ssl_summary(per_seed),
+        "test_rows": test_rows(prepared),
     }
+
+
+def test_rows(prepared: Prepared) -> dict[str, int]:
+    """Per domain, how many test rows the stream scores (one row is ``100 / n`` points of
+    its accuracy): results.json's ``test_rows``."""
+    domains = next(iter(prepared.features.values()), [])
+    return {d.name: int(len(d.y["test"])) for d in domains}
 
 
 def _metric_summaries(per_seed: list[dict], plugins: dict[str, type]) -> dict[str, Any]:

@@ -16,7 +16,7 @@ from clfusion.core import capabilities, registry
 from clfusion.core.errors import DataError, UsageError
 from clfusion.core.source import Source
 from clfusion.experiment.decode import load_domain, wrap_sample_errors
-from clfusion.experiment.extractor import Extractor, pretrain
+from clfusion.experiment.extractor import Extractor, arrays_digest, pretrain
 from clfusion.experiment.stream import (
     DomainFeatures,
     assign_splits,
@@ -38,6 +38,9 @@ class Prepared:
     noise: dict[str, Any] | None = None
     #: the pre-training protocol: ``protocol``, held-out ``classes`` (names), ``overlap``
     pretrain: dict[str, Any] = field(default_factory=dict)
+    #: per domain the SHA-256 of its ``decoded`` samples and of its ``prepared`` inputs
+    #: (every row, before any noise): what was measured, in results.json's provenance
+    digests: dict[str, dict[str, str]] = field(default_factory=dict)
 
     @property
     def n_classes(self) -> int:
@@ -130,10 +133,12 @@ def prepare(
     extractors: dict[str, Extractor] = {}
     all_splits: list[np.ndarray] = []
     opts = {"seed": pretrain_seed, "progress": progress, "cache": cache, "noise": noise_info}
+    digests: dict[str, dict[str, str]] = {}
     for j, dom in enumerate(source.domains):
-        splits, extractor, made, dom_notes = _prepare_domain(
+        splits, extractor, made, dom_notes, prepared = _prepare_domain(
             j, dom, modalities[j], raws[j], trainable[j], held, layers, keep_inputs, opts
         )
+        digests[dom.name] = {"decoded": arrays_digest(raws[j]), "prepared": prepared}
         all_splits.append(splits)
         extractors[dom.name] = extractor
         notes += dom_notes
@@ -143,7 +148,7 @@ def prepare(
     record = {"protocol": plan.protocol, "classes": [source.classes[c] for c in plan.classes]}
     record["overlap"] = overlap
     seconds = time.perf_counter() - start
-    return Prepared(source, feats, extractors, notes, seconds, noise_info, record)
+    return Prepared(source, feats, extractors, notes, seconds, noise_info, record, digests)
 
 
 def source_pretrain_plan(source: Source, protocol: str, trainable: bool) -> Any:
@@ -164,9 +169,10 @@ def _prepare_domain(
     layers: set[int],
     keep_inputs: bool,
     opts: dict[str, Any],
-) -> tuple[np.ndarray, Extractor, dict[int, DomainFeatures], list[str]]:
+) -> tuple[np.ndarray, Extractor, dict[int, DomainFeatures], list[str], str]:
     """One domain of :func:`prepare`: its splits, its pre-trained extractor, its features per
-    ``k`` (noised where ``opts["noise"]`` names it) and the notes to print."""
+    ``k`` (noised where ``opts["noise"]`` names it), the notes to print and the digest of its
+    prepared inputs (before noise)."""
     splits, split_notes = assign_splits(
         dom.labels, dom.groups, dom.splits, needs_pretrain=trainable, pretrain_classes=held
     )
@@ -175,13 +181,14 @@ def _prepare_domain(
         dom, modality, raws, splits, opts["seed"], opts["progress"], opts["cache"]
     )
     notes += how
+    digest = arrays_digest([X_all])
     inputs = {s: X_all[splits == s] for s in ("train", "test", "unlabeled")}
     noise = opts["noise"]
     if noise is not None and noise["domain"] == dom.name:
         on = ("train", "unlabeled") if noise.get("on") == "train" else tuple(inputs)
         notes.append(_add_noise(inputs, noise["sigma"], dom.name, j, on))
     made = _features(dom, extractor, inputs, splits, layers, keep_inputs)
-    return splits, extractor, made, notes
+    return splits, extractor, made, notes, digest
 
 
 def _pretrain_domain(

@@ -39,7 +39,10 @@ def collect(argv: list[str] | None, options: dict[str, Any], prepared: Any) -> d
     """results.json's ``provenance``: ``clfusion``, ``git_commit``, ``torch``, ``numpy``,
     ``python``, ``command``, ``options`` (every resolved option, as ``config.json``),
     ``extractor_cache`` (cache key per domain, ``None`` for a domain with no extractor to
-    pre-train) and ``timestamp`` (UTC, ISO 8601)."""
+    pre-train), ``extractors`` (per domain the SHA-256 of the extractor's weights, as a model
+    bundle records it; ``None`` likewise), ``data`` (per domain the SHA-256 of its
+    ``decoded`` samples and ``prepared`` inputs), ``decoders`` (:func:`decoders`) and
+    ``timestamp`` (UTC, ISO 8601)."""
     import numpy
     import torch
 
@@ -56,5 +59,46 @@ def collect(argv: list[str] | None, options: dict[str, Any], prepared: Any) -> d
         "extractor_cache": {
             name: ext.cache_key for name, ext in sorted(prepared.extractors.items())
         },
+        "extractors": {name: ext.digest() for name, ext in sorted(prepared.extractors.items())},
+        "data": {name: dict(d) for name, d in sorted(prepared.digests.items())},
+        "decoders": decoders(),
         "timestamp": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
+
+
+#: the libraries that decode and prepare samples (a file's bytes to a prepared array), by the
+#: distribution that installs them; ``opencv`` is whichever OpenCV wheel is installed
+DECODERS = {
+    "soundfile": ("soundfile",),
+    "librosa": ("librosa",),
+    "soxr": ("soxr",),
+    "scipy": ("scipy",),
+    "opencv": ("opencv-python-headless", "opencv-python", "opencv-contrib-python"),
+    "numpy": ("numpy",),
+    "torch": ("torch",),
+}
+
+
+@cache
+def decoders() -> dict[str, str | None]:
+    """The versions of the decoding libraries (:data:`DECODERS`; ``None``: not installed)
+    and of the libsndfile soundfile loads: the same file may decode or prepare otherwise
+    under other versions (librosa's STFT runs on scipy's FFT)."""
+    from importlib import metadata
+
+    found: dict[str, str | None] = {}
+    for name, dists in DECODERS.items():
+        found[name] = None
+        for dist in dists:
+            try:
+                found[name] = metadata.version(dist)
+                break
+            except metadata.PackageNotFoundError:
+                continue
+    try:
+        import soundfile
+
+        found["libsndfile"] = str(soundfile.__libsndfile_version__)
+    except (ImportError, OSError, AttributeError):  # soundfile without its library
+        found["libsndfile"] = None
+    return found

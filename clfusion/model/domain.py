@@ -3,7 +3,6 @@ file to features), and how it is fitted when a model learns that domain."""
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -12,7 +11,7 @@ import numpy as np
 
 from clfusion.core import capabilities, registry
 from clfusion.core.errors import DataError
-from clfusion.experiment.extractor import Extractor, pretrain
+from clfusion.experiment.extractor import Extractor, pretrain, weights_digest
 
 if TYPE_CHECKING:
     from clfusion.model.model import Model
@@ -60,15 +59,6 @@ class DomainPart:
 class _Origins:
     name: str
     origins: list[str]
-
-
-def weights_digest(weights: dict[str, np.ndarray]) -> str:
-    h = hashlib.sha256()
-    for name in sorted(weights):
-        arr = np.ascontiguousarray(weights[name])
-        h.update(f"{name}|{arr.dtype}|{arr.shape}|".encode())
-        h.update(arr.tobytes())
-    return h.hexdigest()
 
 
 def fit_domain(
