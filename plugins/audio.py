@@ -8,7 +8,9 @@ core keeps a covariance matrix over the concatenated features of the last blocks
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from functools import cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -142,27 +144,36 @@ class AudioModality(ModalityBase):
         """Standardised log-mel spectrogram ``(n_mels, n_frames)`` of one fixed-length clip.
 
         Computed one clip at a time: librosa's batched STFT can differ from a single clip's in
-        the last bit, and a sample's features must not depend on the batch it came in.
+        the last bit, and a sample's features must not depend on the batch it came in. Every
+        step after the FFT is made of operations whose result does not depend on the CPU
+        (:func:`_mel_power`, :func:`_log10`), so one file prepares to the same bits on every
+        machine with the same library versions, and so keys the same cached extractor: a BLAS
+        product picks its kernel by CPU (OpenBLAS's Haswell, SkylakeX, Sandybridge kernels
+        round differently) and numpy's ``log10`` and complex ``abs`` by its SIMD dispatch.
         """
         import librosa
 
-        power = librosa.feature.melspectrogram(
-            y=wave,
-            sr=self.sample_rate,
+        stft = librosa.stft(
+            wave,
             n_fft=self.n_fft,
             hop_length=self.hop_length,
-            n_mels=self.n_mels,
-            fmin=0.0,
-            fmax=self.sample_rate / 2,
-            power=2.0,
+            window=_hann(self.n_fft),
             center=True,
             pad_mode="constant",
         )
+        power = stft.real.astype(np.float64) ** 2 + stft.imag.astype(np.float64) ** 2
+        mel = _mel_power(self._mel_bands(), power)
         # dB relative to the clip's own peak, floored top_db below it
-        db = 10.0 * np.log10(np.maximum(power, 1e-10))
+        db = 10.0 * _log10(np.maximum(mel, 1e-10))
         db = np.maximum(db, db.max() - self.top_db)
+        if db.min() == db.max():  # silence (a float64 mean of equal values is not exact)
+            return np.zeros(db.shape, dtype=np.float32)
         std = db.std()
-        return ((db - db.mean()) / max(float(std), 1e-6)).astype(np.float32)  # silence: zeros
+        return ((db - db.mean()) / max(float(std), 1e-6)).astype(np.float32)
+
+    def _mel_bands(self) -> tuple[np.ndarray, np.ndarray]:
+        """The mel filter bank: each band's bins and weights (:func:`_mel_bank`)."""
+        return _mel_bank(self.sample_rate, self.n_fft, self.n_mels)
 
     def prepare(
         self, raws: Sequence[np.ndarray], state: dict[str, np.ndarray] | None
@@ -262,12 +273,78 @@ class AudioModality(ModalityBase):
             "mel_range": [0.0, self.sample_rate / 2],
             "top_db": self.top_db,
             "normalise": "per-sample",
+            # the same bits on every CPU (:meth:`AudioModality._spectrogram`): another
+            # spectrogram than before, so other cached extractors
+            "spectrogram": "cpu-independent",
             "channels": list(CHANNELS),
             "pool3": list(POOL3),
             "head_hidden": HEAD_HIDDEN,
             "augment": dict(AUGMENT),
             "auxiliary": "flips",
         }
+
+
+@cache
+def _hann(n: int) -> np.ndarray:
+    """The periodic Hann window of ``n`` points (scipy's ``hann``, ``fftbins=True``), each
+    point rounded to float32 and held as float64: computed with Python's ``math.cos``, whose
+    last-bit differences between CPUs the rounding absorbs, not with numpy's dispatched
+    ``cos``."""
+    points = [0.5 - 0.5 * math.cos(2.0 * math.pi * i / n) for i in range(n)]
+    return np.array(points, dtype=np.float32).astype(np.float64)
+
+
+@cache
+def _mel_bank(rate: int, n_fft: int, n_mels: int) -> tuple[np.ndarray, np.ndarray]:
+    """librosa's Slaney mel filter bank over 0 Hz to Nyquist in float32 (its rounding
+    absorbs the last-bit differences of numpy's ``log`` and ``exp`` between CPUs), as the
+    bins each band spans ``(n_mels, width)`` (from its first nonzero bin on, clipped to the
+    last bin) and their weights there (float64, zero past the band's end)."""
+    import librosa
+
+    bank = librosa.filters.mel(
+        sr=rate, n_fft=n_fft, n_mels=n_mels, fmin=0.0, fmax=rate / 2, dtype=np.float32
+    ).astype(np.float64)
+    starts = [int(np.flatnonzero(row)[0]) if row.any() else 0 for row in bank]
+    ends = [int(np.flatnonzero(row)[-1]) + 1 if row.any() else 0 for row in bank]
+    width = max(1, max(e - s for s, e in zip(starts, ends, strict=True)))
+    bins = np.minimum(np.array(starts)[:, None] + np.arange(width), bank.shape[1] - 1)
+    weights = np.take_along_axis(bank, bins, axis=1)
+    weights[np.array(starts)[:, None] + np.arange(width) >= np.array(ends)[:, None]] = 0.0
+    return bins, weights
+
+
+def _mel_power(bank: tuple[np.ndarray, np.ndarray], power: np.ndarray) -> np.ndarray:
+    """The mel bands' power ``(n_mels, frames)``: per band the weighted sum over its bins of
+    ``power`` ``(bins, frames)``, in float64, by elementwise products and a reduction over
+    the bin axis (a zero weight adds an exact zero), never by a BLAS product, whose kernel,
+    and so whose rounding, depends on the CPU."""
+    bins, weights = bank
+    return np.add.reduce(weights[:, :, None] * power[bins], axis=1)
+
+
+#: ln 2 and 1 / ln 10 in float64
+_LN2 = 0.6931471805599453
+_INV_LN10 = 0.43429448190325176
+#: terms of the series of atanh used by :func:`_log10` (|s| <= 0.172: 1e-19 left over)
+_ATANH_TERMS = 13
+
+
+def _log10(x: np.ndarray) -> np.ndarray:
+    """``log10(x)`` for positive finite ``x``, in float64, to about 1e-16 relative, from exact
+    steps only (``frexp``, ``+ - * /``), so the same bits on any CPU: numpy's own ``log10``
+    takes a SIMD routine chosen by the CPU (AVX512 machines round otherwise). ``x = m 2^e``
+    with ``m`` in [sqrt(1/2), sqrt(2)); ``ln m = 2 atanh(s)``, ``s = (m - 1) / (m + 1)``."""
+    m, e = np.frexp(np.asarray(x, dtype=np.float64))
+    low = m < math.sqrt(0.5)
+    m = np.where(low, m * 2.0, m)
+    e = e - low
+    s = (m - 1.0) / (m + 1.0)
+    s2 = s * s
+    series = np.full_like(s, 1.0 / (2 * _ATANH_TERMS - 1))
+    for k in range(_ATANH_TERMS - 2, -1, -1):
+        series = series * s2 + 1.0 / (2 * k + 1)
+    return (2.0 * s * series + e * _LN2) * _INV_LN10
 
 
 def _conv_block(in_ch: int, out_ch: int, pool: nn.Module) -> nn.Sequential:
