@@ -67,7 +67,8 @@ class AudioModality(ModalityBase):
     # The pre-training objective: label-smoothed cross-entropy on randomly shifted and masked
     # spectrograms plus a 4-way flip-prediction head (:meth:`augment`, :meth:`auxiliary`). On
     # av-digits it lifts the AUROC of never-seen digits from 0.90 (plain cross-entropy, 40
-    # epochs) to 0.93 through this trainer (0.95 with the study's own draws; 80 epochs), but
+    # epochs) to 0.93 through the two-pass trainer before the one-pass objective (not yet
+    # re-measured; 0.95 with the study's own draws; 80 epochs), but
     # not on speakers the repository lacks (0.82-0.84 either way; tools/extractor_study.py
     # --domain audio, seeds 0-2). Smaller batches generalised better than 32.
     epochs = 80

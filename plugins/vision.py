@@ -263,7 +263,8 @@ class VisionModality(ModalityBase):
     # The pre-training objective: cross-entropy with label smoothing on randomly warped
     # images plus a 4-way rotation-prediction head (:meth:`augment`, :meth:`auxiliary`). On
     # av-digits it lifts the AUROC of never-seen digits from 0.86 (plain cross-entropy, 12
-    # epochs) to 0.93 through this trainer (0.95 with the study's own draws; 24 epochs), known
+    # epochs) to 0.93 through the two-pass trainer before the one-pass objective (not yet
+    # re-measured; 0.95 with the study's own draws; 24 epochs), known
     # accuracy 97% (tools/extractor_study.py, seeds 0-2). About 1 s an epoch for ~1000 32x32
     # images on one CPU thread.
     epochs = 24

@@ -123,3 +123,27 @@ def test_the_spectrogram_view_shifts_and_masks_within_its_bounds():
                   if torch.equal(view[i][kept], torch.roll(x[i], s, 2)[kept])]  # fmt: skip
         assert shifts, f"view {i} is no shift of its clip"
     assert not torch.equal(view, x)
+
+
+def test_one_forward_pass_serves_both_tasks(digits):
+    """With an auxiliary task the network runs once per minibatch, on the first half's view
+    and the second half's transformed copy, the class head scored on the first half only;
+    and the objective keys its own cache entries (plain cross-entropy keeps its keys)."""
+    from torch import nn
+
+    X, y = digits
+    modality = _Counted()
+    settings = modality.training()
+    blocks, head = modality.build_network(tuple(X.shape[1:]), 3)
+    body = nn.Sequential(*blocks)
+    passes: list[int] = []
+    body.register_forward_hook(lambda _m, args, _out: passes.append(len(args[0])))
+    objective = extractor._Objective(modality, settings, body, head, tuple(X.shape[1:]), 0)
+    xb, yb = torch.from_numpy(X[:9]), torch.from_numpy(y[:9].astype(np.int64))
+    loss, logits, scored = objective(xb, yb)
+    assert passes == [9] and logits.shape[0] == 5 and torch.equal(scored, yb[:5])
+    loss.backward()
+    assert objective.extra.weight.grad is not None and objective.extra.weight.grad.abs().sum() > 0
+    key = extractor._training_key(settings)
+    assert key["auxiliary_pass"] == extractor.AUXILIARY_PASS and key["optimizer"] == "adam-fused"
+    assert "auxiliary_pass" not in extractor._training_key(_Plain().training())

@@ -26,6 +26,9 @@ from clfusion.core.errors import UsageError
 from clfusion.core.files import atomic_write, file_lock
 
 CACHE_FORMAT = 1
+#: how the auxiliary task shares a minibatch (:class:`_Objective`), in the cache key of an
+#: objective with one: ``half``, the batch's second half transformed, one forward pass
+AUXILIARY_PASS = "half"
 #: a block whose flattened output is larger is average-pooled down to at most this many values
 #: ("standardised to a fixed dimension", as the paper does before concatenating layers)
 MAX_BLOCK_DIM = 512
@@ -186,6 +189,9 @@ def _training_key(settings: Any) -> dict[str, Any]:
         value = getattr(settings, f.name)
         if f.default is dataclasses.MISSING or value != f.default:
             out[f.name] = value
+    if out.get("auxiliary_classes"):  # the one-pass objective trains other weights
+        out["auxiliary_pass"] = AUXILIARY_PASS
+        out["optimizer"] = "adam-fused"
     return out
 
 
@@ -315,7 +321,7 @@ def _train(
     body = nn.Sequential(*blocks)
     objective = _Objective(modality, settings, body, head, tuple(X.shape[1:]), seed)
     model = nn.ModuleList([body, head, objective.extra]).to(device)
-    opt = torch.optim.Adam(model.parameters(), lr=settings.lr)
+    opt = _optimizer(settings, model.parameters())
     Xt = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32)).to(device)
     yt = torch.from_numpy(np.asarray(y, dtype=np.int64)).to(device)
     gen = torch.Generator().manual_seed(seed)
@@ -328,19 +334,20 @@ def _train(
     for epoch in bar:
         model.train()
         order = torch.randperm(len(Xt), generator=gen).to(device)
-        correct = 0
+        correct = seen = 0
         total_loss = 0.0
         for start in range(0, len(Xt), settings.batch_size):
             idx = order[start : start + settings.batch_size]
             if len(idx) < 2:  # batch norm cannot train on a single sample
                 continue
-            loss, logits = objective(Xt[idx], yt[idx])
+            loss, logits, scored = objective(Xt[idx], yt[idx])
             opt.zero_grad()
             loss.backward()
             opt.step()
             total_loss += loss.item() * len(idx)
-            correct += int((logits.argmax(1) == yt[idx]).sum())
-        acc = 100.0 * correct / len(Xt)
+            correct += int((logits.argmax(1) == scored).sum())
+            seen += len(scored)
+        acc = 100.0 * correct / max(seen, 1)
         history.append({"epoch": epoch, "loss": total_loss / len(Xt), "accuracy": acc})
         bar.set_postfix(loss=f"{total_loss / len(Xt):.3f}", acc=f"{acc:.1f}%")
     model.eval()
@@ -348,14 +355,30 @@ def _train(
     return acc, history
 
 
+def _optimizer(settings: Any, parameters: Any) -> Any:
+    """Adam at the modality's learning rate; with an auxiliary task, torch's fused CPU
+    implementation (one kernel for every tensor: 2.9 ms a step on the vision network's 2.4 M
+    parameters against 18.8 ms, a third of a one-pass step). Plain cross-entropy keeps the
+    reference implementation, and so the weights its unchanged cache keys name."""
+    import torch
+
+    fused = bool(settings.auxiliary_classes)
+    return torch.optim.Adam(parameters, lr=settings.lr, **({"fused": True} if fused else {}))
+
+
 class _Objective:
     """One minibatch's pre-training loss under a modality's :class:`TrainingSettings`:
     cross-entropy (label-smoothed as set) of the class head on the batch, or on the
-    modality's random view of it; plus, with ``auxiliary_classes``, the cross-entropy of a
-    linear head on the last block's flattened output telling the modality's auxiliary
-    transforms apart (Gidaris et al. 2018's rotation prediction is one such task). Random
-    views and transforms draw from their own generator, so the shuffling order is the same
-    whatever the objective."""
+    modality's random view of it; with ``auxiliary_classes``, the batch's second half is
+    replaced by the modality's auxiliary transforms of it, on which a linear head on the last
+    block's flattened output tells the transforms apart (Gidaris et al. 2018's rotation
+    prediction is one such task) while the class head learns from the first half.
+
+    One forward pass over the batch serves both tasks (:data:`AUXILIARY_PASS`): on a CPU the
+    cost of a pass is its rows, so the earlier second pass over a transformed copy of the
+    whole batch doubled pre-training (measured in ``perf/pretrain_cost.py``); the number of
+    optimiser steps is unchanged. Random views and transforms draw from their own generator,
+    so the shuffling order is the same whatever the objective."""
 
     def __init__(
         self, modality: Any, settings: Any, body: Any, head: Any, shape: tuple, seed: int
@@ -373,14 +396,20 @@ class _Objective:
             self.extra = nn.Linear(width, settings.auxiliary_classes)
         self.gen = torch.Generator().manual_seed(seed + 1)
 
-    def __call__(self, x: Any, y: Any) -> tuple[Any, Any]:
-        """``(loss, class logits)`` of one minibatch."""
+    def __call__(self, x: Any, y: Any) -> tuple[Any, Any, Any]:
+        """``(loss, class logits, the labels they are scored against)`` of one minibatch (the
+        first half's labels when the auxiliary task takes the second half)."""
+        import torch
+
         if self.settings.augment:
             x = self.modality.augment(x, self.gen)
-        logits = self.head(self.body(x))
-        loss = self.loss(logits, y)
-        if self.settings.auxiliary_classes:
-            moved, targets = self.modality.auxiliary(x, self.gen)
-            aux = self.extra(self.body(moved).flatten(1))
-            loss = loss + self.loss(aux, targets.to(aux.device))
-        return loss, logits
+        if not self.settings.auxiliary_classes:
+            logits = self.head(self.body(x))
+            return self.loss(logits, y), logits, y
+        half = (len(x) + 1) // 2
+        moved, targets = self.modality.auxiliary(x[half:], self.gen)
+        h = self.body(torch.cat([x[:half], moved]))
+        logits = self.head(h[:half])
+        aux = self.extra(h[half:].flatten(1))
+        loss = self.loss(logits, y[:half]) + self.loss(aux, targets.to(aux.device))
+        return loss, logits, y[:half]
