@@ -147,3 +147,16 @@ def test_a_run_records_its_rows_digests_and_decoders(digits_npz, tmp_path):
     again = Experiment("fecam", data=digits_npz, seeds=2, experiences=2, progress=False).run()
     assert again.data["provenance"]["data"] == prov["data"]  # a digest of the data, not a run
     assert uncertainty.interval_cell(stored) != uncertainty.NO_INTERVAL
+
+
+def test_the_csv_carries_the_same_intervals_as_the_tables():
+    import csv
+    import io
+
+    rng = np.random.default_rng(5)
+    base = _rows(0.6, 200, 3, rng)
+    runs = [_run({"a": base}), _run({"a": [b | True for b in base]}), {"domains": ["a"]}]
+    rows = list(csv.DictReader(io.StringIO(comparison.csv_text(runs, ["x", "y", "old"]))))
+    found = uncertainty.interval(uncertainty.rows_of(runs[1]))
+    assert float(rows[1]["final_ci_low"]) == found.low and rows[1]["vs_first_differs"] == "True"
+    assert rows[0]["vs_first_value"] == "" and rows[2]["final_ci_value"] == ""

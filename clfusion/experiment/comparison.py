@@ -285,17 +285,40 @@ def csv_text(results: list[dict[str, Any]], labels: list[str]) -> str:
     metrics += [(k, lambda r, k=k: r.get(k)) for k in ("fused", "forgetting", "seconds")]
     header = ["benchmark", "run", "strategy", "seeds"]
     header += [f"{name}_{part}" for name, _ in metrics for part in ("mean", "std")]
-    header += ["memory_bytes"]
+    header += ["memory_bytes", *BOOTSTRAP_COLUMNS]
     text = io.StringIO()
     writer = csv.writer(text, lineterminator="\n")
     writer.writerow(header)
-    for label, r in zip(labels, results, strict=True):
+    for i, (label, r) in enumerate(zip(labels, results, strict=True)):
         row = [r.get("benchmark"), label, r.get("strategy"), len(r.get("seeds", []))]
         for _, get in metrics:
             ms = get(r) or {}
             row += [_number(ms.get("mean")), _number(ms.get("std"))]
-        writer.writerow([*row, r.get("memory_bytes", "")])
+        writer.writerow([*row, r.get("memory_bytes", ""), *_bootstrap_cells(results[0], r, i)])
     return text.getvalue()
+
+
+#: the CSV's bootstrap columns (:mod:`clfusion.experiment.uncertainty`; empty without per-row
+#: correctness): the final accuracy's interval, the difference from the first row, its
+#: interval, whether it differs at 95% and whether the two could be paired
+BOOTSTRAP_COLUMNS = (
+    "final_ci_value", "final_ci_low", "final_ci_high", "vs_first_value", "vs_first_low",
+    "vs_first_high", "vs_first_differs", "vs_first_paired",
+)  # fmt: skip
+
+
+def _bootstrap_cells(first: dict[str, Any], result: dict[str, Any], index: int) -> list[str]:
+    rows, base = uncertainty.rows_of(result), uncertainty.rows_of(first)
+    if rows is None:
+        return [""] * len(BOOTSTRAP_COLUMNS)
+    found = uncertainty.interval(rows)
+    cells = [_number(found.value), _number(found.low), _number(found.high)]
+    if index == 0 or base is None:
+        return cells + [""] * 5
+    diff = uncertainty.difference(base, rows)
+    i = diff.interval
+    return cells + [_number(i.value), _number(i.low), _number(i.high), str(diff.differs),
+                    str(diff.paired)]  # fmt: skip
 
 
 def _number(value: Any) -> str:
