@@ -100,7 +100,14 @@ def test_pairing_rests_on_the_rows_and_fails_over_to_independent_draws():
 
 
 def test_stored_results_without_rows_say_re_run_instead_of_failing():
-    stored = [results.validate(STORED / f"{n}.json") for n in ("exfecam", "fecam")]
+    """A results file of an older run (no per-row correctness): a stored one with its
+    ``correct`` records taken out."""
+    stored = []
+    for name in ("exfecam", "fecam"):
+        data = json.loads((STORED / f"{name}.json").read_text())
+        for seed in data["per_seed"]:
+            seed.pop("correct", None)
+        stored.append(data)
     header, body = comparison.rows(stored, ["exfecam", "fecam"])
     cells = dict(zip(header, body[1], strict=True))
     assert cells[comparison.INTERVAL] == uncertainty.NO_INTERVAL
