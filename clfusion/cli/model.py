@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -55,7 +56,12 @@ def add_commands(sub: Any, param_type: Any) -> None:
         default=None,
         help="DATA holds no manifest: predict every file of this domain's modality in it",
     )
-    predict.add_argument("--out", type=Path, default=None, help="CSV file (default stdout)")
+    predict.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="CSV file (default or '-': stdout; a device or FIFO is written into, not replaced)",
+    )
     learn = sub.add_parser(
         "learn", help="continue learning a saved model (new rows, classes or domains)"
     )
@@ -105,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
     if args.command == "learn":
         # the lock spans read, learn and write: a learn that waited reads what the other wrote
         out = args.out or args.model
+        _check_folder(out)
         with bundle_lock(out, wait=not args.no_wait):
             model = Model.load(args.model)
             model.learn(args.data, progress=not args.quiet)
@@ -113,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
     if args.command == "merge":
         if len(args.models) < 2:
             raise UsageError("merge takes at least two models")
+        _check_folder(args.out)
         with bundle_lock(args.out, wait=not args.no_wait):
             models = [Model.load(m) for m in args.models]
             model = models[0].merge(*models[1:])
@@ -121,9 +129,17 @@ def run(args: argparse.Namespace) -> int:
     return _predict(Model.load(args.model), args.data, args.out, args.domain)
 
 
+def _check_folder(out: Path) -> None:
+    """A model is a folder: ``--out`` naming a file, a device or a FIFO is refused now, before
+    any learning, and is never replaced (:func:`clfusion.core.bundle.BundleWriter`)."""
+    if os.path.lexists(out) and not out.is_dir():
+        raise UsageError(f"--out {out} is not a folder; a model is written as a folder")
+
+
 def _check_overwrite(out: Path, force: bool) -> None:
     """``fit --out`` over an existing bundle (or anything else) replaces it only with
     ``--force``, as ``bench`` does: a model a robot learned for hours is not lost to a typo."""
+    _check_folder(out)
     if out.exists() and not force:
         what = "a model bundle" if (out / "model.json").exists() else "something"
         raise UsageError(f"{out} holds {what} already: pass --force to replace it")

@@ -70,6 +70,8 @@ class BundleWriter:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
+        if os.path.lexists(self.path) and not self.path.is_dir():  # a file, a device, a FIFO
+            raise DataError(f"{self.path} exists and is not a folder; a model is not written there")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         sweep_litter(self.path)
         self.tmp = temporary_sibling(self.path)

@@ -3,24 +3,40 @@
 from __future__ import annotations
 
 import ctypes
+import errno
 import os
 import re
 import secrets
 import shutil
+import stat
+import sys
+import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
 
+Content = str | bytes | Callable[[Path], object]
 
-def atomic_write(path: str | Path, data: str | bytes | Callable[[Path], object]) -> Path:
+
+def atomic_write(path: str | Path, data: Content) -> Path:
     """Write ``path`` through a temporary file beside it, flushed to disk, then renamed over.
 
     ``data`` is the content (``str`` is written as UTF-8) or a callback that writes a file at
     the path it is given (``fig.savefig``, ``safetensors.save_file``). Readers see the old file
     or the new one, never a mix; on an error the temporary file is removed and the old file
     stays. Parent folders are created. Returns ``path``.
+
+    Only a regular file (or a missing one) is ever replaced: ``-`` is standard output, and a
+    character device or a FIFO that is there already (``/dev/null``, a pipe) is written into
+    as it is, never renamed over (as root, a rename would put a regular file in place of the
+    system's ``/dev/null``). A folder, a socket or a block device is refused
+    (:func:`write_into`).
     """
+    if str(path) == "-":
+        return write_into(Path("-"), data)
     path = Path(path)
+    if not regular_or_missing(path):
+        return write_into(path, data)
     path.parent.mkdir(parents=True, exist_ok=True)
     sweep_litter(path)
     # unique per writer, so two processes writing the same file never share a temporary one
@@ -41,6 +57,60 @@ def atomic_write(path: str | Path, data: str | bytes | Callable[[Path], object])
         raise
     fsync_path(path.parent)
     return path
+
+
+def regular_or_missing(path: Path) -> bool:
+    """Whether ``path`` (links followed) is a regular file or names nothing: what a rename
+    may replace."""
+    try:
+        return stat.S_ISREG(os.stat(path).st_mode)
+    except FileNotFoundError:
+        return True
+    except OSError:  # a dangling link, a path through a file: the write says what is wrong
+        return True
+
+
+#: what is never written into nor replaced, by ``stat`` test, with why, for the one line
+_REFUSED = (
+    (stat.S_ISDIR, errno.EISDIR, "a folder, not a file"),
+    (stat.S_ISSOCK, errno.EINVAL, "a socket, which clfusion never writes into nor replaces"),
+    (stat.S_ISBLK, errno.EINVAL, "a block device (a disk), which clfusion never writes into"),
+)
+
+
+def write_into(path: Path, data: Content) -> Path:
+    """Write ``data`` into what ``path`` already is (``-``: standard output; a character
+    device or a FIFO) with no temporary file beside it and no rename: the node stays what it
+    was. A folder, a socket or a block device is an ``OSError`` naming it (one line in the
+    CLI). A callback writes into a private temporary folder first (it may rename its file,
+    as the bag writer does), and the bytes are then copied in."""
+    if str(path) != "-":
+        mode = os.stat(path).st_mode
+        for test, code, what in _REFUSED:
+            if test(mode):
+                raise OSError(code, what, str(path))
+    if callable(data):
+        with tempfile.TemporaryDirectory(prefix="clfusion-") as folder:
+            tmp = Path(folder) / (path.name or "out")
+            run_writer(data, tmp, path)
+            _copy_into(path, tmp.read_bytes())
+    else:
+        _copy_into(path, data.encode("utf-8") if isinstance(data, str) else data)
+    return path
+
+
+def _copy_into(path: Path, raw: bytes) -> None:
+    """``raw`` into standard output (``-``) or into the node ``path``, opened without
+    ``O_CREAT`` so that a node removed meanwhile is an error, not a new regular file."""
+    if str(path) == "-":
+        sys.stdout.flush()
+        sys.stdout.buffer.write(raw)
+        sys.stdout.buffer.flush()
+        return
+    with naming(path):
+        fd = os.open(path, os.O_WRONLY | getattr(os, "O_NOCTTY", 0))
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(raw)
 
 
 def discard(tmp: Path) -> None:
@@ -116,8 +186,10 @@ def sweep_litter(path: Path) -> list[Path]:
             continue
         if entry.is_dir(follow_symlinks=False):
             shutil.rmtree(entry.path, ignore_errors=True)
-        else:
+        elif entry.is_file(follow_symlinks=False):
             Path(entry.path).unlink(missing_ok=True)
+        else:  # a link, a device, a FIFO under a litter name: not what a writer leaves
+            continue
         removed.append(Path(entry.path))
     return removed
 
@@ -164,6 +236,8 @@ def swap_folder(new: Path, path: Path) -> Path:
     never a mix. The old one goes through a :func:`temporary_sibling` name, so a kill while
     it is being removed leaves litter that :func:`sweep_litter` clears."""
     new, path = Path(new), Path(path)
+    if os.path.lexists(path) and not path.is_dir():
+        raise OSError(errno.ENOTDIR, "not a folder; a folder only replaces a folder", str(path))
     for folder in (new, *new.rglob("*")):
         if folder.is_dir():
             fsync_path(folder)
