@@ -62,6 +62,7 @@ def add_commands(sub: Any, param_type: Any) -> None:
         default=None,
         help="CSV file (default or '-': stdout; a device or FIFO is written into, not replaced)",
     )
+    _budget(predict)
     learn = sub.add_parser(
         "learn", help="continue learning a saved model (new rows, classes or domains)"
     )
@@ -70,12 +71,27 @@ def add_commands(sub: Any, param_type: Any) -> None:
     learn.add_argument("--out", type=Path, default=None, help="model folder (default --model)")
     learn.add_argument("--quiet", action="store_true", help="no progress bars")
     _no_wait(learn)
+    _budget(learn)
     merge = sub.add_parser(
         "merge", help="merge a fleet's models (same extractors, any class lists) into one"
     )
     merge.add_argument("models", type=Path, nargs="+", metavar="MODEL", help="two or more")
     merge.add_argument("--out", type=Path, required=True)
     _no_wait(merge)
+    _budget(merge)
+
+
+def _budget(parser: Any) -> None:
+    from clfusion.model.cost import BUDGET_ENV, DEFAULT_BUDGET
+
+    parser.add_argument(
+        "--memory-budget",
+        default=None,
+        metavar="SIZE",
+        help="most memory a model may need to be loaded (parameters, one window's activations, "
+        f"strategy state), as bytes or 512M, 4G (default ${BUDGET_ENV} or "
+        f"{DEFAULT_BUDGET >> 30}G): a bundle declaring more is refused before anything is built",
+    )
 
 
 def _no_wait(parser: Any) -> None:
@@ -113,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
         out = args.out or args.model
         _check_folder(out)
         with bundle_lock(out, wait=not args.no_wait):
-            model = Model.load(args.model)
+            model = Model.load(args.model, memory_budget=args.memory_budget)
             model.learn(args.data, progress=not args.quiet)
             _report_learned(model, model.save(out))
         return 0
@@ -122,11 +138,12 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError("merge takes at least two models")
         _check_folder(args.out)
         with bundle_lock(args.out, wait=not args.no_wait):
-            models = [Model.load(m) for m in args.models]
+            models = [Model.load(m, memory_budget=args.memory_budget) for m in args.models]
             model = models[0].merge(*models[1:])
             _report_learned(model, model.save(args.out))
         return 0
-    return _predict(Model.load(args.model), args.data, args.out, args.domain)
+    model = Model.load(args.model, memory_budget=args.memory_budget)
+    return _predict(model, args.data, args.out, args.domain)
 
 
 def _check_folder(out: Path) -> None:

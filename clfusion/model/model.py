@@ -41,10 +41,12 @@ from clfusion.model.calibration import (
     recalibrate,
     temperature,
 )
+from clfusion.model.cost import budget
 from clfusion.model.domain import DomainPart, fit_domain, held_classes, weights_digest
 from clfusion.model.reading import (
     STRATEGY_FILE,
     UNKNOWN_QUANTILE,
+    check_cost,
     check_description,
     json_object,
     load_part,
@@ -508,15 +510,18 @@ class Model:
             raise
 
     @classmethod
-    def load(cls, path: str | Path) -> Model:
+    def load(cls, path: str | Path, *, memory_budget: int | str | None = None) -> Model:
         """Read a bundle; every file is checked before any is used
-        (:mod:`clfusion.core.bundle`)."""
+        (:mod:`clfusion.core.bundle`), and what it will cost in memory before anything is
+        built (:mod:`clfusion.model.cost`: ``memory_budget`` bytes, or a size like ``"4G"``;
+        default ``CLFUSION_MODEL_BUDGET`` or 2 GiB)."""
         bundle = BundleReader(path)
         where = bundle.path / "model.json"
         info = check_description(bundle.json("model.json"), where)
         classes, strategy_info, entries, history = (
             info["classes"], info["strategy"], info["domains"], info["history"]
         )  # fmt: skip
+        check_cost(bundle, entries, budget(memory_budget))
         strategy_cls = registry.strategies().get(strategy_info["name"])
         if strategy_cls is None:
             raise DataError(f"{where}: strategy {strategy_info['name']!r} is not installed here")

@@ -16,6 +16,7 @@ from clfusion.core.errors import DataError
 from clfusion.core.strategy import Strategy, parse_state
 from clfusion.experiment.extractor import Extractor
 from clfusion.experiment.stream import PRETRAIN_PROTOCOLS
+from clfusion.model.cost import Cost, check_budget, network_cost, state_bytes
 from clfusion.model.domain import DomainPart
 
 #: default share of a class's training rows inside its unknown cut (the model's docstring)
@@ -158,9 +159,9 @@ def read_scales(bundle: BundleReader) -> dict[str, np.ndarray]:
         raise DataError(f"{where}: not the model's unknown calibration ({exc})") from None
 
 
-def load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
-    import torch
-
+def entry_sizes(bundle: BundleReader, entry: Any) -> tuple[str, str, tuple[int, ...], int, Any]:
+    """A domain entry's name, modality name, input shape, pre-training class count and
+    installed modality, each checked (sizes a damaged file could make absurd included)."""
     where = bundle.path / "model.json"
     try:
         name, modality_name = str(entry["name"]), str(entry["modality"])
@@ -168,7 +169,6 @@ def load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
         n_pre = int(entry["n_pretrain_classes"])
     except (KeyError, TypeError, ValueError, OverflowError) as exc:  # a size of inf
         raise DataError(f"{where}: a domain entry is incomplete ({exc})") from None
-    # sizes a damaged file could make absurd: checked before any array or network is built
     if not shape or min(shape) < 1 or int(np.prod(shape, dtype=object)) > MAX_INPUT_VALUES:
         raise DataError(f"{where}: domain {name!r}: input_shape {list(shape)} is not usable")
     if not 0 <= n_pre <= MAX_PRETRAIN_CLASSES:
@@ -176,6 +176,41 @@ def load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
     modality = registry.modalities().get(modality_name)
     if modality is None:
         raise DataError(f"{where}: domain {name!r} needs modality {modality_name!r}, not installed")
+    return name, modality_name, shape, n_pre, modality
+
+
+def check_cost(bundle: BundleReader, entries: list[Any], limit: int) -> Cost:
+    """What loading the bundle will hold in memory (:mod:`clfusion.model.cost`), refused in
+    one line over ``limit`` bytes, before any network or state is built."""
+    cost = Cost(state_bytes=state_bytes(bundle, STRATEGY_FILE))
+    for entry in entries:
+        name, modality_name, shape, n_pre, modality = entry_sizes(bundle, entry)
+        try:
+            counted = network_cost(modality, shape, n_pre)
+        except (ValueError, TypeError, IndexError) as exc:
+            raise _shape_refused(bundle, name, modality_name, shape, exc) from None
+        if counted is not None:
+            cost.parameters += counted[0]
+            cost.activations += counted[1]
+    check_budget(cost, limit, bundle.path)
+    return cost
+
+
+def _shape_refused(
+    bundle: BundleReader, name: str, modality: str, shape: tuple[int, ...], exc: Exception
+) -> DataError:
+    first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return DataError(
+        f"{bundle.path / 'model.json'}: domain {name!r}: input_shape {list(shape)} does not fit "
+        f"the {modality} network ({first})"
+    )
+
+
+def load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
+    import torch
+
+    where = bundle.path / "model.json"
+    name, modality_name, shape, n_pre, modality = entry_sizes(bundle, entry)
     if json.loads(json.dumps(modality.config(), default=str)) != entry.get("config"):
         raise DataError(
             f"{where}: domain {name!r}: the installed {modality_name} modality is configured "
@@ -186,7 +221,10 @@ def load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
     if entry.get("extractor"):
         weights, _ = bundle.arrays(entry["extractor"])
         torch.manual_seed(0)
-        built = modality.build_network(shape, max(n_pre, 1))
+        try:
+            built = modality.build_network(shape, max(n_pre, 1))
+        except (ValueError, TypeError, IndexError) as exc:  # the wrong rank: damaged
+            raise _shape_refused(bundle, name, modality_name, shape, exc) from None
         if built is None:
             raise DataError(f"{where}: domain {name!r} has weights but {modality_name} no network")
         blocks = built[0]
