@@ -7,9 +7,9 @@ The outcome of every example must be a result or a one-line :class:`clfusion.cor
 ClfusionError` (what the CLI prints and exits on): any other exception, an example over the
 deadline (a hang), a non-finite score or a file changed behind the caller's back fails.
 
-The default suite runs 2,350 examples (:data:`SCALE` 1); ``CLFUSION_FUZZ_LONG=1``
+The default suite runs 2,470 examples (:data:`SCALE` 1); ``CLFUSION_FUZZ_LONG=1``
 (what the ``fuzz``-marked :func:`test_the_long_fuzz_run` sets for a child pytest) multiplies
-every count by :data:`LONG_SCALE`, 11,750 in all. Both are derandomised (the same examples on
+every count by :data:`LONG_SCALE`, 12,350 in all. Both are derandomised (the same examples on
 every run); ``CLFUSION_FUZZ_RANDOM=1`` draws new ones. Each property counts the examples it
 ran; with ``CLFUSION_FUZZ_COUNTS=FILE`` the counts are written there at the end.
 """
@@ -467,6 +467,73 @@ def test_model_load_on_mutated_bundles(small_model, scratch, target, ops, swap, 
             found = outcome(model.classify, name, raw)
             assert found is None or len(found[0]) == 1
     assert digest(small_model) == before  # the good bundle is never touched
+
+
+#: sides of a crafted input shape: real ones, and ones that declare gigabytes (issue 35)
+SIDES = st.one_of(st.integers(1, 64), st.integers(1, 10**8), st.sampled_from([150_000, 7_456_540]))
+#: the memory budget the crafted bundles are loaded under, and what an example may add to the
+#: process's peak memory (KiB): a few times the budget (a probe window, its float64 copy),
+#: far below the gigabytes a declared shape over it would take if it were built
+CRAFTED_BUDGET = 256 << 20
+CRAFTED_PEAK_KIB = 1 << 20
+
+
+def _craft(good: Path, work: Path, entry: dict, damage: tuple[int, int, float] | None) -> Path:
+    """A copy of the good bundle with domain ``a``'s entry changed and, with ``damage``, one
+    value of one float tensor made ``inf``/``nan`` (checksums recomputed: the checks behind
+    them are what is tested)."""
+    from safetensors.numpy import load_file, save_file
+
+    shutil.rmtree(work, ignore_errors=True)
+    shutil.copytree(good, work)
+    info = json.loads((work / "model.json").read_text())
+    info["domains"][0].update(entry)
+    (work / "model.json").write_text(json.dumps(info))
+    if damage is not None:
+        files = sorted(p.name for p in work.glob("*.safetensors"))
+        file = work / files[damage[0] % len(files)]
+        arrays = load_file(str(file))
+        floats = sorted(k for k, a in arrays.items() if a.dtype.kind == "f" and a.size)
+        key = floats[damage[1] % len(floats)]
+        arrays[key] = arrays[key].copy()
+        arrays[key].reshape(-1)[damage[1] % arrays[key].size] = damage[2]
+        save_file(arrays, str(file))
+    _reseal(work)
+    return work
+
+
+@fuzz(120, deadline_ms=8000)
+@given(
+    modality=st.sampled_from(["tactile", "vision", "audio", "features"]),
+    shape=st.lists(SIDES, min_size=1, max_size=4),
+    n_pre=st.integers(0, 100_000),
+    damage=st.one_of(
+        st.none(),
+        st.tuples(
+            st.integers(0, 9), st.integers(0, 999), st.sampled_from([np.inf, -np.inf, np.nan])
+        ),
+    ),
+)
+def test_model_load_on_crafted_costly_or_non_finite_bundles(
+    small_model, scratch, modality, shape, n_pre, damage
+):
+    """A bundle declaring a network of gigabytes, a shape of the wrong rank, or a non-finite
+    tensor: a one-line error with nothing of that size allocated; a damaged tensor is never
+    loaded."""
+    import resource
+
+    from clfusion.model.model import Model
+
+    COUNTS["bundle-crafted"] += 1
+    entry = {"modality": modality, "input_shape": shape, "n_pretrain_classes": n_pre}
+    work = _craft(small_model, scratch / "crafted", entry, damage)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    model = outcome(Model.load, work, memory_budget=CRAFTED_BUDGET)
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - peak < CRAFTED_PEAK_KIB
+    assert model is None or damage is None  # a damaged tensor never loads
+    if model is not None:
+        for part in model.domains.values():
+            assert all(np.isfinite(a).all() for a in (part.prep_state or {}).values())
 
 
 @fuzz(150)

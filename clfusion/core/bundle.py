@@ -88,6 +88,12 @@ class BundleWriter:
         from safetensors.numpy import save_file
 
         clean = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
+        bad = first_non_finite(clean)
+        if bad is not None:  # a learn or merge gone wrong never reaches the disk
+            raise DataError(
+                f"{self.path / name}: tensor {bad!r} would hold NaN or infinite values; "
+                f"not written ({self.path} is left as it was)"
+            )
         self._write(name, lambda p: save_file(clean, str(p), metadata=meta))
 
     def _write(self, name: str, write: Callable[[Path], object]) -> None:
@@ -131,6 +137,22 @@ def _swap_in(tmp: Path, path: Path) -> None:
         os.replace(tmp, path)
         shutil.rmtree(old, ignore_errors=True)
     fsync_path(path.parent)
+
+
+def first_non_finite(arrays: dict[str, np.ndarray]) -> str | None:
+    """The name of the first float array holding a NaN or an infinity, or ``None``. One
+    ``inf`` in a packed prototype made every row of its domain one class with score ``nan``,
+    and a NaN mean made its class never predicted, both with exit 0: so no float array of a
+    bundle is written or read so. An old bundle's per-class ``cuts`` may hold ``+inf`` (no
+    cut: its class is never flagged), which is what it meant."""
+    for key in sorted(arrays):
+        a = arrays[key]
+        if a.dtype.kind not in "fc" or np.isfinite(a).all():
+            continue
+        if key.rsplit("|", 1)[-1] == "cuts" and not np.isnan(a).any() and (a > -np.inf).all():
+            continue
+        return key
+    return None
 
 
 # -- reading ------------------------------------------------------------------------------
@@ -240,6 +262,9 @@ class BundleReader:
                 arrays = {k: fh.get_tensor(k) for k in fh.keys()}  # noqa: SIM118
         except (SafetensorError, OSError, ValueError) as exc:
             raise DataError(f"{file}: not a safetensors file ({exc})") from None
+        bad = first_non_finite(arrays)
+        if bad is not None:
+            raise DataError(f"{file}: tensor {bad!r} holds NaN or infinite values (damaged)")
         return arrays, meta
 
     def _need(self, name: str) -> Path:

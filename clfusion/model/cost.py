@@ -103,6 +103,7 @@ def _activations(blocks: Any, shape: tuple[int, ...]) -> int:
 
     leaves = [m for m in blocks.modules() if not list(m.children())]
     hooks = [m.register_forward_hook(count) for m in leaves]
+    blocks.eval()  # as features are computed: batch norm takes a batch of one
     try:
         with torch.no_grad():
             x = torch.zeros((1, *shape))
