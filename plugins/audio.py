@@ -37,6 +37,12 @@ FLIPS: tuple[tuple[bool, bool], ...] = ((False, False), (True, False), (False, T
 
 #: the longest waveform :meth:`AudioModality.load` resamples to (about 17 min at 8 kHz)
 MAX_RESAMPLED = 1 << 23
+#: the most values (frames x channels) :meth:`AudioModality.load` decodes from one file: 5.8
+#: min of mono 48 kHz, 35 s of 8 channels (about 400 MB at the most, resampling included). A
+#: 237 KB FLAC of 10 min of 8 channels (230 million values) had been decoded whole: 1.3 GB.
+MAX_DECODED = 1 << 24
+#: frames decoded at a time: each block is mixed to mono before the next is read
+BLOCK_FRAMES = 1 << 16
 
 
 class AudioModality(ModalityBase):
@@ -91,29 +97,71 @@ class AudioModality(ModalityBase):
         Channels are averaged to mono; other rates are resampled with ``librosa.resample``
         (soxr, high quality) so every later step sees one rate.
         """
-        import soundfile as sf
-
         path = Path(path)
-        try:
-            data, rate = sf.read(str(path), dtype="float32", always_2d=True)
-        except Exception as exc:  # soundfile raises several types for unreadable input
-            reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise DataError(f"cannot read audio {path}: {reason}") from exc
-        if data.shape[0] == 0:
+        wave, rate = self._decode(path)
+        if len(wave) == 0:
             raise DataError(f"cannot read audio {path}: no samples")
-        wave = data.mean(axis=1, dtype=np.float32)
         if not np.all(np.isfinite(wave)):
             raise DataError(f"cannot read audio {path}: contains NaN or infinite samples")
-        resampled = len(wave) * self.sample_rate / max(rate, 1)
+        self._check_resampled(path, len(wave), rate)
+        return self.resample(wave, rate)
+
+    def _check_resampled(self, path: Path, frames: int, rate: float) -> None:
+        """A damaged header (a rate of 1 Hz) would make a clip hours long once resampled:
+        refused before the resampling allocates it."""
+        resampled = frames * self.sample_rate / max(rate, 1)
         if resampled > MAX_RESAMPLED:
-            # a damaged header (a rate of 1 Hz) would make a clip hours long: refused before
-            # the resampling allocates it
             raise DataError(
-                f"cannot read audio {path}: {len(wave)} samples at {rate} Hz would be "
+                f"cannot read audio {path}: {frames} samples at {rate} Hz would be "
                 f"{resampled:.3g} samples at {self.sample_rate} Hz, over the limit of "
                 f"{MAX_RESAMPLED} (a damaged header, or a recording far longer than a clip)"
             )
-        return self.resample(wave, rate)
+
+    def _decode(self, path: Path) -> tuple[np.ndarray, int]:
+        """The file's mono float32 waveform at its own rate, and that rate. The header's
+        frames x channels is checked first (:data:`MAX_DECODED`, and the resampled length),
+        then the file is decoded :data:`BLOCK_FRAMES` at a time, each block mixed to mono
+        (the same numbers as mixing the whole), counting what is decoded, so a header that
+        understates the length cannot make the decoder hold more either."""
+        import soundfile as sf
+
+        def unreadable(exc: Exception) -> DataError:
+            reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            return DataError(f"cannot read audio {path}: {reason}")
+
+        try:  # soundfile raises several types for unreadable input
+            info = sf.info(str(path))
+        except Exception as exc:
+            raise unreadable(exc) from exc
+        channels, rate = max(int(info.channels), 1), int(info.samplerate)
+        frames = int(info.frames) if 0 <= info.frames < 1 << 62 else 0  # 2^63-1: not known
+        self._check_decoded(path, frames, channels, rate)
+        self._check_resampled(path, frames, rate)
+        wave, decoded = np.empty(frames, np.float32), 0  # filled in place: no second copy
+        try:
+            blocks = sf.blocks(str(path), blocksize=BLOCK_FRAMES, dtype="float32", always_2d=True)
+            for block in blocks:
+                self._check_decoded(path, decoded + block.shape[0], channels, rate)
+                if decoded + len(block) > len(wave):  # the header understated the length
+                    grown = np.empty(max(2 * len(wave), decoded + len(block)), np.float32)
+                    grown[:decoded] = wave[:decoded]
+                    wave = grown
+                wave[decoded : decoded + len(block)] = block.mean(axis=1, dtype=np.float32)
+                decoded += len(block)
+        except DataError:
+            raise
+        except Exception as exc:
+            raise unreadable(exc) from exc
+        return wave[:decoded], rate
+
+    @staticmethod
+    def _check_decoded(path: Path, frames: int, channels: int, rate: int) -> None:
+        if frames * channels > MAX_DECODED:
+            raise DataError(
+                f"cannot read audio {path}: {frames} frames of {channels} channels at {rate} Hz "
+                f"({frames / max(rate, 1):.0f} s), over the {MAX_DECODED} values a sound file "
+                "may decode to (a clip is seconds long: cut the recording)"
+            )
 
     def resample(self, wave: np.ndarray, rate: float) -> np.ndarray:
         """``wave`` recorded at ``rate`` Hz as float32 at :attr:`sample_rate` (soxr, high

@@ -76,13 +76,15 @@ def test_a_bundle_declaring_gigabytes_is_one_line(saved, tmp_path, capsys, shape
 
 def test_the_refusal_allocates_nothing(saved, tmp_path):
     """In a child under a 6 GiB address-space limit, the 30.5 GB bundle is one line, and the
-    child's peak resident memory stays that of an import of torch (well under 1 GiB)."""
+    child's peak resident memory (``VmHWM``: ``ru_maxrss`` would carry this process's over
+    the fork) stays that of an import of torch (well under 1 GiB)."""
     folder = tactile_bundle(saved, tmp_path / "m", [9, 7_456_540])
     code = (
         "import resource, sys; from clfusion.cli.main import main; "
         "resource.setrlimit(resource.RLIMIT_AS, (6 << 30, 6 << 30)); "
         f"rc = main(['predict', '--model', {str(folder)!r}, '--data', {str(saved[1])!r}]); "
-        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(rc)"
+        "import re; print(re.search(r'VmHWM:\\s+(\\d+)', open('/proc/self/status').read())[1]); "
+        "sys.exit(rc)"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 1 and "Traceback" not in done.stderr, done.stderr
