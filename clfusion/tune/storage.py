@@ -13,7 +13,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from clfusion.core.errors import UsageError
+from clfusion.core.errors import ClfusionError, DataError, UsageError
 
 DEFAULT_JOURNAL = "study.journal"
 
@@ -21,18 +21,13 @@ DEFAULT_JOURNAL = "study.journal"
 def open_storage(url: str | None, out: Path) -> tuple[Any, str]:
     """The Optuna storage for ``--storage`` (see the module docstring) and a printable name
     with any password hidden."""
-    import optuna
 
     if url is None:
         out.mkdir(parents=True, exist_ok=True)
-        path = out / DEFAULT_JOURNAL
-        backend = optuna.storages.journal.JournalFileBackend(str(path))
-        return optuna.storages.JournalStorage(backend), str(path)
+        return _journal(out / DEFAULT_JOURNAL), str(out / DEFAULT_JOURNAL)
     if "://" not in url:
-        path = Path(url)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        backend = optuna.storages.journal.JournalFileBackend(str(path))
-        return optuna.storages.JournalStorage(backend), str(path)
+        Path(url).parent.mkdir(parents=True, exist_ok=True)
+        return _journal(Path(url)), str(Path(url))
     from sqlalchemy.engine import make_url
     from sqlalchemy.exc import ArgumentError
 
@@ -59,6 +54,66 @@ def open_storage(url: str | None, out: Path) -> tuple[Any, str]:
     except Exception as exc:  # connection refused, unknown database, bad credentials
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise UsageError(f"--storage {shown}: cannot open the study storage: {first}") from None
+
+
+#: what a study storage raises where its file was damaged: the journal's JSON decoder
+#: (ValueError: a garbage line, bytes that are not UTF-8), Optuna's replay of a log it does not
+#: know (AssertionError "Should not reach."), SQLite's "file is not a database" (SQLAlchemy,
+#: Optuna's StorageInternalError), a value of the wrong type (TypeError, KeyError)
+_DAMAGE = (ValueError, AssertionError, TypeError, KeyError, IndexError)
+
+
+@contextmanager
+def readable(shown: str) -> Iterator[None]:
+    """Turn a damaged study storage's error inside the block into one line naming it and
+    saying what to do (a traceback of 20 to 100 lines otherwise)."""
+    import optuna
+    from sqlalchemy.exc import SQLAlchemyError
+
+    try:
+        yield
+    except ClfusionError:
+        raise
+    except (*_DAMAGE, SQLAlchemyError, optuna.exceptions.StorageInternalError) as exc:
+        cause = exc.__cause__ if isinstance(exc, optuna.exceptions.StorageInternalError) else exc
+        first = str(cause or exc).strip().splitlines()
+        reason = f"{type(cause or exc).__name__}: {first[0][:160]}" if first else type(exc).__name__
+        raise DataError(f"{shown}: {damaged()} ({reason})") from None
+
+
+def damaged() -> str:
+    """What the one line says about a damaged study, and what to do."""
+    return (
+        "the study storage is damaged or not a study, and cannot be read; start a new study "
+        "(another --study name or --out folder), keeping the damaged one aside"
+    )
+
+
+def check_values(trials: list[Any], shown: str) -> None:
+    """Every complete trial's value is a finite number (a value edited to 'NaN' in SQLite had
+    made Optuna compare a string with a float: ``TypeError``)."""
+    import math
+
+    for trial in trials:
+        value = trial.value
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not math.isfinite(value)
+        ):
+            raise DataError(
+                f"{shown}: trial {trial.number} holds the value {value!r}, not a finite A_D: "
+                f"{damaged()}"
+            )
+
+
+def _journal(path: Path) -> Any:
+    """Optuna's journal storage on ``path``, whose log it replays when opened."""
+    import optuna
+
+    backend = optuna.storages.journal.JournalFileBackend(str(path))
+    with readable(str(path)):
+        return optuna.storages.JournalStorage(backend)
 
 
 #: database storages: a worker records a heartbeat every HEARTBEAT_S seconds while it runs a

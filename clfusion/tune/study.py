@@ -64,8 +64,10 @@ from clfusion.experiment.validation import VALIDATION_FRACTION, VALIDATION_SEED
 from clfusion.tune.history import write_history
 from clfusion.tune.space import distributions, layer_values
 from clfusion.tune.storage import (
+    check_values,
     heartbeat,
     open_storage,
+    readable,
     reap_dead_trials,
     storage_of,
 )
@@ -142,15 +144,17 @@ def open_study(job: TuneJob, worker: int) -> tuple[Any, str]:
     import optuna
 
     storage, shown = open_storage(job.storage, Path(job.out))
-    study = optuna.create_study(
-        storage=storage, study_name=job.study, direction="maximize", load_if_exists=True
-    )
-    seed = np.random.SeedSequence([job.sampler_seed, worker, len(study.trials)])
-    sampler = optuna.samplers.TPESampler(
-        seed=int(seed.generate_state(1)[0]),
-        n_startup_trials=min(10, max(2, job.trials // 4)),
-    )
-    study = optuna.load_study(study_name=job.study, storage=storage, sampler=sampler)
+    with readable(shown):  # a damaged journal or database: one line naming it
+        study = optuna.create_study(
+            storage=storage, study_name=job.study, direction="maximize", load_if_exists=True
+        )
+        seed = np.random.SeedSequence([job.sampler_seed, worker, len(study.trials)])
+        sampler = optuna.samplers.TPESampler(
+            seed=int(seed.generate_state(1)[0]),
+            n_startup_trials=min(10, max(2, job.trials // 4)),
+        )
+        study = optuna.load_study(study_name=job.study, storage=storage, sampler=sampler)
+        check_values(complete_trials(study), shown)
     if study.direction != optuna.study.StudyDirection.MAXIMIZE:
         raise UsageError(f"study {job.study!r} in {shown} does not maximise; use another --study")
     mine = _settings_json(job.settings())
