@@ -113,6 +113,25 @@ def test_other_extractors_are_refused_naming_the_digests(digits, capsys, tmp_pat
     assert "at least two models" in capsys.readouterr().err
 
 
+def test_a_domain_of_another_width_is_refused_naming_both(digits, capsys, tmp_path):
+    """The identity extractor of both models has the same (empty) digest, so only the width
+    tells them apart: was a 21-line broadcast ``ValueError`` from the prototypes' maths."""
+    X, y, _, _ = digits
+    a = _fit(X[y < "5"], y[y < "5"])
+    b = _fit(X[y >= "5"][:, :40], y[y >= "5"])
+    before = copy.deepcopy(a.strategy.moments_)
+    want = "domain 'pixels' takes inputs 64 wide in model 1 and 40 wide in model 2"
+    with pytest.raises(UsageError, match=want) as err:
+        a.merge(b)
+    assert "\n" not in str(err.value) and a.strategy.moments_.keys() == before.keys()
+    a.save(tmp_path / "a"), b.save(tmp_path / "b")
+    assert main(["merge", str(tmp_path / "a"), str(tmp_path / "b"), "--out",
+                 str(tmp_path / "m")]) == 2  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"clfusion: error: cannot merge: {want}") and "\n" not in err
+    assert not (tmp_path / "m").exists()
+
+
 @pytest.mark.parametrize(
     ("strategy", "params", "message"),
     [

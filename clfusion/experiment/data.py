@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import re
 import zipfile
+from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Any
@@ -293,8 +294,8 @@ def read_manifest(manifest: Path) -> list[tuple[int, dict[str, str]]]:
             f"{where} row {header_line}: missing required column {', '.join(missing)} "
             f"(header is {','.join(header)!r}; required: {','.join(REQUIRED_COLUMNS)})"
         )
-    for col in set(columns):
-        if col and columns.count(col) > 1:
+    for col, n in Counter(columns).items():  # linear in a header of any width
+        if col and n > 1:
             raise DataError(f"{where} row {header_line}: column {col!r} appears twice")
     index = {c: columns.index(c) for c in (*REQUIRED_COLUMNS, *OPTIONAL_COLUMNS) if c in columns}
 

@@ -51,7 +51,7 @@ def check_mergeable(models: list[Model]) -> None:
     """Refuse, before anything changes, models whose shared domains differ in modality or
     extractor (one line naming the digests), and a strategy of another kind."""
     first = models[0]
-    seen: dict[str, tuple[str, str, int]] = {}
+    seen: dict[str, tuple[str, str, int, tuple[int, ...]]] = {}
     for k, model in enumerate(models):
         if type(model.strategy) is not type(first.strategy):
             raise UsageError(
@@ -61,13 +61,19 @@ def check_mergeable(models: list[Model]) -> None:
         for name, part in model.domains.items():
             digest = extractor_digest(part)
             if name not in seen:
-                seen[name] = (part.modality, digest, k)
+                seen[name] = (part.modality, digest, k, part.input_shape)
                 continue
-            modality, other, j = seen[name]
+            modality, other, j, shape = seen[name]
             if modality != part.modality:
                 raise UsageError(
                     f"cannot merge: domain {name!r} is {modality} in model {j + 1} and "
                     f"{part.modality} in model {k + 1}"
+                )
+            if shape != part.input_shape:  # an identity extractor's digest ignores its width
+                raise UsageError(
+                    f"cannot merge: domain {name!r} takes inputs {_width(shape)} in model "
+                    f"{j + 1} and {_width(part.input_shape)} in model {k + 1}: prototypes of "
+                    "different widths do not add up"
                 )
             if digest != other:
                 raise UsageError(
@@ -76,6 +82,12 @@ def check_mergeable(models: list[Model]) -> None:
                     "prototypes over different features do not add up (fit the fleet's models "
                     "from the same pre-trained extractors)"
                 )
+
+
+def _width(shape: tuple[int, ...]) -> str:
+    """``5 wide`` for a flat input, ``(3, 32, 32), 3072 wide`` for any other."""
+    wide = int(np.prod(shape, dtype=np.int64))
+    return f"{wide} wide" if len(shape) == 1 else f"{tuple(shape)}, {wide} wide"
 
 
 def merge_models(models: list[Model]) -> Model:
@@ -113,9 +125,11 @@ def merge_models(models: list[Model]) -> Model:
 
 def _union_classes(merged: Model, other: Model) -> dict[int, int]:
     """``other``'s class indices onto ``merged``'s class list, extended with its new names."""
+    position = {name: i for i, name in enumerate(merged.classes)}  # linear in the classes
     index = {}
     for i, name in enumerate(other.classes):
-        if name not in merged.classes:
+        if name not in position:
+            position[name] = len(merged.classes)
             merged.classes.append(name)
-        index[i] = merged.classes.index(name)
+        index[i] = position[name]
     return index

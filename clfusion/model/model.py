@@ -229,10 +229,12 @@ class Model:
             if dom.name in self.domains:
                 self._check_domain(dom.name, dom.modality)
         held = {d.name: held_classes(self, d, source) for d in source.domains}
+        position = {name: i for i, name in enumerate(self.classes)}  # linear in the classes
         for name in source.classes:
-            if name not in self.classes:
+            if name not in position:
+                position[name] = len(self.classes)
                 self.classes.append(name)
-        index = np.array([self.classes.index(n) for n in source.classes], dtype=np.int64)
+        index = np.array([position[n] for n in source.classes], dtype=np.int64)
         learned, added = [], []
         for dom in source.domains:
             modality = registry.lookup("modalities", dom.modality)

@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import json
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -70,8 +71,8 @@ def _check_names(info: dict[str, Any], bad: Any) -> None:
     classes = info["classes"]
     if not all(isinstance(c, str) for c in classes):
         raise bad("every class name must be a string")
-    if len(set(classes)) != len(classes):
-        twice = sorted({c for c in classes if classes.count(c) > 1})
+    if len(set(classes)) != len(classes):  # counted once, linear: 40,001 names took 29 s
+        twice = sorted(c for c, n in Counter(classes).items() if n > 1)
         raise bad(f"class names must be unique, {twice[:3]} appear twice")
     protocol = info.get("pretrain_protocol")
     if protocol is not None and protocol not in PRETRAIN_PROTOCOLS:
