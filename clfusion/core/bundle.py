@@ -200,6 +200,46 @@ def check_entries(root: Path) -> None:
                     raise DataError(f"{entry.path}: {kind} inside the model; bundles hold files")
 
 
+#: reads of a folder that changed under them before :func:`read_consistently` gives up
+READ_TRIES = 20
+
+
+def _identity(path: Path) -> tuple[int, int, int] | None:
+    """What tells one folder at ``path`` from the next one swapped in: device, inode and
+    change time (a rename sets it, so a reused inode number still differs); ``None`` when
+    nothing is there (between the two renames where no atomic exchange exists)."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino, st.st_ctime_ns
+
+
+def read_consistently(path: str | Path, read: Callable[[], Any]) -> Any:
+    """``read()`` of the bundle at ``path``, repeated while the folder there changed during it.
+
+    Readers take no lock: a writer swaps a whole new folder in (``BundleWriter.commit``), so a
+    read that began in the old folder may find the new one's files (a checksum that does not
+    match, a missing file) or, worse, read some files of each. Where the folder at ``path`` is
+    the same one before and after, the read saw one bundle and stands, error or not; where it
+    changed, the read is thrown away and made again."""
+    path = Path(path)
+    for _ in range(READ_TRIES):
+        before = _identity(path)
+        try:
+            result = read()
+        except (DataError, OSError):
+            if before is not None and _identity(path) == before:
+                raise
+            continue
+        if before is not None and _identity(path) == before:
+            return result
+    raise DataError(
+        f"{path}: the model changed while it was read, {READ_TRIES} times in a row (another "
+        "process writes it without pause); try again"
+    )
+
+
 class BundleReader:
     """A bundle whose manifest, format and every file's SHA-256 have been checked."""
 

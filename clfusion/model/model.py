@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from clfusion.core import capabilities, registry
-from clfusion.core.bundle import BundleReader, BundleWriter
+from clfusion.core.bundle import BundleReader, BundleWriter, read_consistently
 from clfusion.core.errors import ClfusionError, DataError, UsageError
 from clfusion.core.strategy import Strategy, flatten_state
 from clfusion.experiment import fusion
@@ -516,7 +516,12 @@ class Model:
         """Read a bundle; every file is checked before any is used
         (:mod:`clfusion.core.bundle`), and what it will cost in memory before anything is
         built (:mod:`clfusion.model.cost`: ``memory_budget`` bytes, or a size like ``"4G"``;
-        default ``CLFUSION_MODEL_BUDGET`` or 2 GiB)."""
+        default ``CLFUSION_MODEL_BUDGET`` or 2 GiB). A read during a writer's swap is made
+        again (:func:`~clfusion.core.bundle.read_consistently`): the old bundle or the new."""
+        return read_consistently(path, lambda: cls._read(path, memory_budget))
+
+    @classmethod
+    def _read(cls, path: str | Path, memory_budget: int | str | None) -> Model:
         bundle = BundleReader(path)
         where = bundle.path / "model.json"
         info = check_description(bundle.json("model.json"), where)
