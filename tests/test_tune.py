@@ -309,7 +309,7 @@ def test_two_local_workers_share_the_journal_study(digits_npz, tmp_path, capsys)
     assert code == 0, err
     study = _journal_study(out)
     complete = [t for t in study.trials if t.state.name == "COMPLETE"]
-    assert 6 <= len(complete) <= 7  # a second worker may finish one trial past the target
+    assert len(complete) == 6  # never one past the target (issue 35: two workers made 41 of 40)
     assert len({t.params["threshold"] for t in complete}) == len(complete)
     assert len({t.user_attrs["worker"] for t in complete}) == 2
 

@@ -8,6 +8,8 @@ import csv
 import io
 import os
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -112,15 +114,16 @@ def run(args: argparse.Namespace) -> int:
         _check_overwrite(args.out, args.force or args.resume)
         source = resolve_source(args.benchmark, args.data)[1]
         checkpoint = _fit_checkpoint(args, source)
-        model = Model.fit_source(
-            args.strategy,
-            source,
-            params=dict(args.param),
-            pretrain_protocol=args.pretrain,
-            progress=not args.quiet,
-            unknown_quantile=args.unknown_quantile,
-            checkpoint=checkpoint,
-        )
+        with _naming_out(args.out, checkpoint.path):
+            model = Model.fit_source(
+                args.strategy,
+                source,
+                params=dict(args.param),
+                pretrain_protocol=args.pretrain,
+                progress=not args.quiet,
+                unknown_quantile=args.unknown_quantile,
+                checkpoint=checkpoint,
+            )
         _report_learned(model, model.save(args.out))
         checkpoint.remove()
         return 0
@@ -144,6 +147,19 @@ def run(args: argparse.Namespace) -> int:
         return 0
     model = Model.load(args.model, memory_budget=args.memory_budget)
     return _predict(model, args.data, args.out, args.domain)
+
+
+@contextmanager
+def _naming_out(out: Path, beside: Path) -> Iterator[None]:
+    """An ``OSError`` naming ``beside`` (the checkpoint ``fit`` writes next to ``--out``, or
+    its temporary folder) names ``--out``, what the user asked for: a read-only folder was
+    reported as ``.OUT.checkpoint``'s."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.errno is None or not str(exc.filename or "").startswith(str(beside)):
+            raise
+        raise OSError(exc.errno, exc.strerror, str(out)) from None
 
 
 def _check_folder(out: Path) -> None:

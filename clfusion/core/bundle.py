@@ -27,10 +27,11 @@ from typing import Any
 
 import numpy as np
 
-from clfusion.core.errors import DataError
+from clfusion.core.errors import DataError, UsageError
 from clfusion.core.files import (
     exchange_paths,
     fsync_path,
+    naming,
     run_writer,
     sweep_litter,
     temporary_sibling,
@@ -75,7 +76,8 @@ class BundleWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         sweep_litter(self.path)
         self.tmp = temporary_sibling(self.path)
-        self.tmp.mkdir()
+        with naming(self.path, self.tmp):  # a read-only folder: the model asked for, named
+            self.tmp.mkdir()
         self.files: list[str] = []
 
     def json(self, name: str, obj: Any, *, sort_keys: bool = True) -> None:
@@ -223,6 +225,8 @@ def read_consistently(path: str | Path, read: Callable[[], Any]) -> Any:
     match, a missing file) or, worse, read some files of each. Where the folder at ``path`` is
     the same one before and after, the read saw one bundle and stands, error or not; where it
     changed, the read is thrown away and made again."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise UsageError(f"a model path must be a str or pathlib.Path, got {type(path).__name__}")
     path = Path(path)
     for _ in range(READ_TRIES):
         before = _identity(path)

@@ -182,7 +182,7 @@ def sweep_litter(path: Path) -> list[Path]:
         return removed
     for entry in siblings:
         found = pattern.fullmatch(entry.name)
-        if found is None or _alive(int(found.group(1))):
+        if found is None or process_alive(int(found.group(1))):
             continue
         if entry.is_dir(follow_symlinks=False):
             shutil.rmtree(entry.path, ignore_errors=True)
@@ -194,7 +194,7 @@ def sweep_litter(path: Path) -> list[Path]:
     return removed
 
 
-def _alive(pid: int) -> bool:
+def process_alive(pid: int) -> bool:
     """Whether process ``pid`` runs here (unknown counts as alive: nothing is removed)."""
     if pid == os.getpid():
         return True

@@ -29,6 +29,7 @@ from clfusion.experiment.evaluation import Evaluator
 from clfusion.experiment.hooks import Hooks
 from clfusion.experiment.loop import run_seed, summarise
 from clfusion.experiment.plan import (
+    as_path,
     check_counts,
     resolve_loggers,
     resolve_metrics,
@@ -122,7 +123,7 @@ class Experiment:
         self.hooks = Hooks(resolve_loggers(loggers))
         #: the metric plugins measured, by the name results.json keeps them under
         self.metrics = resolve_metrics(metrics)
-        self.out = Path(out) if out is not None else None
+        self.out = as_path("out", out)
         self.resume, self.force, self.progress, self.cache = resume, force, progress, cache
         self.threads = threads
         #: the command line and options results.json's provenance records (set by the CLI)

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import importlib.util
 import inspect
+import os
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +26,10 @@ NO_DEFAULT = "no benchmark declares itself the default (``default = True``); nam
 def resolve_strategy(spec: Any, params: dict[str, Any] | None) -> tuple[type, dict[str, Any]]:
     """A registered name, a :class:`Strategy` subclass or an instance (its parameters, then
     ``params`` over them) as ``(class, parameters)``; the parameters are checked here."""
+    if params is not None and not isinstance(params, Mapping):
+        raise UsageError(
+            f"params must be a mapping of parameter names to values, got {type(params).__name__}"
+        )
     given = dict(params or {})
     if isinstance(spec, str):
         cls = registry.lookup("strategies", spec)
@@ -69,7 +75,8 @@ def resolve_source(
         return benchmark.name, benchmark
     if benchmark is not None and not isinstance(benchmark, str):
         raise UsageError(f"benchmark must be a registered name or a Source, got {benchmark!r}")
-    if data is not None and not Path(data).exists():
+    data = as_path("data", data)
+    if data is not None and not data.exists():
         raise UsageError(f"data not found: {data}")
     name = benchmark or ("folder" if data is not None else default_benchmark())
     bench = registry.lookup("benchmarks", name)
@@ -78,6 +85,16 @@ def resolve_source(
     if built is not None:
         return name, built
     return name, bench.build(Path(data) if data is not None else None)
+
+
+def as_path(what: str, value: Any) -> Path | None:
+    """``value`` as a path (``None`` stays ``None``): a number or a list there is one
+    ``UsageError`` naming the argument, not ``pathlib``'s ``TypeError``."""
+    if value is None:
+        return None
+    if not isinstance(value, (str, os.PathLike)):
+        raise UsageError(f"{what} must be a path (str or pathlib.Path), got {type(value).__name__}")
+    return Path(value)
 
 
 def resolve_ssl(ssl: Any) -> SSLConfig:

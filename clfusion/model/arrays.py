@@ -45,9 +45,10 @@ def samples_of(model: Model | None, X: Any, domain: str | None, *, known: bool =
     else:
         if domain is None:
             if model is None or len(model.domains) != 1:
+                has = f" (the model has {', '.join(model.domains)})" if model is not None else ""
                 raise UsageError(
-                    f"X is one domain's samples: name the domain with domain= (the model has "
-                    f"{', '.join(model.domains)}), or pass a mapping of domain to samples"
+                    f"X is one domain's samples: name the domain with domain={has}, or pass a "
+                    "mapping of domain to samples"
                 )
             domain = next(iter(model.domains))
         items = {domain: X}

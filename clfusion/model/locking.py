@@ -17,7 +17,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from clfusion.core.errors import UsageError
-from clfusion.core.files import naming
+from clfusion.core.files import naming, process_alive
 
 
 def lock_path(bundle: str | Path) -> Path:
@@ -27,12 +27,15 @@ def lock_path(bundle: str | Path) -> Path:
 
 
 def holder(bundle: str | Path) -> str:
-    """Who holds the lock, as the message says it: ``pid N`` or ``another process``."""
+    """Who holds the lock, as the message says it: ``pid N`` or ``another process``. A pid
+    file whose process is gone (a holder killed with SIGKILL cannot remove its own; the OS
+    released its lock) names no one: the next holder replaces it."""
     try:
         pid = lock_path(bundle).with_suffix(".lock.pid").read_text().strip()
     except OSError:
         pid = ""
-    return f"pid {pid}" if pid.isdigit() else "another process"
+    live = pid.isdigit() and process_alive(int(pid))
+    return f"pid {pid}" if live else "another process"
 
 
 @contextmanager

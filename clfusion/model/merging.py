@@ -95,6 +95,12 @@ def merge_models(models: list[Model]) -> Model:
     every other model is left as it was, and the first too where the merge is refused."""
     if len(models) < 2:
         raise UsageError("merge takes at least two models")
+    for model in models[1:]:
+        if not isinstance(model, type(models[0])):
+            raise UsageError(
+                f"merge takes models (Model.load(path) reads one), got {type(model).__name__} "
+                f"{model!r:.60}"
+            )
     check_mergeable(models)
     merged = copy.deepcopy(models[0])
     for other in models[1:]:

@@ -107,6 +107,8 @@ class Model:
         from clfusion.model.arrays import as_source
 
         if X is None:
+            if benchmark is None and data is None:  # was: av-digits, silently
+                raise UsageError("fit needs data: data= (a folder or .npz), benchmark= or X, y")
             return cls.fit_source(strategy, resolve_source(benchmark, data)[1], **options)
         if benchmark is not None or data is not None:
             raise UsageError("fit takes X, y or data= or benchmark=, not both")

@@ -49,6 +49,7 @@ def read_rows(folder: Path, model: Model) -> list[dict[str, Any]]:
                 f"{at}: domain {domain!r} is {model.domains[domain].modality} in the model, "
                 f"this row says {modality!r}"
             )
+        _check_extension(rel, modality, at)
         file = folder / rel
         if not file.is_file():
             raise DataError(f"{at}: {rel} does not exist (looked for {file})")
@@ -63,6 +64,19 @@ def read_rows(folder: Path, model: Model) -> list[dict[str, Any]]:
             }
         )
     return rows
+
+
+def _check_extension(rel: str, modality: str, at: str) -> None:
+    """The row's file has an extension its modality loads, as ``fit`` checks (a ``.png`` under
+    ``features`` got numpy's "pickled data" message instead)."""
+    loads = [str(e).strip().lower() for e in registry.lookup("modalities", modality).extensions]
+    loads = [e if e.startswith(".") else f".{e}" for e in loads]
+    ext = Path(rel).suffix.lower()
+    if ext not in loads:
+        raise DataError(
+            f"{at}: {rel} has extension {ext or '(none)'!r}, which modality {modality!r} "
+            f"does not load (it loads {', '.join(loads) or 'nothing'})"
+        )
 
 
 def read_files(folder: Path, model: Model, domain: str) -> list[dict[str, Any]]:

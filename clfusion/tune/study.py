@@ -271,6 +271,10 @@ class Worker:
                     warnings.filterwarnings("ignore", message="Heartbeat of storage")
                     trial = study.ask(dists)
                 trial.set_user_attr("worker", who)
+                if surplus(study, trial.number, job.trials):  # the others hold the rest
+                    trial.set_user_attr("surplus", True)
+                    study.tell(trial, state=TrialState.FAIL)
+                    break
                 try:
                     params = {**job.fixed, **trial.params}
                     with heartbeat(storage_of(study), study, trial):
@@ -292,6 +296,19 @@ class Worker:
         finally:
             bar.close()
         return mine
+
+
+def surplus(study: Any, number: int, trials: int) -> bool:
+    """Whether trial ``number`` is one too many: ``trials`` complete or running trials were
+    asked for before it. Two workers that both saw 39 of 40 complete asked for one each, and
+    the study ended with 41; the later one now stops without running (marked FAIL, with the
+    user attribute ``surplus``). A running trial whose worker dies is failed and rerun
+    (:func:`_reap`), so the study still ends with ``trials`` complete ones."""
+    from optuna.trial import TrialState
+
+    states = (TrialState.COMPLETE, TrialState.RUNNING)
+    ahead = [t for t in study.get_trials(deepcopy=False, states=states) if t.number < number]
+    return len(ahead) >= trials
 
 
 def _reap(study: Any) -> None:
