@@ -18,6 +18,7 @@ from clfusion.core.files import atomic_write
 from clfusion.model.reading import UNKNOWN_QUANTILE
 
 COMMANDS = ("fit", "predict", "learn", "merge")
+PREDICT_OUT = "CSV file (default or '-': stdout; a device or FIFO is written into, not replaced)"
 
 
 def add_commands(sub: Any, param_type: Any) -> None:
@@ -58,12 +59,7 @@ def add_commands(sub: Any, param_type: Any) -> None:
         default=None,
         help="DATA holds no manifest: predict every file of this domain's modality in it",
     )
-    predict.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        help="CSV file (default or '-': stdout; a device or FIFO is written into, not replaced)",
-    )
+    predict.add_argument("--out", type=Path, default=None, help=PREDICT_OUT)
     _budget(predict)
     learn = sub.add_parser(
         "learn", help="continue learning a saved model (new rows, classes or domains)"
