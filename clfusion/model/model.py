@@ -41,8 +41,8 @@ from clfusion.model.calibration import (
     recalibrate,
     temperature,
 )
-from clfusion.model.cost import budget
 from clfusion.model.domain import DomainPart, fit_domain, held_classes, weights_digest
+from clfusion.model.merging import extend_classes
 from clfusion.model.reading import (
     STRATEGY_FILE,
     UNKNOWN_QUANTILE,
@@ -50,6 +50,7 @@ from clfusion.model.reading import (
     check_description,
     json_object,
     load_part,
+    make_strategy,
     read_calibration,
     read_scales,
     restore_strategy,
@@ -231,12 +232,7 @@ class Model:
             if dom.name in self.domains:
                 self._check_domain(dom.name, dom.modality)
         held = {d.name: held_classes(self, d, source) for d in source.domains}
-        position = {name: i for i, name in enumerate(self.classes)}  # linear in the classes
-        for name in source.classes:
-            if name not in position:
-                position[name] = len(self.classes)
-                self.classes.append(name)
-        index = np.array([position[n] for n in source.classes], dtype=np.int64)
+        index = np.array(extend_classes(self.classes, source.classes), dtype=np.int64)
         learned, added = [], []
         for dom in source.domains:
             modality = registry.lookup("modalities", dom.modality)
@@ -515,11 +511,8 @@ class Model:
 
     @classmethod
     def load(cls, path: str | Path, *, memory_budget: int | str | None = None) -> Model:
-        """Read a bundle; every file is checked before any is used
-        (:mod:`clfusion.core.bundle`), and what it will cost in memory before anything is
-        built (:mod:`clfusion.model.cost`: ``memory_budget`` bytes, or a size like ``"4G"``;
-        default ``CLFUSION_MODEL_BUDGET`` or 2 GiB). A read during a writer's swap is made
-        again (:func:`~clfusion.core.bundle.read_consistently`): the old bundle or the new."""
+        """Read a bundle, every file checked (:mod:`clfusion.core.bundle`), its memory cost first
+        (:mod:`clfusion.model.cost`), again if a writer swapped it meanwhile."""
         return read_consistently(path, lambda: cls._read(path, memory_budget))
 
     @classmethod
@@ -530,16 +523,8 @@ class Model:
         classes, strategy_info, entries, history = (
             info["classes"], info["strategy"], info["domains"], info["history"]
         )  # fmt: skip
-        check_cost(bundle, entries, budget(memory_budget))
-        strategy_cls = registry.strategies().get(strategy_info["name"])
-        if strategy_cls is None:
-            raise DataError(f"{where}: strategy {strategy_info['name']!r} is not installed here")
-        try:
-            strategy = strategy_cls.from_params(strategy_info["params"])
-        except ClfusionError as exc:
-            raise DataError(f"{where}: {exc}") from None
-        except TypeError as exc:  # a parameter value of a type the strategy cannot take
-            raise DataError(f"{where}: strategy parameters do not fit ({exc})") from None
+        check_cost(bundle, entries, memory_budget)
+        strategy = make_strategy(strategy_info, where)
         meta = restore_strategy(bundle, strategy, classes)
         learned_with = json_object(meta.get("extractors", "{}"), bundle.path / STRATEGY_FILE)
         domains = {}

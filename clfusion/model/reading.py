@@ -13,11 +13,11 @@ import numpy as np
 
 from clfusion.core import registry
 from clfusion.core.bundle import BundleReader
-from clfusion.core.errors import DataError
+from clfusion.core.errors import ClfusionError, DataError
 from clfusion.core.strategy import Strategy, parse_state
 from clfusion.experiment.extractor import Extractor
 from clfusion.experiment.stream import PRETRAIN_PROTOCOLS
-from clfusion.model.cost import Cost, check_budget, network_cost, state_bytes
+from clfusion.model.cost import Cost, budget, check_budget, network_cost, state_bytes
 from clfusion.model.domain import DomainPart
 
 #: default share of a class's training rows inside its unknown cut (the model's docstring)
@@ -80,6 +80,20 @@ def _check_names(info: dict[str, Any], bad: Any) -> None:
         raise bad(
             f"'pretrain_protocol' must be one of {', '.join(PRETRAIN_PROTOCOLS)}, got {shown!r}"
         )
+
+
+def make_strategy(info: dict[str, Any], where: Path) -> Strategy:
+    """The strategy ``model.json`` names, made from its parameters (one ``DataError`` where it
+    is not installed or its parameters do not fit)."""
+    strategy_cls = registry.strategies().get(info["name"])
+    if strategy_cls is None:
+        raise DataError(f"{where}: strategy {info['name']!r} is not installed here")
+    try:
+        return strategy_cls.from_params(info["params"])
+    except ClfusionError as exc:
+        raise DataError(f"{where}: {exc}") from None
+    except TypeError as exc:  # a parameter value of a type the strategy cannot take
+        raise DataError(f"{where}: strategy parameters do not fit ({exc})") from None
 
 
 def restore_strategy(bundle: BundleReader, strategy: Strategy, classes: list[str]) -> dict:
@@ -180,9 +194,10 @@ def entry_sizes(bundle: BundleReader, entry: Any) -> tuple[str, str, tuple[int, 
     return name, modality_name, shape, n_pre, modality
 
 
-def check_cost(bundle: BundleReader, entries: list[Any], limit: int) -> Cost:
+def check_cost(bundle: BundleReader, entries: list[Any], limit: int | str | None) -> Cost:
     """What loading the bundle will hold in memory (:mod:`clfusion.model.cost`), refused in
-    one line over ``limit`` bytes, before any network or state is built."""
+    one line over ``limit`` (bytes, a size like ``"4G"``, or ``None``: ``CLFUSION_MODEL_BUDGET``
+    or 2 GiB), before any network or state is built."""
     cost = Cost(state_bytes=state_bytes(bundle, STRATEGY_FILE))
     for entry in entries:
         name, modality_name, shape, n_pre, modality = entry_sizes(bundle, entry)
@@ -193,7 +208,7 @@ def check_cost(bundle: BundleReader, entries: list[Any], limit: int) -> Cost:
         if counted is not None:
             cost.parameters += counted[0]
             cost.activations += counted[1]
-    check_budget(cost, limit, bundle.path)
+    check_budget(cost, budget(limit), bundle.path)
     return cost
 
 
