@@ -6,7 +6,10 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import os
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +18,7 @@ from clfusion.core.files import atomic_write
 from clfusion.model.reading import UNKNOWN_QUANTILE
 
 COMMANDS = ("fit", "predict", "learn", "merge")
+PREDICT_OUT = "CSV file (default or '-': stdout; a device or FIFO is written into, not replaced)"
 
 
 def add_commands(sub: Any, param_type: Any) -> None:
@@ -55,7 +59,8 @@ def add_commands(sub: Any, param_type: Any) -> None:
         default=None,
         help="DATA holds no manifest: predict every file of this domain's modality in it",
     )
-    predict.add_argument("--out", type=Path, default=None, help="CSV file (default stdout)")
+    predict.add_argument("--out", type=Path, default=None, help=PREDICT_OUT)
+    _budget(predict)
     learn = sub.add_parser(
         "learn", help="continue learning a saved model (new rows, classes or domains)"
     )
@@ -64,12 +69,27 @@ def add_commands(sub: Any, param_type: Any) -> None:
     learn.add_argument("--out", type=Path, default=None, help="model folder (default --model)")
     learn.add_argument("--quiet", action="store_true", help="no progress bars")
     _no_wait(learn)
+    _budget(learn)
     merge = sub.add_parser(
         "merge", help="merge a fleet's models (same extractors, any class lists) into one"
     )
     merge.add_argument("models", type=Path, nargs="+", metavar="MODEL", help="two or more")
     merge.add_argument("--out", type=Path, required=True)
     _no_wait(merge)
+    _budget(merge)
+
+
+def _budget(parser: Any) -> None:
+    from clfusion.model.cost import BUDGET_ENV, DEFAULT_BUDGET
+
+    parser.add_argument(
+        "--memory-budget",
+        default=None,
+        metavar="SIZE",
+        help="most memory a model may need to be loaded (parameters, one window's activations, "
+        f"strategy state), as bytes or 512M, 4G (default ${BUDGET_ENV} or "
+        f"{DEFAULT_BUDGET >> 30}G): a bundle declaring more is refused before anything is built",
+    )
 
 
 def _no_wait(parser: Any) -> None:
@@ -90,40 +110,65 @@ def run(args: argparse.Namespace) -> int:
         _check_overwrite(args.out, args.force or args.resume)
         source = resolve_source(args.benchmark, args.data)[1]
         checkpoint = _fit_checkpoint(args, source)
-        model = Model.fit_source(
-            args.strategy,
-            source,
-            params=dict(args.param),
-            pretrain_protocol=args.pretrain,
-            progress=not args.quiet,
-            unknown_quantile=args.unknown_quantile,
-            checkpoint=checkpoint,
-        )
+        with _naming_out(args.out, checkpoint.path):
+            model = Model.fit_source(
+                args.strategy,
+                source,
+                params=dict(args.param),
+                pretrain_protocol=args.pretrain,
+                progress=not args.quiet,
+                unknown_quantile=args.unknown_quantile,
+                checkpoint=checkpoint,
+            )
         _report_learned(model, model.save(args.out))
         checkpoint.remove()
         return 0
     if args.command == "learn":
         # the lock spans read, learn and write: a learn that waited reads what the other wrote
         out = args.out or args.model
+        _check_folder(out)
         with bundle_lock(out, wait=not args.no_wait):
-            model = Model.load(args.model)
+            model = Model.load(args.model, memory_budget=args.memory_budget)
             model.learn(args.data, progress=not args.quiet)
             _report_learned(model, model.save(out))
         return 0
     if args.command == "merge":
         if len(args.models) < 2:
             raise UsageError("merge takes at least two models")
+        _check_folder(args.out)
         with bundle_lock(args.out, wait=not args.no_wait):
-            models = [Model.load(m) for m in args.models]
+            models = [Model.load(m, memory_budget=args.memory_budget) for m in args.models]
             model = models[0].merge(*models[1:])
             _report_learned(model, model.save(args.out))
         return 0
-    return _predict(Model.load(args.model), args.data, args.out, args.domain)
+    model = Model.load(args.model, memory_budget=args.memory_budget)
+    return _predict(model, args.data, args.out, args.domain)
+
+
+@contextmanager
+def _naming_out(out: Path, beside: Path) -> Iterator[None]:
+    """An ``OSError`` naming ``beside`` (the checkpoint ``fit`` writes next to ``--out``, or
+    its temporary folder) names ``--out``, what the user asked for: a read-only folder was
+    reported as ``.OUT.checkpoint``'s."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.errno is None or not str(exc.filename or "").startswith(str(beside)):
+            raise
+        raise OSError(exc.errno, exc.strerror, str(out)) from None
+
+
+def _check_folder(out: Path) -> None:
+    """A model is a folder: ``--out`` naming a file, a device or a FIFO is refused now, before
+    any learning, and is never replaced (:func:`clfusion.core.bundle.BundleWriter`)."""
+    if os.path.lexists(out) and not out.is_dir():
+        raise UsageError(f"--out {out} is not a folder; a model is written as a folder")
 
 
 def _check_overwrite(out: Path, force: bool) -> None:
     """``fit --out`` over an existing bundle (or anything else) replaces it only with
     ``--force``, as ``bench`` does: a model a robot learned for hours is not lost to a typo."""
+    _check_folder(out)
     if out.exists() and not force:
         what = "a model bundle" if (out / "model.json").exists() else "something"
         raise UsageError(f"{out} holds {what} already: pass --force to replace it")

@@ -27,10 +27,11 @@ from typing import Any
 
 import numpy as np
 
-from clfusion.core.errors import DataError
+from clfusion.core.errors import DataError, UsageError
 from clfusion.core.files import (
     exchange_paths,
     fsync_path,
+    naming,
     run_writer,
     sweep_litter,
     temporary_sibling,
@@ -70,10 +71,13 @@ class BundleWriter:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
+        if os.path.lexists(self.path) and not self.path.is_dir():  # a file, a device, a FIFO
+            raise DataError(f"{self.path} exists and is not a folder; a model is not written there")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         sweep_litter(self.path)
         self.tmp = temporary_sibling(self.path)
-        self.tmp.mkdir()
+        with naming(self.path, self.tmp):  # a read-only folder: the model asked for, named
+            self.tmp.mkdir()
         self.files: list[str] = []
 
     def json(self, name: str, obj: Any, *, sort_keys: bool = True) -> None:
@@ -86,6 +90,12 @@ class BundleWriter:
         from safetensors.numpy import save_file
 
         clean = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
+        bad = first_non_finite(clean)
+        if bad is not None:  # a learn or merge gone wrong never reaches the disk
+            raise DataError(
+                f"{self.path / name}: tensor {bad!r} would hold NaN or infinite values; "
+                f"not written ({self.path} is left as it was)"
+            )
         self._write(name, lambda p: save_file(clean, str(p), metadata=meta))
 
     def _write(self, name: str, write: Callable[[Path], object]) -> None:
@@ -131,6 +141,22 @@ def _swap_in(tmp: Path, path: Path) -> None:
     fsync_path(path.parent)
 
 
+def first_non_finite(arrays: dict[str, np.ndarray]) -> str | None:
+    """The name of the first float array holding a NaN or an infinity, or ``None``. One
+    ``inf`` in a packed prototype made every row of its domain one class with score ``nan``,
+    and a NaN mean made its class never predicted, both with exit 0: so no float array of a
+    bundle is written or read so. An old bundle's per-class ``cuts`` may hold ``+inf`` (no
+    cut: its class is never flagged), which is what it meant."""
+    for key in sorted(arrays):
+        a = arrays[key]
+        if a.dtype.kind not in "fc" or np.isfinite(a).all():
+            continue
+        if key.rsplit("|", 1)[-1] == "cuts" and not np.isnan(a).any() and (a > -np.inf).all():
+            continue
+        return key
+    return None
+
+
 # -- reading ------------------------------------------------------------------------------
 
 
@@ -174,6 +200,48 @@ def check_entries(root: Path) -> None:
                 elif not stat.S_ISREG(mode):
                     kind = "a symlink" if stat.S_ISLNK(mode) else "not a regular file"
                     raise DataError(f"{entry.path}: {kind} inside the model; bundles hold files")
+
+
+#: reads of a folder that changed under them before :func:`read_consistently` gives up
+READ_TRIES = 20
+
+
+def _identity(path: Path) -> tuple[int, int, int] | None:
+    """What tells one folder at ``path`` from the next one swapped in: device, inode and
+    change time (a rename sets it, so a reused inode number still differs); ``None`` when
+    nothing is there (between the two renames where no atomic exchange exists)."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino, st.st_ctime_ns
+
+
+def read_consistently(path: str | Path, read: Callable[[], Any]) -> Any:
+    """``read()`` of the bundle at ``path``, repeated while the folder there changed during it.
+
+    Readers take no lock: a writer swaps a whole new folder in (``BundleWriter.commit``), so a
+    read that began in the old folder may find the new one's files (a checksum that does not
+    match, a missing file) or, worse, read some files of each. Where the folder at ``path`` is
+    the same one before and after, the read saw one bundle and stands, error or not; where it
+    changed, the read is thrown away and made again."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise UsageError(f"a model path must be a str or pathlib.Path, got {type(path).__name__}")
+    path = Path(path)
+    for _ in range(READ_TRIES):
+        before = _identity(path)
+        try:
+            result = read()
+        except (DataError, OSError):
+            if before is not None and _identity(path) == before:
+                raise
+            continue
+        if before is not None and _identity(path) == before:
+            return result
+    raise DataError(
+        f"{path}: the model changed while it was read, {READ_TRIES} times in a row (another "
+        "process writes it without pause); try again"
+    )
 
 
 class BundleReader:
@@ -238,6 +306,9 @@ class BundleReader:
                 arrays = {k: fh.get_tensor(k) for k in fh.keys()}  # noqa: SIM118
         except (SafetensorError, OSError, ValueError) as exc:
             raise DataError(f"{file}: not a safetensors file ({exc})") from None
+        bad = first_non_finite(arrays)
+        if bad is not None:
+            raise DataError(f"{file}: tensor {bad!r} holds NaN or infinite values (damaged)")
         return arrays, meta
 
     def _need(self, name: str) -> Path:

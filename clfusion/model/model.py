@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from clfusion.core import capabilities, registry
-from clfusion.core.bundle import BundleReader, BundleWriter
+from clfusion.core.bundle import BundleReader, BundleWriter, read_consistently
 from clfusion.core.errors import ClfusionError, DataError, UsageError
 from clfusion.core.strategy import Strategy, flatten_state
 from clfusion.experiment import fusion
@@ -42,12 +42,15 @@ from clfusion.model.calibration import (
     temperature,
 )
 from clfusion.model.domain import DomainPart, fit_domain, held_classes, weights_digest
+from clfusion.model.merging import extend_classes
 from clfusion.model.reading import (
     STRATEGY_FILE,
     UNKNOWN_QUANTILE,
+    check_cost,
     check_description,
     json_object,
     load_part,
+    make_strategy,
     read_calibration,
     read_scales,
     restore_strategy,
@@ -105,6 +108,8 @@ class Model:
         from clfusion.model.arrays import as_source
 
         if X is None:
+            if benchmark is None and data is None:  # was: av-digits, silently
+                raise UsageError("fit needs data: data= (a folder or .npz), benchmark= or X, y")
             return cls.fit_source(strategy, resolve_source(benchmark, data)[1], **options)
         if benchmark is not None or data is not None:
             raise UsageError("fit takes X, y or data= or benchmark=, not both")
@@ -227,10 +232,7 @@ class Model:
             if dom.name in self.domains:
                 self._check_domain(dom.name, dom.modality)
         held = {d.name: held_classes(self, d, source) for d in source.domains}
-        for name in source.classes:
-            if name not in self.classes:
-                self.classes.append(name)
-        index = np.array([self.classes.index(n) for n in source.classes], dtype=np.int64)
+        index = np.array(extend_classes(self.classes, source.classes), dtype=np.int64)
         learned, added = [], []
         for dom in source.domains:
             modality = registry.lookup("modalities", dom.modality)
@@ -508,24 +510,21 @@ class Model:
             raise
 
     @classmethod
-    def load(cls, path: str | Path) -> Model:
-        """Read a bundle; every file is checked before any is used
-        (:mod:`clfusion.core.bundle`)."""
+    def load(cls, path: str | Path, *, memory_budget: int | str | None = None) -> Model:
+        """Read a bundle, every file checked (:mod:`clfusion.core.bundle`), its memory cost first
+        (:mod:`clfusion.model.cost`), again if a writer swapped it meanwhile."""
+        return read_consistently(path, lambda: cls._read(path, memory_budget))
+
+    @classmethod
+    def _read(cls, path: str | Path, memory_budget: int | str | None) -> Model:
         bundle = BundleReader(path)
         where = bundle.path / "model.json"
         info = check_description(bundle.json("model.json"), where)
         classes, strategy_info, entries, history = (
             info["classes"], info["strategy"], info["domains"], info["history"]
         )  # fmt: skip
-        strategy_cls = registry.strategies().get(strategy_info["name"])
-        if strategy_cls is None:
-            raise DataError(f"{where}: strategy {strategy_info['name']!r} is not installed here")
-        try:
-            strategy = strategy_cls.from_params(strategy_info["params"])
-        except ClfusionError as exc:
-            raise DataError(f"{where}: {exc}") from None
-        except TypeError as exc:  # a parameter value of a type the strategy cannot take
-            raise DataError(f"{where}: strategy parameters do not fit ({exc})") from None
+        check_cost(bundle, entries, memory_budget)
+        strategy = make_strategy(strategy_info, where)
         meta = restore_strategy(bundle, strategy, classes)
         learned_with = json_object(meta.get("extractors", "{}"), bundle.path / STRATEGY_FILE)
         domains = {}

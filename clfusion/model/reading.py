@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import json
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -12,10 +13,11 @@ import numpy as np
 
 from clfusion.core import registry
 from clfusion.core.bundle import BundleReader
-from clfusion.core.errors import DataError
+from clfusion.core.errors import ClfusionError, DataError
 from clfusion.core.strategy import Strategy, parse_state
 from clfusion.experiment.extractor import Extractor
 from clfusion.experiment.stream import PRETRAIN_PROTOCOLS
+from clfusion.model.cost import Cost, budget, check_budget, network_cost, state_bytes
 from clfusion.model.domain import DomainPart
 
 #: default share of a class's training rows inside its unknown cut (the model's docstring)
@@ -69,8 +71,8 @@ def _check_names(info: dict[str, Any], bad: Any) -> None:
     classes = info["classes"]
     if not all(isinstance(c, str) for c in classes):
         raise bad("every class name must be a string")
-    if len(set(classes)) != len(classes):
-        twice = sorted({c for c in classes if classes.count(c) > 1})
+    if len(set(classes)) != len(classes):  # counted once, linear: 40,001 names took 29 s
+        twice = sorted(c for c, n in Counter(classes).items() if n > 1)
         raise bad(f"class names must be unique, {twice[:3]} appear twice")
     protocol = info.get("pretrain_protocol")
     if protocol is not None and protocol not in PRETRAIN_PROTOCOLS:
@@ -78,6 +80,20 @@ def _check_names(info: dict[str, Any], bad: Any) -> None:
         raise bad(
             f"'pretrain_protocol' must be one of {', '.join(PRETRAIN_PROTOCOLS)}, got {shown!r}"
         )
+
+
+def make_strategy(info: dict[str, Any], where: Path) -> Strategy:
+    """The strategy ``model.json`` names, made from its parameters (one ``DataError`` where it
+    is not installed or its parameters do not fit)."""
+    strategy_cls = registry.strategies().get(info["name"])
+    if strategy_cls is None:
+        raise DataError(f"{where}: strategy {info['name']!r} is not installed here")
+    try:
+        return strategy_cls.from_params(info["params"])
+    except ClfusionError as exc:
+        raise DataError(f"{where}: {exc}") from None
+    except TypeError as exc:  # a parameter value of a type the strategy cannot take
+        raise DataError(f"{where}: strategy parameters do not fit ({exc})") from None
 
 
 def restore_strategy(bundle: BundleReader, strategy: Strategy, classes: list[str]) -> dict:
@@ -158,9 +174,9 @@ def read_scales(bundle: BundleReader) -> dict[str, np.ndarray]:
         raise DataError(f"{where}: not the model's unknown calibration ({exc})") from None
 
 
-def load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
-    import torch
-
+def entry_sizes(bundle: BundleReader, entry: Any) -> tuple[str, str, tuple[int, ...], int, Any]:
+    """A domain entry's name, modality name, input shape, pre-training class count and
+    installed modality, each checked (sizes a damaged file could make absurd included)."""
     where = bundle.path / "model.json"
     try:
         name, modality_name = str(entry["name"]), str(entry["modality"])
@@ -168,7 +184,6 @@ def load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
         n_pre = int(entry["n_pretrain_classes"])
     except (KeyError, TypeError, ValueError, OverflowError) as exc:  # a size of inf
         raise DataError(f"{where}: a domain entry is incomplete ({exc})") from None
-    # sizes a damaged file could make absurd: checked before any array or network is built
     if not shape or min(shape) < 1 or int(np.prod(shape, dtype=object)) > MAX_INPUT_VALUES:
         raise DataError(f"{where}: domain {name!r}: input_shape {list(shape)} is not usable")
     if not 0 <= n_pre <= MAX_PRETRAIN_CLASSES:
@@ -176,6 +191,42 @@ def load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
     modality = registry.modalities().get(modality_name)
     if modality is None:
         raise DataError(f"{where}: domain {name!r} needs modality {modality_name!r}, not installed")
+    return name, modality_name, shape, n_pre, modality
+
+
+def check_cost(bundle: BundleReader, entries: list[Any], limit: int | str | None) -> Cost:
+    """What loading the bundle will hold in memory (:mod:`clfusion.model.cost`), refused in
+    one line over ``limit`` (bytes, a size like ``"4G"``, or ``None``: ``CLFUSION_MODEL_BUDGET``
+    or 2 GiB), before any network or state is built."""
+    cost = Cost(state_bytes=state_bytes(bundle, STRATEGY_FILE))
+    for entry in entries:
+        name, modality_name, shape, n_pre, modality = entry_sizes(bundle, entry)
+        try:
+            counted = network_cost(modality, shape, n_pre)
+        except (ValueError, TypeError, IndexError) as exc:
+            raise _shape_refused(bundle, name, modality_name, shape, exc) from None
+        if counted is not None:
+            cost.parameters += counted[0]
+            cost.activations += counted[1]
+    check_budget(cost, budget(limit), bundle.path)
+    return cost
+
+
+def _shape_refused(
+    bundle: BundleReader, name: str, modality: str, shape: tuple[int, ...], exc: Exception
+) -> DataError:
+    first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return DataError(
+        f"{bundle.path / 'model.json'}: domain {name!r}: input_shape {list(shape)} does not fit "
+        f"the {modality} network ({first})"
+    )
+
+
+def load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
+    import torch
+
+    where = bundle.path / "model.json"
+    name, modality_name, shape, n_pre, modality = entry_sizes(bundle, entry)
     if json.loads(json.dumps(modality.config(), default=str)) != entry.get("config"):
         raise DataError(
             f"{where}: domain {name!r}: the installed {modality_name} modality is configured "
@@ -186,7 +237,10 @@ def load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
     if entry.get("extractor"):
         weights, _ = bundle.arrays(entry["extractor"])
         torch.manual_seed(0)
-        built = modality.build_network(shape, max(n_pre, 1))
+        try:
+            built = modality.build_network(shape, max(n_pre, 1))
+        except (ValueError, TypeError, IndexError) as exc:  # the wrong rank: damaged
+            raise _shape_refused(bundle, name, modality_name, shape, exc) from None
         if built is None:
             raise DataError(f"{where}: domain {name!r} has weights but {modality_name} no network")
         blocks = built[0]

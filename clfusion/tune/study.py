@@ -64,8 +64,10 @@ from clfusion.experiment.validation import VALIDATION_FRACTION, VALIDATION_SEED
 from clfusion.tune.history import write_history
 from clfusion.tune.space import distributions, layer_values
 from clfusion.tune.storage import (
+    check_values,
     heartbeat,
     open_storage,
+    readable,
     reap_dead_trials,
     storage_of,
 )
@@ -142,15 +144,17 @@ def open_study(job: TuneJob, worker: int) -> tuple[Any, str]:
     import optuna
 
     storage, shown = open_storage(job.storage, Path(job.out))
-    study = optuna.create_study(
-        storage=storage, study_name=job.study, direction="maximize", load_if_exists=True
-    )
-    seed = np.random.SeedSequence([job.sampler_seed, worker, len(study.trials)])
-    sampler = optuna.samplers.TPESampler(
-        seed=int(seed.generate_state(1)[0]),
-        n_startup_trials=min(10, max(2, job.trials // 4)),
-    )
-    study = optuna.load_study(study_name=job.study, storage=storage, sampler=sampler)
+    with readable(shown):  # a damaged journal or database: one line naming it
+        study = optuna.create_study(
+            storage=storage, study_name=job.study, direction="maximize", load_if_exists=True
+        )
+        seed = np.random.SeedSequence([job.sampler_seed, worker, len(study.trials)])
+        sampler = optuna.samplers.TPESampler(
+            seed=int(seed.generate_state(1)[0]),
+            n_startup_trials=min(10, max(2, job.trials // 4)),
+        )
+        study = optuna.load_study(study_name=job.study, storage=storage, sampler=sampler)
+        check_values(complete_trials(study), shown)
     if study.direction != optuna.study.StudyDirection.MAXIMIZE:
         raise UsageError(f"study {job.study!r} in {shown} does not maximise; use another --study")
     mine = _settings_json(job.settings())
@@ -267,6 +271,10 @@ class Worker:
                     warnings.filterwarnings("ignore", message="Heartbeat of storage")
                     trial = study.ask(dists)
                 trial.set_user_attr("worker", who)
+                if surplus(study, trial.number, job.trials):  # the others hold the rest
+                    trial.set_user_attr("surplus", True)
+                    study.tell(trial, state=TrialState.FAIL)
+                    break
                 try:
                     params = {**job.fixed, **trial.params}
                     with heartbeat(storage_of(study), study, trial):
@@ -288,6 +296,19 @@ class Worker:
         finally:
             bar.close()
         return mine
+
+
+def surplus(study: Any, number: int, trials: int) -> bool:
+    """Whether trial ``number`` is one too many: ``trials`` complete or running trials were
+    asked for before it. Two workers that both saw 39 of 40 complete asked for one each, and
+    the study ended with 41; the later one now stops without running (marked FAIL, with the
+    user attribute ``surplus``). A running trial whose worker dies is failed and rerun
+    (:func:`_reap`), so the study still ends with ``trials`` complete ones."""
+    from optuna.trial import TrialState
+
+    states = (TrialState.COMPLETE, TrialState.RUNNING)
+    ahead = [t for t in study.get_trials(deepcopy=False, states=states) if t.number < number]
+    return len(ahead) >= trials
 
 
 def _reap(study: Any) -> None:
