@@ -21,6 +21,7 @@ import re
 import secrets
 import shutil
 import stat
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -203,7 +204,10 @@ def check_entries(root: Path) -> None:
 
 
 #: reads of a folder that changed under them before :func:`read_consistently` gives up
-READ_TRIES = 20
+READ_TRIES = 200
+#: the longest pause between two tries: a pause of random length, up to this, takes a read out
+#: of step with a writer that swaps at a steady rate faster than one read (a loaded machine)
+READ_PAUSE = 0.01
 
 
 def _identity(path: Path) -> tuple[int, int, int] | None:
@@ -235,9 +239,11 @@ def read_consistently(path: str | Path, read: Callable[[], Any]) -> Any:
         except (DataError, OSError):
             if before is not None and _identity(path) == before:
                 raise
+            time.sleep(READ_PAUSE * secrets.randbelow(1000) / 1000)
             continue
         if before is not None and _identity(path) == before:
             return result
+        time.sleep(READ_PAUSE * secrets.randbelow(1000) / 1000)
     raise DataError(
         f"{path}: the model changed while it was read, {READ_TRIES} times in a row (another "
         "process writes it without pause); try again"
