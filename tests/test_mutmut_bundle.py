@@ -121,12 +121,16 @@ def test_exchange_without_a_c_library_says_unsupported(monkeypatch):
 
 @pytest.mark.parametrize("kind", ["file", "folder"])
 def test_a_path_that_is_not_a_bundle_is_never_replaced(tmp_path, kind):
+    """A file there is refused before anything is written; a folder that is not a model, at
+    the commit."""
     target = tmp_path / "m"
     target.write_text("mine") if kind == "file" else target.mkdir()
-    w = _write(target)
     with pytest.raises(DataError) as info:
-        w.commit()
-    want = f"{target} exists and is not a clfusion model folder; not replacing it"
+        _write(target).commit()
+    if kind == "file":
+        want = f"{target} exists and is not a folder; a model is not written there"
+    else:
+        want = f"{target} exists and is not a clfusion model folder; not replacing it"
     assert str(info.value) == want
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m"]  # the temporary folder is gone
 
