@@ -150,7 +150,8 @@ SKIPPED: list[str] = []
 
 
 def pytest_runtest_logreport(report):
-    if report.skipped:
+    # an expected failure reports as skipped with ``wasxfail``: it ran, it is no missing service
+    if report.skipped and not hasattr(report, "wasxfail"):
         SKIPPED.append(report.nodeid)
 
 

@@ -211,8 +211,10 @@ class Evaluator:
 
     def temperatures(self, strategy: Any, names: Any) -> list[float]:
         """Each named domain's fusion temperature (:func:`fusion_temperature`) now; none for a
-        ``fuses_domains`` strategy, which fuses by itself."""
-        if capabilities.has(strategy, "fuses_domains"):
+        ``fuses_domains`` strategy, which fuses by itself, or a single domain (nothing to fuse:
+        held-out scores can cost an inverse per class)."""
+        names = list(names)
+        if capabilities.has(strategy, "fuses_domains") or len(names) < 2:
             return [1.0 for _ in names]
         return [fusion_temperature(strategy, self.domains[n], self.learned(n)) for n in names]
 
