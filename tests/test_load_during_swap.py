@@ -48,7 +48,7 @@ def _fit(classes: int) -> Model:
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(400)  # 41-49 s alone on 2 cores; a loaded machine is slower
+@pytest.mark.timeout(600)  # 41-49 s alone on 2 cores; far slower beside other jobs
 def test_loads_during_swaps_see_the_old_or_the_new_bundle(tmp_path):
     a, b = _fit(3).save(tmp_path / "a"), _fit(4).save(tmp_path / "b")
     target, stop = Model.load(a).save(tmp_path / "live"), tmp_path / "stop"

@@ -207,7 +207,7 @@ def check_entries(root: Path) -> None:
 READ_TRIES = 200
 #: the longest pause between two tries: a pause of random length, up to this, takes a read out
 #: of step with a writer that swaps at a steady rate faster than one read (a loaded machine)
-READ_PAUSE = 0.01
+READ_PAUSE = 0.005
 
 
 def _identity(path: Path) -> tuple[int, int, int] | None:
