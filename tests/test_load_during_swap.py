@@ -19,7 +19,9 @@ from clfusion.core.bundle import read_consistently
 from clfusion.core.errors import DataError
 from clfusion.model.model import Model
 
-LOADS = int(os.environ.get("CLFUSION_SWAP_LOADS", "10000"))
+#: 3,000 loads: before the fix every run failed within the first 3,000 (in 5 s); 10,000 took
+#: 42 s alone but 297 s in a ci-dry-run, a third of the slow selection (CLFUSION_SWAP_LOADS)
+LOADS = int(os.environ.get("CLFUSION_SWAP_LOADS", "3000"))
 ROOT = Path(__file__).resolve().parents[1]
 
 #: a writer that puts model A and model B in place of the target in turn until told to stop
@@ -48,7 +50,7 @@ def _fit(classes: int) -> Model:
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(600)  # 41-49 s alone on 2 cores; far slower beside other jobs
+@pytest.mark.timeout(600)  # about 13 s alone on 2 cores; far slower beside other jobs
 def test_loads_during_swaps_see_the_old_or_the_new_bundle(tmp_path):
     a, b = _fit(3).save(tmp_path / "a"), _fit(4).save(tmp_path / "b")
     target, stop = Model.load(a).save(tmp_path / "live"), tmp_path / "stop"

@@ -206,6 +206,7 @@ def _experiment(
         seeds=args.seeds,
         experiences=args.experiences,
         classes_per_experience=args.classes_per_experience,
+        domain_order=args.domain_order,
         batch_size=args.batch_size,
         ssl=ssl_config(args),
         pretrain=args.pretrain,

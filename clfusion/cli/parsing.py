@@ -99,6 +99,13 @@ def add_stream_options(cmd: argparse.ArgumentParser) -> None:
         help="instead of --experiences: experiences of N classes each, as many as the classes "
         "allow (the last one smaller where they do not divide)",
     )
+    cmd.add_argument(
+        "--domain-order",
+        default=None,
+        metavar="NAME[,NAME]",
+        help="the domains in the order the stream learns them, each once (default: the "
+        "data's own order); the authors' code learns the signal domain first",
+    )
     cmd.add_argument("--batch-size", type=int, default=32, help="training batch size")
     add_ssl_options(cmd)
     cmd.add_argument(

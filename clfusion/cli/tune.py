@@ -74,6 +74,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
         seeds=args.seeds,
         experiences=args.experiences,
         classes_per_experience=args.classes_per_experience,
+        domain_order=args.domain_order,
         batch_size=args.batch_size,
         ssl=ssl_config(args),
         pretrain=args.pretrain,
@@ -124,6 +125,7 @@ def _job(args: argparse.Namespace, exp: Experiment, space: dict, fixed: dict) ->
         seeds=args.seeds,
         experiences=args.experiences,
         classes_per_experience=args.classes_per_experience,
+        domain_order=args.domain_order,
         batch_size=args.batch_size,
         pretrain=args.pretrain,
         ssl={

@@ -43,7 +43,7 @@ from clfusion.experiment.recorders import ExperienceTable
 from clfusion.experiment.results import Results
 from clfusion.experiment.resume import Checkpoint
 from clfusion.experiment.ssl import check_groups
-from clfusion.experiment.stream import PRETRAIN_PROTOCOLS
+from clfusion.experiment.stream import PRETRAIN_PROTOCOLS, check_domain_order
 from clfusion.experiment.validation import validation_view
 
 #: what an experiment evaluates on: the test rows, or a validation split of the training rows
@@ -84,6 +84,7 @@ class Experiment:
         seeds: int = 3,
         experiences: int | None = None,
         classes_per_experience: int | None = None,
+        domain_order: Any = None,
         batch_size: int = 32,
         ssl: Any = None,
         pretrain: str = "disjoint",
@@ -117,6 +118,7 @@ class Experiment:
         self.seeds, self.experiences, self.batch_size = seeds, experiences, batch_size
         self.ssl = resolve_ssl(ssl)
         self._check_plan(pretrain, split)
+        self.domain_order = check_domain_order(domain_order, [d.name for d in self.source.domains])
         self.pretrain, self.split, self.noise = pretrain, split, noise
         self.noise_record = check_noise(self.source, noise)
         self.evaluator, self.tuning = evaluator, tuning
@@ -174,6 +176,7 @@ class Experiment:
                 if self.classes_per_experience is not None
                 else {}
             ),
+            **({"domain_order": list(self.domain_order)} if self.domain_order else {}),
         }
 
     def strategy_for(self, seed: int) -> Any:
@@ -248,6 +251,7 @@ class Experiment:
             metrics=self.metrics,
             n_experiences=self.experiences,
             classes_per_experience=self.classes_per_experience,
+            domain_order=self.domain_order,
             batch_size=self.batch_size,
             run_info=info,
             out=self.out,

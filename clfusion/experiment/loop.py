@@ -25,7 +25,13 @@ from clfusion.experiment.ssl import SSLConfig, offer_unlabeled
 from clfusion.experiment.ssl import apply as ssl_split
 from clfusion.experiment.ssl import seed_record as ssl_seed_record
 from clfusion.experiment.ssl import summary as ssl_summary
-from clfusion.experiment.stream import DomainFeatures, Experience, experience_plan, experiences
+from clfusion.experiment.stream import (
+    DomainFeatures,
+    Experience,
+    experience_plan,
+    experiences,
+    ordered_domains,
+)
 
 
 def strategy_view(strategy: Any, prepared: Prepared, seed: int) -> list[DomainFeatures]:
@@ -77,6 +83,7 @@ def run_seed(
     metrics: dict[str, type] | None = None,
     n_experiences: int | None = None,
     classes_per_experience: int | None = None,
+    domain_order: tuple[str, ...] | None = None,
     batch_size: int = 32,
     run_info: dict | None = None,
     out: Path | None = None,
@@ -107,8 +114,12 @@ def run_seed(
     its last learned experience. The stream is replayed from its seed, the learned
     experiences skipped (their hooks are not called again), so the rest of the run sees
     exactly what an uninterrupted one would.
+
+    ``domain_order`` (``--domain-order``): the domains' names in the order the stream learns
+    them (default the source's).
     """
     domains, hidden = _seed_domains(strategy, prepared, seed, ssl)
+    domains = ordered_domains(domains, domain_order)
     n, per = prepared.n_classes, classes_per_experience
     plan = experience_plan(domains, n, n_experiences, seed, classes_per_experience=per)
     ctx = SeedRun(hooks or Hooks(), dict(run_info or {}, seed=seed), out, strategy)

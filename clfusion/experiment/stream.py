@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -208,6 +209,31 @@ class DomainFeatures:
     groups: dict[str, np.ndarray]
     classes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     inputs: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def check_domain_order(order: Any, names: list[str]) -> tuple[str, ...] | None:
+    """``order`` (``--domain-order``) as a tuple of the source's domain names, each once;
+    ``None`` where not given (the source's own order). One line where it names a domain the
+    source lacks, or one twice, or leaves one out."""
+    from clfusion.core.errors import UsageError
+
+    if order is None or order == "" or order == []:
+        return None
+    given = [s.strip() for s in order.split(",")] if isinstance(order, str) else list(order)
+    if sorted(map(str, given)) != sorted(names):
+        raise UsageError(
+            f"domain order must name each of the data's domains once ({', '.join(names)}), "
+            f"got {', '.join(map(str, given))}"
+        )
+    return tuple(given)
+
+
+def ordered_domains(domains: list[DomainFeatures], order: tuple[str, ...] | None) -> list:
+    """``domains`` in ``order`` (the stream learns them so); a view whose domains ``order``
+    does not name (a fused view) keeps its own order."""
+    if not order or sorted(d.name for d in domains) != sorted(order):
+        return domains
+    return sorted(domains, key=lambda d: order.index(d.name))
 
 
 @dataclass

@@ -99,6 +99,7 @@ class TuneJob:
     # (:func:`~clfusion.core.threads.per_worker`)
     threads: int = DEFAULT_THREADS
     classes_per_experience: int | None = None
+    domain_order: str | None = None
 
     def settings(self) -> dict[str, Any]:
         """What makes two runs the same study (stored with it, checked on resume)."""
@@ -122,6 +123,7 @@ class TuneJob:
                 if self.classes_per_experience is not None
                 else {}
             ),
+            **({"domain_order": self.domain_order} if self.domain_order else {}),
         }
 
     def ssl_config(self) -> SSLConfig:
@@ -184,6 +186,7 @@ def experiment(job: TuneJob, params: dict[str, Any], source: Any = None) -> Any:
         seeds=job.seeds,
         experiences=job.experiences,
         classes_per_experience=job.classes_per_experience,
+        domain_order=job.domain_order,
         batch_size=job.batch_size,
         ssl=job.ssl_config(),
         pretrain=job.pretrain,

@@ -159,7 +159,7 @@ class Flag:
 NETWORK: dict[str, Param] = {
     "layers": Param(1, LAYERS),
     "hidden": Param(256, POSITIVE_INT),
-    "epochs": Param(10, POSITIVE_INT),
+    "epochs": Param(100, POSITIVE_INT),  # tools/avalanche_epochs.py (perf/avalanche-epochs.json)
     "lr": Param(1e-3, POSITIVE),
     "minibatch": Param(32, POSITIVE_INT),
     "seed": Param(None, OPTIONAL_SEED),
@@ -198,7 +198,10 @@ class AvalancheStrategy(Strategy):
     Parameters shared by every ``av-*`` strategy:
         layers: extractor blocks that form the feature.
         hidden: width of the two hidden layers of the network.
-        epochs: Avalanche's ``train_epochs`` per experience.
+        epochs: Avalanche's ``train_epochs`` per experience. 100 by default: Avalanche's 10
+            left the audio network at 83% on its own first experience; from 50 every network
+            reaches 100% on every built-in domain's first experience, and 100 is twice that
+            (tools/avalanche_epochs.py, perf/avalanche-epochs.json).
         lr: Adam's learning rate.
         minibatch: Avalanche's ``train_mb_size``.
         seed: the seed rule's seed (``None``: the stream seed).
