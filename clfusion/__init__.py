@@ -15,6 +15,7 @@ _LAZY = {
     "Experiment": "clfusion.experiment.experiment",
     "Results": "clfusion.experiment.results",
     "Model": "clfusion.model.model",
+    "ContinualClassifier": "clfusion.model.estimator",
     "Strategy": "clfusion.core.strategy",
     "Metric": "clfusion.experiment.evaluation",
     "hookimpl": "clfusion.core.hookspecs",
