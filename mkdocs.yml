@@ -22,6 +22,7 @@ nav:
       - Experiments in Python: python.md
       - Bring your own data: data.md
       - A model a robot can use: model.md
+      - A scikit-learn estimator: estimator.md
       - Writing a strategy plugin: strategy-plugin.md
       - Writing a modality plugin: modality-plugin.md
       - Loggers: loggers.md
