@@ -299,7 +299,7 @@ def run(args: argparse.Namespace) -> int:
 def _listen(args: argparse.Namespace) -> int:
     from clfusion.core.threads import limit_threads
     from clfusion.model.model import Model
-    from clfusion.ros import node
+    from clfusion.ros import node, ros1
 
     limit_threads(args.threads)
     model = Model.load(args.model)
@@ -319,4 +319,4 @@ def _listen(args: argparse.Namespace) -> int:
             model_path=args.model,
             wait=not args.no_wait,
         )
-    return node.run(model, args, learning)
+    return ros1.run(model, args, learning)

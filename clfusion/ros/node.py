@@ -1,4 +1,4 @@
-"""``clfusion ros classify`` and ``ros learn``: the classifying subscriber.
+"""``clfusion ros classify`` and ``ros learn``: the classifying subscriber, without ROS.
 
 Callbacks (rospy runs one thread per subscription) only decode a message and append it to
 the current window under a lock; the main loop extracts the open window's frames a few at a
@@ -7,19 +7,25 @@ and its series so far after each new reading (:func:`clfusion.ros.windows.extrac
 closes windows, predicts and publishes, so a slow prediction delays the next one but never a
 message. A closing command wakes the loop at once, and a closed window is handed out the
 moment its wait for in-flight samples is over, so the close costs what is left: the last
-frames if any, the scoring of the window, the fusion. Times are ROS time
-(``rospy.get_time``: the wall clock, or ``/clock`` under ``/use_sim_time``), a message's
+frames if any, the scoring of the window, the fusion. Times are the node's clock (under ROS
+1 ``rospy.get_time``: the wall clock, or ``/clock`` under ``/use_sim_time``), a message's
 ``header.stamp`` where it has one. A malformed message is counted and skipped; a domain
 without samples in a window that closes is logged, and windows without it are predicted from
-the others (``silent`` in the JSON). Message formats and JSON:
-``docs/ros.md``.
+the others (``silent`` in the JSON). Message formats and the prediction JSON's contract
+(:data:`MESSAGE_VERSION`): ``docs/ros.md``.
+
+This module calls no ROS API: the node is handed its clock, a ``publish`` callable and a
+``running`` predicate, and reads message fields ROS 1 and ROS 2 share
+(:mod:`clfusion.ros.decode`). What calls rospy (node start, subscriptions, the publisher,
+private params) is :mod:`clfusion.ros.ros1`; :func:`_log` uses rospy's logger where rospy is
+installed. A ROS 2 port replaces those two, nothing else.
 """
 
 from __future__ import annotations
 
 import copy
 import json
-import sys
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -46,8 +52,11 @@ SENSOR_RATE, CAMERA_RATE, ACTUATION_RATE, WINDOW = 10.0, 20.0, 0.2, 15.0
 PREFIX = "/clfusion"
 #: longest sleep of the node's loop between turns (s)
 POLL = 0.005
-#: the node's interpreter switch interval (s; :func:`sys.setswitchinterval`, default 0.005)
-SWITCH_INTERVAL = 0.0005
+#: the prediction JSON's layout version (``docs/ros.md``, "Prediction JSON"): raised when a
+#: documented key is removed, renamed or changes meaning; a new key leaves it as it is
+MESSAGE_VERSION = 1
+#: seconds between two warnings about malformed messages of one domain
+WARN_EVERY = 5.0
 
 
 @dataclass
@@ -111,49 +120,6 @@ def kinds(model: Any) -> dict[str, str]:
     return out
 
 
-def settings_for(model: Any, args: Any) -> Settings:
-    """Flags over private ROS params over defaults (call after ``init_node``)."""
-    import rospy
-
-    def param(name: str, flag: Any, default: Any) -> Any:
-        return flag if flag is not None else rospy.get_param(f"~{name}", default)
-
-    topics, formats, rates = {}, {}, {}
-    for name, kind in kinds(model).items():
-        topics[name] = args.topic.get(name) or param(f"topics/{name}", None, f"{PREFIX}/{name}")
-        fmt = args.format.get(name) or param(f"formats/{name}", None, None)
-        formats[name] = fmt or decode.FORMATS[kind][0]
-        if formats[name] not in decode.FORMATS[kind]:
-            raise UsageError(
-                f"domain {name!r} ({model.domains[name].modality}) takes formats "
-                f"{', '.join(decode.FORMATS[kind])}, not {formats[name]!r}"
-            )
-        rates[name] = float(_rate(model, name, kind, param, args))
-    return Settings(
-        topics,
-        formats,
-        rates,
-        window=float(param("window", args.window, WINDOW)),
-        threshold=float(param("threshold", args.threshold, 0.5)),
-        max_frames=int(param("max_frames", args.max_frames, 300)),
-        quiet=args.quiet,
-    )
-
-
-def _rate(model: Any, name: str, kind: str, param: Any, args: Any) -> float:
-    """A readings domain's messages per second, a frames domain's, or a waveform domain's
-    samples per second (default: the modality's own ``sample_rate``)."""
-    if kind == "readings":
-        return param("sensor_rate", args.sensor_rate, SENSOR_RATE)
-    if kind == "frames":
-        return param("camera_rate", args.camera_rate, CAMERA_RATE)
-    own = registry.lookup("modalities", model.domains[name].modality).sample_rate
-    rate = param("audio_rate", getattr(args, "audio_rate", None), own)
-    if not float(rate) > 0:
-        raise UsageError(f"the audio rate must be a positive number of Hz, got {rate!r}")
-    return rate
-
-
 class ClassifierNode:
     """The subscriber: see the module docstring. ``clock`` gives the node's time (seconds):
     ``rospy.get_time`` under ROS."""
@@ -184,6 +150,8 @@ class ClassifierNode:
         self.silent: set[str] = set()
         self.predicted = 0
         self.failed = 0
+        #: when each domain's last malformed-message warning was logged (node clock)
+        self.warned: dict[str, float] = {}
 
     # -- callbacks (subscriber threads) ---------------------------------------------------
     def on_message(self, msg: Any, domain: str) -> None:
@@ -194,11 +162,13 @@ class ClassifierNode:
                 self.kinds[domain], self.settings.formats[domain], msg, int(part.input_shape[0])
             )
         except Exception as exc:  # untrusted bytes: whatever fails, the message is skipped
-            import rospy
-
             with self.lock:
                 self.malformed[domain] += 1
-            rospy.logwarn_throttle(5.0, f"clfusion: malformed {domain} message skipped: {exc}")
+                quiet = arrival - self.warned.get(domain, -WARN_EVERY) < WARN_EVERY
+                if not quiet:
+                    self.warned[domain] = arrival
+            if not quiet:  # at most one warning every WARN_EVERY s per domain
+                _log("logwarn", f"clfusion: malformed {domain} message skipped: {exc}")
             return
         t, stamped = decode.timed(msg, arrival)
         with self.lock:
@@ -242,10 +212,9 @@ class ClassifierNode:
         for name in self.series:
             extract_ahead(self.model, window, name, self.lock)
 
-    def spin(self, publish: Callable[[str], None]) -> None:
-        import rospy
-
-        while not rospy.is_shutdown():
+    def spin(self, publish: Callable[[str], None], running: Callable[[], bool]) -> None:
+        """Turn the loop while ``running()`` (ROS 1: until rospy shuts down)."""
+        while running():
             self.step(publish)
             self.wake.wait(self.pause())
             self.wake.clear()
@@ -269,6 +238,7 @@ class ClassifierNode:
             self.failed += 1
             _log("logwarn", f"clfusion: window {window.index} not predicted: {exc}")
             return
+        record = {"version": MESSAGE_VERSION, **record}
         window.samples.clear()  # the features are kept (window.features); raw samples go,
         window.ahead.clear()  # and the readings an ahead extraction held
         if self.learning is not None and self.learning.wants(window):
@@ -371,47 +341,16 @@ class ClassifierNode:
 
 
 def _log(level: str, text: str) -> None:
-    """``rospy.logwarn`` and its kin (rospy imported only here, in a running node)."""
-    import rospy
-
+    """``rospy.logwarn`` and its kin in a ROS 1 node (to stderr and ``/rosout``); where rospy
+    is not installed (a ROS 2 port, a machine without ROS) the same line through Python's
+    ``logging``, so the node's core runs anywhere."""
+    try:
+        import rospy
+    except ImportError:
+        logging.getLogger("clfusion.ros").log(_LEVELS[level], text)
+        return
     getattr(rospy, level)(text)
 
 
-def run(model: Any, args: Any, learning: Learning | None = None) -> int:
-    """Start the node, spin until shutdown (Ctrl-C), print the summary line."""
-    import rospy
-    from std_msgs.msg import Float32, String
-
-    kinds(model)
-    # rospy delivers each message on a thread of its own, which waits for the interpreter
-    # lock while the loop extracts: at Python's default switch interval (5 ms) that wait
-    # enters every stamped frame's transport delay, and so every window's in-flight wait
-    sys.setswitchinterval(SWITCH_INTERVAL)
-    rospy.init_node(args.name, anonymous=False)
-    settings = settings_for(model, args)
-    node = ClassifierNode(model, settings, learning, clock=rospy.get_time)
-    if learning is not None and learning.until is not None:
-        learning.until = rospy.get_time() + learning.until
-    for name, topic in settings.topics.items():
-        cls = message_class(settings.formats[name])
-        rospy.Subscriber(topic, cls, node.on_message, callback_args=name, queue_size=settings.queue)
-    rospy.Subscriber(settings.actuation, Float32, node.on_actuation, queue_size=100)
-    pub = rospy.Publisher(settings.prediction, String, queue_size=100)
-    listening = ", ".join(f"{n} on {t} ({settings.formats[n]})" for n, t in settings.topics.items())
-    print(f"clfusion ros: ready; {listening}", file=sys.stderr, flush=True)
-    node.spin(lambda text: pub.publish(String(data=text)))
-    print(json.dumps({"summary": node.summary()}), flush=True)
-    return 0
-
-
-def message_class(fmt: str) -> Any:
-    """The rospy message class of a format (:data:`clfusion.ros.decode.MSG_TYPES`)."""
-    from sensor_msgs.msg import CompressedImage, Image
-    from std_msgs.msg import Float32MultiArray, String
-
-    return {
-        "array": Float32MultiArray,
-        "csv": String,
-        "image": Image,
-        "compressed": CompressedImage,
-    }[fmt]
+#: rospy's log functions as Python's logging levels
+_LEVELS = {"loginfo": logging.INFO, "logwarn": logging.WARNING, "logerr": logging.ERROR}

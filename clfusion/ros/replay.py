@@ -107,7 +107,7 @@ class Replayer:
         import rospy
         from std_msgs.msg import Float32, String
 
-        from clfusion.ros.node import message_class
+        from clfusion.ros.ros1 import message_class
 
         self.args, self.groups = args, groups
         domains = dict.fromkeys(d for g in groups for d in g.streams)
