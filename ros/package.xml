@@ -9,7 +9,8 @@
   <description>Multimodal continual learning for robots (exFeCAM): a classifying node over a
     clfusion model folder that predicts one JSON message per grasp window, learns new objects
     on the spot, and a replay publisher of recorded data.</description>
-  <maintainer email="clfusion@example.invalid">clfusion</maintainer>
+  <!-- a placeholder address: the project publishes none (docs/ros.md) -->
+  <maintainer email="clfusion@example.invalid">the clfusion developers</maintainer>
   <license>MIT</license>
 
   <buildtool_depend>catkin</buildtool_depend>

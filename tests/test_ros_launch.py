@@ -23,6 +23,7 @@ from types import ModuleType, SimpleNamespace
 
 import numpy as np
 import pytest
+from needs import installed
 from realdata import mnist_files
 from roshelp import ROS_AVAILABLE, fit_digits, roscore
 
@@ -259,3 +260,40 @@ def _truths(folder: Path) -> list[str]:
     """The labels of a manifest's groups in replay order (columns path, label, _, group)."""
     rows = [ln.split(",") for ln in (folder / "manifest.csv").read_text().splitlines()[1:]]
     return [label for _, label in dict.fromkeys((r[3], r[1]) for r in rows)]
+
+
+# -- ROS 2, offline ---------------------------------------------------------------------------
+
+
+@installed("rosbags")
+def test_a_ros2_bag_converted_by_rosbags_exports_as_a_ros1_one(tmp_path, capsys):
+    """docs/ros.md's offline way for a ROS 2 user: a ROS 2 bag (CDR messages, as ``ros2 bag
+    record`` writes one) converted by ``rosbags-convert`` exports one grasp window whose CSV
+    holds the readings sent."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from clfusion.cli.main import main
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    f32, arr = "std_msgs/msg/Float32", "std_msgs/msg/Float32MultiArray"
+    layout = store.types["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0)
+    readings = np.random.default_rng(0).normal(size=(10, 4)).astype(np.float32)
+    with Writer(tmp_path / "ros2bag", version=8) as writer:
+        act = writer.add_connection("/clfusion/actuation", f32, typestore=store)
+        finger = writer.add_connection("/clfusion/finger", arr, typestore=store)
+        for t, value in ((0.0, 1.0), (1.2, 0.0)):  # the finger closes, then opens
+            writer.write(
+                act, int((100 + t) * 1e9), store.serialize_cdr(store.types[f32](data=value), f32)
+            )
+        for k, r in enumerate(readings):
+            msg = store.types[arr](layout=layout, data=r)
+            writer.write(finger, int((100.01 + k * 0.1) * 1e9), store.serialize_cdr(msg, arr))
+    convert = Path(sys.executable).parent / "rosbags-convert"
+    subprocess.run([str(convert), "--src", str(tmp_path / "ros2bag"), "--dst",
+                    str(tmp_path / "run.bag")], check=True, timeout=120)  # fmt: skip
+    argv = ["ros", "export", str(tmp_path / "run.bag"), "--label", "cup"]
+    assert main([*argv, "--out", str(tmp_path / "out")]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["windows"] == 1
+    got = np.loadtxt(tmp_path / "out" / "finger" / "w0000.csv", delimiter=",", skiprows=1)
+    np.testing.assert_allclose(got, readings, rtol=1e-6)
