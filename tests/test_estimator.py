@@ -186,3 +186,27 @@ def test_a_bundle_model_wrote_loads_with_string_labels(digits, digits_npz, tmp_p
     two = Model.fit("exfecam", data=digits_npz).save(tmp_path / "two")
     with pytest.raises(UsageError, match="this model has pixels, voice: use clfusion.Model"):
         ContinualClassifier.load(two)
+
+
+@pytest.mark.parametrize("kind", ["float", "bool", "object"])
+def test_labels_of_every_kind_come_back_as_they_went_in(digits, kind, tmp_path):
+    """Labels become the model's string names and come back, through a bundle too, as the
+    values and dtype kind they were; two classes give one decision column."""
+    X, y, test = digits
+    two = kind == "bool"
+    keep = (y < 2) if two else np.ones(len(y), dtype=bool)
+    X, y, test = X[keep], y[keep], test[keep]
+    labels = {
+        "float": y.astype(float),
+        "bool": y == 1,
+        "object": np.array([f"d{v}" for v in y], dtype=object),
+    }
+    truth = labels[kind]
+    est = ContinualClassifier().fit(X[~test], truth[~test])
+    back = ContinualClassifier.load(est.save(tmp_path / kind))
+    for model in (est, back):
+        assert model.classes_.dtype.kind == truth.dtype.kind
+        assert model.classes_.tolist() == np.unique(truth).tolist()
+        assert model.score(X[test], truth[test]) > 0.9
+    decision = est.decision_function(X[test])
+    assert decision.shape == ((test.sum(),) if two else (test.sum(), 10))

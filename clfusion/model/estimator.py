@@ -79,17 +79,17 @@ class ContinualClassifier(ClassifierMixin, BaseEstimator):
         """Forget what was learned and fit a new :class:`Model` on ``X, y``: every row learns
         (a trainable modality's pre-training rows aside), none is held out."""
         X, y = self._checked(X, y, reset=True)
-        names = self._names(y, first=True)
-        self.model_ = Model.fit(
+        model = Model.fit(
             self.strategy,
             X={self._domain: X},
-            y=names,
+            y=_names(y),
             modalities={self._domain: self.modality},
             params=dict(self.params or {}),
             pretrain_protocol=self.pretrain,
             unknown_quantile=self.unknown_quantile,
             cache=None if self.cache is None else Path(self.cache),
         )
+        self.model_, self.labels_dtype_ = model, y.dtype  # only once the fit is done
         self.model_.history.append(
             {HISTORY_KEY: {"labels": self.labels_dtype_.str, "n_features_in": self.n_features_in_}}
         )
@@ -101,12 +101,13 @@ class ContinualClassifier(ClassifierMixin, BaseEstimator):
         the first call fits. ``classes``, scikit-learn's list of every class to come, is
         optional here (a continual learner meets classes as they come); where given, every
         label of ``y`` must be in it. ``classes_`` holds the classes learned so far."""
-        if not hasattr(self, "model_"):
-            self._check_declared(y, classes)
-            return self.fit(X, y)
-        X, y = self._checked(X, y, reset=False)
+        first = not hasattr(self, "model_")
+        X, y = self._checked(X, y, reset=first)
         self._check_declared(y, classes)
-        self.model_.learn({self._domain: X}, self._names(y, first=False))
+        if first:
+            return self.fit(X, y)
+        self._check_kind(y)
+        self.model_.learn({self._domain: X}, _names(y))
         self._columns()
         return self
 
@@ -186,22 +187,20 @@ class ContinualClassifier(ClassifierMixin, BaseEstimator):
         check_classification_targets(y)
         return X, y
 
-    def _names(self, y: np.ndarray, *, first: bool) -> list[str]:
-        """The model's class names of labels ``y``: ``str`` of each, one name per label
-        since labels of one dtype kind print distinctly; ``classes_`` parses them back."""
-        if first:
-            self.labels_dtype_ = y.dtype
-        elif y.dtype.kind != self.labels_dtype_.kind and not _both_text(y, self.labels_dtype_):
+    def _check_kind(self, y: np.ndarray) -> None:
+        """Labels of the kind learned so far: an int ``3`` and a str ``"3"`` are one class
+        name in the model, so mixing kinds would merge or split classes silently."""
+        if y.dtype.kind != self.labels_dtype_.kind and not _both_text(y, self.labels_dtype_):
             raise ValueError(
                 f"y's labels are {_kind(y.dtype)} but the classes learned so far are "
                 f"{_kind(self.labels_dtype_)}: give labels of one kind"
             )
-        return [str(v) for v in y.tolist()]
 
-    def _check_declared(self, y: Any, classes: Any) -> None:
+    def _check_declared(self, y: np.ndarray, classes: Any) -> None:
+        """Every label of ``y`` among the ``classes`` a ``partial_fit`` caller declared."""
         if classes is None:
             return
-        extra = sorted(set(np.asarray(y).ravel().tolist()) - set(np.asarray(classes).tolist()))
+        extra = sorted(set(y.tolist()) - set(np.asarray(classes).tolist()))
         if extra:
             raise ValueError(f"y holds {extra[0]!r}, not one of the declared classes")
 
@@ -216,6 +215,12 @@ class ContinualClassifier(ClassifierMixin, BaseEstimator):
 
 #: what ``validate_data`` accepts: numbers of any dtype, images and series as well as rows
 _ARRAY = {"dtype": "numeric", "allow_nd": True}
+
+
+def _names(y: np.ndarray) -> list[str]:
+    """The model's class names of labels ``y``: ``str`` of each; labels of one dtype kind
+    print distinctly, and :func:`_parse` reads them back."""
+    return [str(v) for v in y.tolist()]
 
 
 def _parse(name: str, dtype: np.dtype) -> Any:
