@@ -77,7 +77,6 @@ import numpy as np
 from clfusion_strategies.common.authors import (
     ModeDefaults,
     PseudoMeans,
-    paired_pseudo_labels,
     remember_one,
 )
 from clfusion_strategies.common.estimates import (
@@ -85,7 +84,6 @@ from clfusion_strategies.common.estimates import (
     process_covariance,
     processed_diagonal,
 )
-from clfusion_strategies.common.gate import distance_gate
 from clfusion_strategies.common.holdout import HoldOut
 from clfusion_strategies.common.pooling import blend_pooled, pool_weight, pooled_scatter
 from clfusion_strategies.common.prototypes import (
@@ -101,6 +99,7 @@ from clfusion_strategies.common.prototypes import (
     tukey,
     unique_nbytes,
 )
+from clfusion_strategies.common.pseudo import PseudoLabelling
 from clfusion_strategies.common.state_checks import check_scorer
 
 from clfusion.core.errors import UsageError
@@ -124,7 +123,7 @@ AUTHORS_FIXED = {"beta": 0.5, "gamma2": 1.0, "shrinkage": "oas", "floor": 1e-4}
 MOMENT_FIELDS = ("n", "factor", "packed", "m2")
 
 
-class ExFeCAM(HoldOut, ModeDefaults, Strategy):
+class ExFeCAM(HoldOut, PseudoLabelling, ModeDefaults, Strategy):
     """Online Gaussian prototypes per (domain, class), Mahalanobis argmin.
 
     Parameters:
@@ -147,6 +146,11 @@ class ExFeCAM(HoldOut, ModeDefaults, Strategy):
         space: ``tukey`` (default: moments of the Tukey rows, correlation-normalised) or
             ``unit`` (``exact`` mode: moments of the L2-normalised Tukey rows,
             trace-scaled; module docstring).
+        pseudo_share: ``exact`` mode: the accepted unlabeled rows are held until the
+            experience ends, then each class keeps at most this share of its experience's
+            labeled row count, those nearest its labeled-only prototype (default 0.5;
+            :mod:`~clfusion_strategies.common.pseudo`). Other modes learn every accepted
+            row at once.
         seed: seed of the buffer's reservoir sampling.
     """
 
@@ -167,6 +171,7 @@ class ExFeCAM(HoldOut, ModeDefaults, Strategy):
             Real, 0, 1, none=True, doc="is a blend weight in [0, 1] (0: per-class) or None"
         ),
         "space": Options((None, *SPACES)),
+        "pseudo_share": Interval(Real, 0, None, none=True, doc="is a share of labeled rows"),
         "seed": SEED,
     }
 
@@ -181,6 +186,11 @@ class ExFeCAM(HoldOut, ModeDefaults, Strategy):
                     f"exfecam mode=authors fixes {', '.join(AUTHORS_FIXED)}; "
                     f"leave {', '.join(changed)} unset"
                 )
+        if params["pseudo_share"] is not None and params["mode"] != "exact":
+            raise UsageError(
+                f"exfecam pseudo_share needs mode=exact, got mode={params['mode']}; "
+                "leave pseudo_share unset"
+            )
         if params["gate"] and params["mode"] != "exact":
             raise UsageError(
                 f"exfecam gate needs mode=exact (it holds rows out of the streaming statistics), "
@@ -211,6 +221,7 @@ class ExFeCAM(HoldOut, ModeDefaults, Strategy):
         gate: float | None = None,
         pool: float | None = None,
         space: str | None = None,
+        pseudo_share: float | None = None,
         seed: int = 0,
     ) -> None:
         self.mode = mode
@@ -225,6 +236,7 @@ class ExFeCAM(HoldOut, ModeDefaults, Strategy):
         self.gate = gate
         self.pool = pool
         self.space = space
+        self.pseudo_share = pseudo_share
         self.seed = seed
         self.moments_: dict[tuple[str, int], RunningMoments] = {}
         self.paper_: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
@@ -245,6 +257,10 @@ class ExFeCAM(HoldOut, ModeDefaults, Strategy):
         self._pseudo = PseudoMeans()
         self._offered = 0
         self._pending: set[tuple[str, int]] = set()
+        #: ``exact`` mode: the experience's accepted unlabeled rows, held (``learn_held``)
+        self._held: dict[str, list[tuple[np.ndarray, ...]]] = {}
+        self._offered_rows = 0
+        self._kept: np.ndarray | None = None
 
     # -- learning -------------------------------------------------------------------------
     @property
@@ -379,55 +395,6 @@ class ExFeCAM(HoldOut, ModeDefaults, Strategy):
                     self.buffer_[key][j] = row
             self._buffer_seen[key] = seen + 1
 
-    def partial_fit_unlabeled(self, X: Any, domain: str) -> np.ndarray:
-        """Pseudo-label a batch by cosine similarity to the buffer, keep what the gate lets
-        through and learn it (see the module docstring); returns the pseudo-labels, -1 where
-        rejected."""
-        X = check_features(X, n_features=self.scorer_.dim(domain) or self._dim(domain))
-        keys = sorted(key for key in self.buffer_ if key[0] == domain)
-        pseudo = np.full(X.shape[0], -1, dtype=np.int64)
-        if not keys:
-            return pseudo
-        if self.mode == "authors":
-            return self._authors_unlabeled(X, domain, keys, pseudo)
-        refs = np.concatenate([self.buffer_[key] for key in keys])
-        ref_labels = np.concatenate([np.full(len(self.buffer_[key]), key[1]) for key in keys])
-        sims = l2_normalize(X) @ l2_normalize(refs).T  # (n, m): every pair at once
-        best = np.argmax(sims, axis=1)
-        candidate = ref_labels[best]
-        take = sims[np.arange(X.shape[0]), best] >= self.cosine_threshold
-        if self.gate_quantile > 0 and take.any():
-            take &= self._passes_gate(X, candidate, domain, keys)
-        pseudo[take] = candidate[take]
-        if take.any():
-            self._learn(self._features(X[take]), pseudo[take], domain)
-        return pseudo
-
-    def _authors_unlabeled(
-        self, X: np.ndarray, domain: str, keys: list[tuple[str, int]], pseudo: np.ndarray
-    ) -> np.ndarray:
-        """The authors' rule: each buffered class takes the rows whose paired buffer row is
-        similar enough (a row taken by two classes is returned with the later one, and counts
-        for both); their sums wait for :meth:`end_experience`."""
-        refs = {key[1]: self.buffer_[key] for key in keys}
-        taken = paired_pseudo_labels(X, refs, self._offered, self.cosine_threshold)
-        self._offered += len(X)
-        rows = self._features(X)
-        for cls, mask in taken.items():
-            self._pseudo.add((domain, cls), rows[mask])
-            pseudo[mask] = cls
-        return pseudo
-
-    def _passes_gate(
-        self, X: np.ndarray, candidate: np.ndarray, domain: str, keys: list[tuple[str, int]]
-    ) -> np.ndarray:
-        """Rows whose nearest prototype is their candidate, no farther than the candidate's
-        held-out limit."""
-        limits = self._gate_limits(keys)
-        self.finalise()  # mid-experience, on purpose: the gate needs the current prototypes
-        dist, cls = self.scorer_.distances(self._features(X), domain)
-        return distance_gate(dist, cls, candidate, limits)
-
     def _learn(self, Xt: np.ndarray, y: np.ndarray, domain: str) -> None:
         """The prototype update of one batch of transformed rows (labeled or pseudo-labeled
         alike)."""
@@ -481,7 +448,8 @@ class ExFeCAM(HoldOut, ModeDefaults, Strategy):
 
     def end_experience(self, domain: str) -> None:
         """Discard the pseudo-labelling buffer, and invert the covariances that changed, once,
-        instead of at every prediction."""
+        instead of at every prediction; first learn the held pseudo-labeled rows kept."""
+        self.learn_held()
         self.buffer_.clear()
         self._buffer_seen.clear()
         self._limits = None

@@ -318,7 +318,7 @@ def test_the_threshold_still_rejects_when_the_gate_is_on():
     outcome = {}
     for threshold in (best - 1e-6, (best + 1.0) / 2):
         model = ExFeCAM(threshold=threshold, buffer_per_class=10)
-        assert model.gate_quantile == 0.25
+        assert model.gate_quantile == 0.8
         model.partial_fit(X, y, "d")  # every row buffered (10 per class)
         outcome[threshold] = model.partial_fit_unlabeled(at_mean, "d").tolist()
     assert list(outcome.values()) == [[0], [-1]]
@@ -350,4 +350,64 @@ def test_moments_without_rows_equal_the_moments_of_the_rest():
 def test_bad_gate(params, message):
     with pytest.raises(UsageError, match=message.replace("[", r"\[").replace("]", r"\]")):
         ExFeCAM(**params)
-    assert ExFeCAM(mode="paper").gate_quantile == 0 and ExFeCAM().gate_quantile == 0.25
+    assert ExFeCAM(mode="paper").gate_quantile == 0 and ExFeCAM().gate_quantile == 0.8
+
+
+# -- held pseudo-labels, a share of the labeled rows (strategies/common/pseudo.py) -------------
+
+
+def test_nearest_share_keeps_each_classes_nearest_rows():
+    from clfusion_strategies.common.pseudo import nearest_share
+
+    labels = np.array([0, 1, 0, 0, 1, 0, 2])
+    dist = np.array([5.0, 1.0, 1.0, 3.0, 2.0, 2.0, 0.5])
+    # class 0: 4 labeled rows, share 0.5 -> its 2 nearest (rows 2 and 5); class 1: 1 labeled
+    # row -> none; class 2: no labeled row this experience -> none
+    kept = nearest_share(labels, dist, {0: 4, 1: 1}, 0.5)
+    np.testing.assert_array_equal(kept, [2, 5])
+    np.testing.assert_array_equal(
+        nearest_share(labels, dist, {0: 4, 1: 4}, 10.0), [0, 1, 2, 3, 4, 5]
+    )
+    assert nearest_share(labels, dist, {0: 4}, 0.0).size == 0
+
+
+def _two_classes(seed=0, n=20, dim=6):
+    """Two classes along two axes (cosine tells them apart), noise 0.5."""
+    rng = np.random.default_rng(seed)
+    y = np.repeat([0, 1], n)
+    return 0.5 * rng.normal(size=(2 * n, dim)) + 4.0 * np.eye(dim)[y], y
+
+
+def test_held_rows_wait_for_the_end_and_a_share_of_them_is_learned():
+    X, y = _two_classes()
+    model = ExFeCAM(pseudo_share=0.5, gate=0, threshold=-1.0).partial_fit(X[::2], y[::2], "d")
+    model.finalise()
+    before = {c: model.moments_[("d", c)].n for c in (0, 1)}
+    scores = model.decision_function(X, "d")
+    pseudo = model.partial_fit_unlabeled(X[1::2], "d")
+    assert (pseudo >= 0).sum() == 20  # every row a candidate (threshold -1, no gate)
+    np.testing.assert_array_equal(model.decision_function(X, "d"), scores)  # not learned yet
+    assert {c: model.moments_[("d", c)].n for c in (0, 1)} == before
+    model.end_experience("d")
+    # 10 labeled rows a class this experience: at most 5 pseudo-labeled rows each join it
+    assert {c: model.moments_[("d", c)].n - before[c] for c in (0, 1)} == {0: 5, 1: 5}
+    assert not model._held
+
+
+def test_held_rows_kept_are_the_nearest_to_the_labeled_prototype():
+    X, y = _two_classes(seed=1)
+    model = ExFeCAM(pseudo_share=0.1, gate=0, threshold=-1.0).partial_fit(X[::2], y[::2], "d")
+    near, far = X[y == 0][1:2], X[y == 0][3:4] + [[0, 0, 0, 0, 0, 2.5]]  # off its axis
+    mean = model.moments_[("d", 0)].mean.copy()
+    assert list(model.partial_fit_unlabeled(np.vstack([far, near]), "d")) == [0, 0]
+    model.end_experience("d")  # 10 labeled rows x 0.1: one row joins class 0, the near one
+    learned = model.moments_[("d", 0)]
+    expected = (10 * mean + model._features(near)[0]) / 11
+    np.testing.assert_allclose(learned.mean, expected, atol=1e-12)
+
+
+def test_pseudo_share_is_for_the_exact_mode():
+    with pytest.raises(UsageError, match="pseudo_share needs mode=exact"):
+        ExFeCAM(mode="paper", pseudo_share=0.5)
+    assert ExFeCAM(mode="paper").pseudo_share_in_force is None
+    assert ExFeCAM().pseudo_share_in_force == 1.9

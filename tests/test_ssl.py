@@ -317,3 +317,31 @@ def test_av_digits_unseen_says_to_choose_the_audio_domain(capsys):
     code = main(["bench", "--strategy", "exfecam", "--ssl", "unseen", "--quiet"])
     _, err = capsys.readouterr()
     assert code == 2 and "domain 'vision' has none" in err and "--ssl-domains audio" in err
+
+
+def test_the_runner_counts_what_a_strategy_finally_learned():
+    """A strategy that decides at the end of the experience which accepted rows it learns
+    (``kept_pseudo_labels``): the record counts those, not what it first accepted."""
+    from clfusion.experiment import loop
+    from clfusion.experiment.stream import Experience, ExperienceInfo, TestRows
+
+    class Keeper:
+        def partial_fit(self, X, y, domain):
+            return self
+
+        def partial_fit_unlabeled(self, X, domain):
+            return np.zeros(len(X), dtype=np.int64)  # every row accepted as class 0
+
+        def end_experience(self, domain):
+            pass
+
+        def kept_pseudo_labels(self):
+            return np.array([0, -1, 0, -1, -1, 1])  # rows 0 and 2 as 0, row 5 as 1
+
+    info = ExperienceInfo(0, "d", 0, [0, 1])
+    hidden = np.array([0, 0, 1, 1, 2, 1])
+    test = {"d": TestRows(np.zeros((1, 2)), np.zeros(1, dtype=int), [info])}
+    exp = Experience(info, np.zeros((2, 2)), np.array([0, 1]), test, np.zeros((6, 2)), hidden)
+    (record,) = loop._learn(Keeper(), exp, batch_size=4)
+    assert (record["offered"], record["accepted"], record["correct"]) == (6, 3, 2)
+    assert record["unknown"] == 0

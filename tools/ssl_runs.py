@@ -53,6 +53,16 @@ runs += [
     ("authors/exact-labeled-only", "random", ("vision",), "pool", {"buffer_per_class": 0}),
     ("authors/unseen-exact", "unseen", ("audio",), "pool", {}),
 ]
+# issue 32: labels really scarce, ``pool`` routing, against the same labeled rows alone
+SCARCE: dict[str, float] = {}
+for share in (0.1, 0.3, 0.7):
+    pct = round(100 * share)
+    scarce = [
+        (f"ssl-scarce/labeled{pct}-labeled-only", "random", None, "pool", {"buffer_per_class": 0}),
+        (f"ssl-scarce/labeled{pct}-pool", "random", None, "pool", {}),
+    ]
+    runs += scarce
+    SCARCE.update({run[0]: share for run in scarce})
 for p in ("random", "unseen"):
     d = ("audio",) if p == "unseen" else None
     for u in ("experience", "mixed"):
@@ -60,6 +70,7 @@ for p in ("random", "unseen"):
 prepared = None
 for label, protocol, doms, routing, params in runs:
     out = OUT / label
+    labeled = SCARCE.get(label, 0.7)
     if (out / "results.json").exists():
         continue
     exp = Experiment(
@@ -71,7 +82,7 @@ for label, protocol, doms, routing, params in runs:
         out=out,
         force=True,
         threads=1,
-        ssl=SSLConfig(protocol=protocol, domains=doms, unlabeled=routing),
+        ssl=SSLConfig(protocol=protocol, domains=doms, unlabeled=routing, labeled=labeled),
     )
     if prepared is None:
         prepared = exp.prepare()

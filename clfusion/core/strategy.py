@@ -260,6 +260,15 @@ class Strategy(metaclass=_Checked):
         """
         return np.full(np.asarray(X).shape[0], -1, dtype=np.int64)
 
+    def kept_pseudo_labels(self) -> np.ndarray | None:
+        """After ``end_experience``: for every unlabeled row offered in that experience, in
+        offer order, the pseudo-label it was finally learned with, -1 where it was dropped.
+        For a strategy that decides at the end of the experience which of the rows it
+        accepted to learn; the runner then counts those instead of what
+        :meth:`partial_fit_unlabeled` returned. Default ``None``: every returned
+        pseudo-label was learned as returned."""
+        return None
+
     def end_experience(self, domain: str) -> None:
         """The current experience of ``domain`` is over: :meth:`finalise` (what the runner
         calls at the end of every experience; a strategy may also drop what it held for the

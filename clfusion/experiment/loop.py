@@ -21,7 +21,7 @@ from clfusion.experiment import metrics, pairing
 from clfusion.experiment.evaluation import Evaluator
 from clfusion.experiment.hooks import Hooks
 from clfusion.experiment.prepare import Prepared
-from clfusion.experiment.ssl import SSLConfig, offer_unlabeled
+from clfusion.experiment.ssl import SSLConfig, offer_unlabeled, rescore
 from clfusion.experiment.ssl import apply as ssl_split
 from clfusion.experiment.ssl import seed_record as ssl_seed_record
 from clfusion.experiment.ssl import summary as ssl_summary
@@ -228,6 +228,10 @@ def _learn(strategy: Any, exp: Experience, batch_size: int) -> list[dict]:
         )
         records.append({"index": exp.index, "domain": exp.domain, **counts})
     strategy.end_experience(exp.domain)
+    held = getattr(strategy, "kept_pseudo_labels", None)  # None: a strategy written before
+    kept = held() if records and callable(held) else None
+    if kept is not None:  # the rows it learned, not the ones it first accepted
+        records[0].update(rescore(np.asarray(kept), exp.unlabeled_hidden, known))
     return records
 
 

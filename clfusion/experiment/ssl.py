@@ -249,6 +249,22 @@ def unknown_accepted(pseudo: np.ndarray, hidden: np.ndarray, known: set[int]) ->
     return int((~np.isin(hidden[taken], sorted(known))).sum())
 
 
+def rescore(kept: np.ndarray, hidden: np.ndarray, known: set[int]) -> dict[str, int]:
+    """The counts of :func:`offer_unlabeled` for what a strategy finally learned (its
+    ``kept_pseudo_labels``, one per offered row in offer order): read from the hidden labels
+    by :func:`score` and :func:`unknown_accepted`, for the report only."""
+    if kept.shape != hidden.shape:
+        from clfusion.core.errors import ClfusionError
+
+        raise ClfusionError(
+            f"kept_pseudo_labels must give one label per offered row ({len(hidden)}), "
+            f"got shape {kept.shape}"
+        )
+    accepted, correct = score(kept, hidden)
+    unknown = unknown_accepted(kept, hidden, known)
+    return {"accepted": accepted, "correct": correct, "unknown": unknown}
+
+
 def offer_unlabeled(
     strategy: object,
     X: np.ndarray,

@@ -32,10 +32,11 @@ AUTHORS_BUFFER = 6
 #: ``train_phase``'s thresholds: ``ssl_type == "random"`` 0.6, ``"unique"`` 0.55
 AUTHORS_THRESHOLD = {"random": 0.6, "unseen": 0.55}
 
-#: the pseudo-label gate's quantile in exFeCAM's ``exact`` mode (its module docstring; 0.9
-#: before: on av-digits under ``pool`` it let rows of classes not learned yet in, 0.25 none,
-#: docs/experiments.md)
-DEFAULT_GATE = 0.25
+#: the pseudo-label gate's quantile in exFeCAM's ``exact`` mode (its module docstring): the
+#: best trial of ``clfusion tune`` on the validation split with the held share
+#: (``common/pseudo.py``'s DEFAULT_SHARE); any of 0.23-0.87 scored the same there. (0.25
+#: before, chosen by counting hidden labels of accepted rows: label use, issue 32)
+DEFAULT_GATE = 0.8
 
 Key = tuple[str, int]
 
@@ -65,7 +66,7 @@ class ModeDefaults:
 
     @property
     def gate_quantile(self) -> float:
-        """The gate in force: ``gate``, or by default :data:`DEFAULT_GATE` (0.25) in ``exact``
+        """The gate in force: ``gate``, or by default :data:`DEFAULT_GATE` (0.8) in ``exact``
         mode and off (0) otherwise."""
         if self.gate is not None:
             return float(self.gate)
