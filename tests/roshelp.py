@@ -154,7 +154,9 @@ def fit_icub(root: Path) -> SimpleNamespace:
     plan = {o: ("pretrain", range(1, 7)) for o in ("none", "monkey_toy", "lotion")}
     plan.update({o: ("train", range(1, 13)) for o in KNOWN})
     icub_manifest(root / "train", plan)
-    model = Model.fit("exfecam", data=root / "train", cache=root / "cache")
+    model = Model.fit(
+        "exfecam", data=root / "train", pretrain_protocol="disjoint", cache=root / "cache"
+    )
     test = icub_manifest(root / "test", {o: ("test", HELD_OUT) for o in KNOWN})
     book = icub_manifest(root / "book", {"book": ("train", range(1, 7))})
     book_test = icub_manifest(root / "book_test", {"book": ("test", range(15, 19))})

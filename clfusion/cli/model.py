@@ -30,7 +30,14 @@ def add_commands(sub: Any, param_type: Any) -> None:
     fit.add_argument("--benchmark", default=None, help="a registered benchmark")
     fit.add_argument("--data", type=Path, default=None, help="a manifest folder or .npz file")
     fit.add_argument("--param", action="append", default=[], type=param_type, metavar="N=V")
-    fit.add_argument("--pretrain", choices=PRETRAIN_PROTOCOLS, default="disjoint")
+    fit.add_argument(
+        "--pretrain",
+        choices=PRETRAIN_PROTOCOLS,
+        default="shared",
+        help="pre-training protocol (default shared: the extractors pre-train on a share of "
+        "every class's rows and every label is learned; disjoint, bench's protocol for "
+        "measuring a method, is refused where it would draw labels to pre-train only)",
+    )
     fit.add_argument("--out", type=Path, required=True, help="the model folder to write")
     fit.add_argument(
         "--unknown-quantile",
@@ -109,6 +116,7 @@ def run(args: argparse.Namespace) -> int:
 
         _check_overwrite(args.out, args.force or args.resume)
         source = resolve_source(args.benchmark, args.data)[1]
+        _check_every_label(source, args.pretrain)
         checkpoint = _fit_checkpoint(args, source)
         with _naming_out(args.out, checkpoint.path):
             model = Model.fit_source(
@@ -172,6 +180,28 @@ def _check_overwrite(out: Path, force: bool) -> None:
     if out.exists() and not force:
         what = "a model bundle" if (out / "model.json").exists() else "something"
         raise UsageError(f"{out} holds {what} already: pass --force to replace it")
+
+
+def _check_every_label(source: Any, protocol: str) -> None:
+    """A model a robot deploys learns every label it is given: ``disjoint`` drawing labels
+    to pre-train only is refused in one line before any pre-training; labels the data itself
+    declares ``pretrain`` or ``test`` only are named in a note, since the user chose them."""
+    from clfusion.model.domain import labels_not_learned
+
+    drawn, declared = labels_not_learned(source, protocol)
+    if drawn:
+        raise UsageError(
+            f"fit --pretrain {protocol} would not learn {', '.join(drawn)}: drawn to pre-train "
+            "the extractors only (bench's protocol for measuring a method); fit learns every "
+            "label under --pretrain shared (the default), or declare split=pretrain rows of "
+            "the labels to hold out"
+        )
+    if declared:
+        print(
+            f"clfusion: note: not learned: {', '.join(declared)} (every row of theirs is "
+            "declared pretrain or test)",
+            file=sys.stderr,
+        )
 
 
 def _fit_checkpoint(args: argparse.Namespace, source: Any) -> Any:

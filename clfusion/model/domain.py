@@ -157,3 +157,26 @@ def held_classes(model: Model, dom: Any, source: Any) -> tuple[int, ...] | None:
             "split=pretrain"
         )
     return tuple(sorted(held))
+
+
+def labels_not_learned(source: Any, protocol: str) -> tuple[list[str], list[str]]:
+    """The labels a fit of ``source`` under ``protocol`` would not learn, before anything is
+    read: those ``disjoint`` drew to pre-train only (a protocol for measuring a method, not
+    the user's choice), and those whose every row is declared ``pretrain`` or ``test`` (the
+    user's choice). A deployed model must learn every label it is given or say which not."""
+    from clfusion.experiment.prepare import source_pretrain_plan
+
+    modalities = [registry.lookup("modalities", d.modality) for d in source.domains]
+    trainable = any(capabilities.has(m, "trainable") for m in modalities)
+    plan = source_pretrain_plan(source, protocol, trainable)
+    held = set(plan.classes) if plan.protocol == "disjoint" else set()
+    learnable: set[int] = set()
+    declared_pretrain: set[int] = set()
+    for dom in source.domains:
+        splits, labels = np.asarray(dom.splits), np.asarray(dom.labels)
+        learnable |= {int(c) for c in labels[np.isin(splits, ["train", ""]) & (labels >= 0)]}
+        declared_pretrain |= {int(c) for c in labels[(splits == "pretrain") & (labels >= 0)]}
+    # the plan holds out the declared pretrain classes where they leave a stream, else draws
+    drawn = sorted(held) if held and held != declared_pretrain else []
+    declared = sorted((set(range(len(source.classes))) - learnable) | (held - set(drawn)))
+    return [source.classes[c] for c in drawn], [source.classes[c] for c in declared]

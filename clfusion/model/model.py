@@ -123,7 +123,7 @@ class Model:
         source: Any,
         *,
         params: dict[str, Any] | None = None,
-        pretrain_protocol: str = "disjoint",
+        pretrain_protocol: str = "shared",
         progress: bool = False,
         cache: Path | None = None,
         unknown_quantile: float = UNKNOWN_QUANTILE,
