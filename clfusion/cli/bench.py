@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from clfusion.cli import runfolder
-from clfusion.cli.parsing import add_stream_options, noise, param, ssl_config
+from clfusion.cli.parsing import add_config_option, add_stream_options, noise, param, ssl_config
 from clfusion.core import capabilities
 from clfusion.core.device import DEFAULT_DEVICE, use_device
 from clfusion.core.errors import UsageError
@@ -40,14 +40,7 @@ def _what_options(bench: argparse.ArgumentParser) -> None:
         help="a registered strategy, a comma-separated list of them, or 'all' (required, "
         "here or in --config)",
     )
-    bench.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="options from a YAML or JSON file (a run's config.json repeats it); flags given "
-        "here win",
-    )
+    add_config_option(bench)
     bench.add_argument(
         "--logger",
         action="append",

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -51,6 +52,10 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 1 if failures else 0
 
 
+#: the commands that take ``--config FILE`` (:mod:`clfusion.cli.config`)
+CONFIGURED = ("bench", "fit", "tune")
+
+
 def parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, dict[str, Any]]:
     """The arguments, a ``--config`` file's options taken as defaults that flags override;
     and, for ``bench``, every resolved option (what its run folder's ``config.json`` holds)."""
@@ -58,14 +63,16 @@ def parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, dict[str, An
 
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command != "bench":
+    if args.command not in CONFIGURED:
         return args, {}
-    bench = parser.commands["bench"]  # type: ignore[attr-defined]
+    command = parser.commands[args.command]  # type: ignore[attr-defined]
     if args.config is not None:
         converters = {"param": _config_params, "noise": _config_noise}
-        bench.set_defaults(**config.defaults(args.config, bench, converters))
+        if args.command == "tune":  # tune's --param are NAME=LOW:HIGH strings, kept as text
+            converters = {"param": _config_space}
+        command.set_defaults(**config.defaults(args.config, command, converters))
         args = parser.parse_args(argv)
-    return args, config.resolved(args, bench)
+    return args, config.resolved(args, command) if args.command == "bench" else {}
 
 
 def _config_params(value: Any) -> list[tuple[str, Any]]:
@@ -75,6 +82,16 @@ def _config_params(value: Any) -> list[tuple[str, Any]]:
     if isinstance(value, list) and all(isinstance(v, str) for v in value):
         return [param(v) for v in value]
     raise UsageError(f"--config: param must be a mapping of strategy parameters, got {value!r}")
+
+
+def _config_space(value: Any) -> list[str]:
+    """A tune config's ``param``: a mapping of name to a range (``"0.1:10:log"``), choices
+    (``"a|b"``) or a fixed value, or the flags' ``NAME=...`` strings."""
+    if isinstance(value, dict):
+        return [f"{k}={v if isinstance(v, str) else json.dumps(v)}" for k, v in value.items()]
+    if isinstance(value, list) and all(isinstance(v, str) for v in value):
+        return list(value)
+    raise UsageError(f"--config: param must be a mapping of name to range or value, got {value!r}")
 
 
 def _config_noise(value: Any) -> list[tuple[str, float]]:

@@ -23,13 +23,29 @@ PREDICT_OUT = "CSV file (default or '-': stdout; a device or FIFO is written int
 
 def add_commands(sub: Any, param_type: Any) -> None:
     """The four subcommands on ``sub`` (the main parser's subparsers)."""
+    from clfusion.cli.parsing import add_config_option
     from clfusion.experiment.stream import PRETRAIN_PROTOCOLS
 
     fit = sub.add_parser("fit", help="pre-train and learn a model a robot can use")
-    fit.add_argument("--strategy", required=True, help="a registered strategy")
+    fit.add_argument("--strategy", default=None, help="a registered strategy (or in --config)")
+    add_config_option(fit)
     fit.add_argument("--benchmark", default=None, help="a registered benchmark")
     fit.add_argument("--data", type=Path, default=None, help="a manifest folder or .npz file")
-    fit.add_argument("--param", action="append", default=[], type=param_type, metavar="N=V")
+    fit.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        type=param_type,
+        metavar="N=V",
+        help="a strategy parameter (repeatable; wins over --params)",
+    )
+    fit.add_argument(
+        "--params",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="strategy parameters from a JSON file (tune's best_params.json)",
+    )
     fit.add_argument(
         "--pretrain",
         choices=PRETRAIN_PROTOCOLS,
@@ -114,15 +130,16 @@ def run(args: argparse.Namespace) -> int:
     if args.command == "fit":
         from clfusion.experiment.plan import resolve_source
 
+        params = _fit_params(args)
         _check_overwrite(args.out, args.force or args.resume)
         source = resolve_source(args.benchmark, args.data)[1]
         _check_every_label(source, args.pretrain)
-        checkpoint = _fit_checkpoint(args, source)
+        checkpoint = _fit_checkpoint(args, source, params)
         with _naming_out(args.out, checkpoint.path):
             model = Model.fit_source(
                 args.strategy,
                 source,
-                params=dict(args.param),
+                params=params,
                 pretrain_protocol=args.pretrain,
                 progress=not args.quiet,
                 unknown_quantile=args.unknown_quantile,
@@ -182,6 +199,20 @@ def _check_overwrite(out: Path, force: bool) -> None:
         raise UsageError(f"{out} holds {what} already: pass --force to replace it")
 
 
+def _fit_params(args: argparse.Namespace) -> dict[str, Any]:
+    """``--params FILE`` (``tune``'s best_params.json, refused if tuned for another strategy)
+    overlaid by each ``--param``: tuned parameters reach the saved model as ``bench`` takes
+    them."""
+    if args.strategy is None:
+        raise UsageError("fit needs --strategy (or 'strategy' in --config)")
+    params = dict(args.param)
+    if args.params is None:
+        return params
+    from clfusion.tune.study import load_params_file
+
+    return {**load_params_file(args.params, args.strategy), **params}
+
+
 def _check_every_label(source: Any, protocol: str) -> None:
     """A model a robot deploys learns every label it is given: ``disjoint`` drawing labels
     to pre-train only is refused in one line before any pre-training; labels the data itself
@@ -204,15 +235,17 @@ def _check_every_label(source: Any, protocol: str) -> None:
         )
 
 
-def _fit_checkpoint(args: argparse.Namespace, source: Any) -> Any:
+def _fit_checkpoint(args: argparse.Namespace, source: Any, params: dict[str, Any]) -> Any:
     """``fit``'s checkpoint, beside the model folder (which is only swapped in at the end),
     bound to the data ``source`` it learns from; without ``--resume`` an old one is discarded
     and the fit starts afresh. With ``--resume``, a checkpoint of other arguments or other
-    data is refused now, before any pre-training."""
+    data is refused now, before any pre-training. The parameters are compared as resolved
+    (``--params`` file and ``--param`` flags together), not by the file's name."""
     from clfusion.experiment.resume import Checkpoint, settings_of
 
     out = Path(args.out)
-    checkpoint = Checkpoint(out.with_name(f".{out.name}.checkpoint"), settings_of(args), source)
+    settings = {**settings_of(args, "config", "params"), "param": params}
+    checkpoint = Checkpoint(out.with_name(f".{out.name}.checkpoint"), settings, source)
     if not args.resume:
         checkpoint.remove()
     else:

@@ -62,6 +62,20 @@ def noise(text: str) -> tuple[str, float]:
     return name.strip(), sigma
 
 
+def add_config_option(cmd: argparse.ArgumentParser) -> None:
+    """``--config FILE``: the command's options from a YAML or JSON mapping
+    (:mod:`clfusion.cli.config`), so a run (``bench``'s ``config.json``), a tuning and the
+    model fitted from its result are all written down the same way."""
+    cmd.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="options from a YAML or JSON file (a bench run's config.json repeats it); flags "
+        "given here win",
+    )
+
+
 def add_stream_options(cmd: argparse.ArgumentParser) -> None:
     """Options shared by ``bench`` and ``tune``: what stream, and which SSL protocol."""
     from clfusion.experiment.stream import PRETRAIN_PROTOCOLS

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from clfusion.cli.parsing import add_stream_options, ssl_config
+from clfusion.cli.parsing import add_config_option, add_stream_options, ssl_config
 from clfusion.core.errors import UsageError
 
 if TYPE_CHECKING:
@@ -18,7 +18,10 @@ if TYPE_CHECKING:
 def add_parser(sub: Any) -> argparse.ArgumentParser:
     """``tune`` and its options."""
     tune = sub.add_parser("tune", help="search strategy parameters with Optuna (validation split)")
-    tune.add_argument("--strategy", required=True, help="a registered strategy name")
+    tune.add_argument(
+        "--strategy", default=None, help="a registered strategy name (here or in --config)"
+    )
+    add_config_option(tune)
     add_stream_options(tune)
     tune.add_argument(
         "--param",
@@ -61,6 +64,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
     from clfusion.tune import space as tune_space
     from clfusion.tune import study as tune
 
+    if args.strategy is None:
+        raise UsageError("tune needs --strategy (or 'strategy' in --config)")
     for name in ("trials", "workers", "threads"):
         value = getattr(args, name)
         if value < 1:
@@ -100,7 +105,7 @@ def _print_best(best: dict[str, Any], space: dict) -> None:
         f"{best['storage']}): trial {best['trial']}, validation A_D {mean_std(a_d)}"
     )
     print(f"  {shown}")
-    print(f"\nwrote {best['path']}  (use: clfusion bench --params {best['path']} ...)")
+    print(f"\nwrote {best['path']}  (use: clfusion bench or fit --params {best['path']} ...)")
     for path in best.get("history", []):
         print(f"wrote {path}")
     for note in best.get("history_notes", []):
