@@ -366,7 +366,7 @@ def pages(root: Path = ROOT) -> list[Path]:
 
 
 def main(argv: list[str] | None = None, root: Path = ROOT) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument("--check", action="store_true", help="only say which blocks are stale")
     args = parser.parse_args(argv)
     stale = []

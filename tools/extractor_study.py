@@ -390,7 +390,7 @@ def summarise(runs: list[dict]) -> dict:
 
 def main() -> None:
     global DOMAIN
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument("--domain", choices=("vision", "audio"), default="vision")
     parser.add_argument("--candidates", default=None, help="comma-separated (per domain)")
     parser.add_argument("--seeds", default="0,1,2", help="pre-training seeds, comma-separated")

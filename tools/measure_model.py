@@ -303,7 +303,7 @@ def held_out_rates(model, shared: Path, unknown: list[str]) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument("--benchmark", default="av-digits")
     parser.add_argument("--unknown", type=int, default=2, help="classes held out entirely")
     parser.add_argument("--unknown-quantile", type=float, default=0.95)

@@ -78,7 +78,7 @@ def results() -> dict[str, str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument(
         "modules", nargs="*", metavar="MODULE", help=f"any of {', '.join(MODULES)} (default: all)"
     )

@@ -87,7 +87,7 @@ def _rerun(command: str, paths: list[Path], scratch: Path) -> list[str]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument("places", nargs="+", type=Path, help="stored folders or files")
     parser.add_argument("--jobs", type=int, default=2)
     args = parser.parse_args()

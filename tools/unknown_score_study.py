@@ -247,7 +247,7 @@ def _library_blocks() -> int:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument("--seeds", default="0,1,2", help="pre-training seeds, comma-separated")
     parser.add_argument("--held-out", type=Path, default=None, help="shared data folder")
     parser.add_argument("--out", type=Path, default=Path("perf/unknown-score-study.json"))

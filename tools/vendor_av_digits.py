@@ -162,7 +162,7 @@ def _counts(rows: list[dict[str, str]], modality: str) -> dict[str, int]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument(
         "--shared", type=Path, default=DEFAULT_SHARED, help="the shared/data folder"
     )

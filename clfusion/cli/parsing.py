@@ -29,10 +29,12 @@ class Help(argparse.HelpFormatter):
 
 
 class Parser(argparse.ArgumentParser):
-    """argparse, but an error is one line (no usage dump) and exits 2."""
+    """argparse, but an error is one line (no usage dump) and exits 2, and no option is
+    taken from an abbreviation: ``--seed 3`` silently meant ``--seeds 3``."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         kwargs.setdefault("formatter_class", Help)
+        kwargs.setdefault("allow_abbrev", False)
         super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> None:  # type: ignore[override]

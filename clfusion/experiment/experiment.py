@@ -217,7 +217,7 @@ class Experiment:
         info = {"strategy": self.name, "benchmark": self.benchmark}
         info.update({"tuning": True} if self.tuning else {})
         if self.out is not None:
-            table = ExperienceTable(self.out)
+            table = ExperienceTable(self.out, list(self.source.classes))
             done = int(current["done"]) if current and current["seed"] == len(per_seed) else 0
             if self.resume:
                 table.resume(len(per_seed), done)

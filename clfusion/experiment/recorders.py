@@ -1,9 +1,10 @@
 """What an experiment writes beside results.json while it runs: ``experiences.csv``, one row
 per seed and experience, rewritten whole after each experience (an interrupted run leaves a
 valid file of the experiences it finished). A results file like results.json, written by the
-experiment itself, not a logger a user chooses. After the fixed :data:`COLUMNS`, one column per
-per-experience metric plugin (``bwt``, ``fwt`` so far: the value after that experience for
-its domain), empty where it has no value yet."""
+experiment itself, not a logger a user chooses; its ``classes`` are names, ``|``-separated.
+After the fixed :data:`COLUMNS`, one column per per-experience metric plugin (``bwt``,
+``fwt`` so far: the value after that experience for its domain), empty where it has no value
+yet."""
 
 from __future__ import annotations
 
@@ -25,8 +26,11 @@ COLUMNS = (
 class ExperienceTable:
     """``out/experiences.csv`` of one experiment, on its lifecycle hooks."""
 
-    def __init__(self, out: Path) -> None:
+    def __init__(self, out: Path, classes: list[str] | None = None) -> None:
         self.path = Path(out) / "experiences.csv"
+        #: the stream's class names by index: the ``classes`` column holds names, so a
+        #: reader need not know the stream's class order to tell what was learned
+        self.classes = classes
         self.rows: list[dict[str, Any]] = []
         #: the metric plugins' columns, in the order they first came
         self.extra: list[str] = []
@@ -52,6 +56,9 @@ class ExperienceTable:
     def clfusion_after_experience(
         self, run: dict, experience: dict, metrics: dict, strategy: Any
     ) -> None:
+        """One row more, the file rewritten; the experience's class names ``|``-separated
+        (a name may hold a space)."""
+        names = self.classes
         self.rows.append(
             {
                 "strategy": run.get("strategy"),
@@ -59,7 +66,7 @@ class ExperienceTable:
                 "experience": experience["index"],
                 "domain": experience["domain"],
                 "domain_index": experience["domain_index"],
-                "classes": " ".join(str(c) for c in experience["classes"]),
+                "classes": "|".join(str(names[c] if names else c) for c in experience["classes"]),
                 "a_t": f"{metrics['a_t']:.4f}",
                 "accuracy_row": " ".join(f"{a:.4f}" for a in metrics["accuracy_row"]),
                 "memory_bytes": int(strategy.memory_bytes()),
