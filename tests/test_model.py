@@ -17,6 +17,7 @@ import pytest
 
 from clfusion import Model
 from clfusion.cli.main import main
+from clfusion.core import registry
 from clfusion.core.bundle import MANIFEST, sha256
 from clfusion.core.errors import UsageError
 
@@ -480,3 +481,28 @@ def test_predict_a_folder_of_one_modality_without_manifest(fitted, tmp_path):
     bad = _run_cli("predict", "--model", str(path), "--data", str(plain), "--domain", "sonar")
     assert bad.returncode == 1 and "not in the model" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_audio_arrays_take_their_sample_rate(fitted):
+    """16 kHz waveforms of the test rows, given with their rate, are resampled to the audio
+    modality's 8 kHz and predicted as the files are; without a rate they are refused."""
+    import librosa
+
+    model, _, test = fitted
+    audio = registry.lookup("modalities", "audio")
+    rows = [r for r in csv.DictReader((test / "manifest.csv").open()) if r["domain"] == "audio"]
+    rows = [r for r in rows if r["label"] in KNOWN]
+    waves = [audio.load(test / r["path"]) for r in rows]
+    fast = [librosa.resample(w, orig_sr=8000, target_sr=16000) for w in waves]
+    truth = np.array([r["label"] for r in rows])
+    files = model.predict(waves, "audio", sample_rate=8000)
+    again = model.predict(fast, "audio", sample_rate=16000)
+    assert (
+        np.mean(again == files) >= 0.9
+        and model.score(fast, truth, "audio", sample_rate=16000) >= 0.6
+    )
+    with pytest.raises(
+        UsageError, match=r"domain 'audio': audio waveforms need their sample rate"
+    ) as err:
+        model.predict(fast, "audio")
+    assert "\n" not in str(err.value)

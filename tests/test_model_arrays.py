@@ -221,6 +221,7 @@ def test_channel_counts_and_shapes_of_sensor_domains(modality, good, bad, messag
     shape = tuple(kind.prepare([good], state).shape[1:])
     part = DomainPart("d", modality, kind.config(), shape, 2, state, Extractor(modality, None))
     model = Model(ExFeCAM(), ["a", "b"], {"d": part})
+    rate = 8000 if modality == "audio" else None  # a waveform comes with its rate
     with pytest.raises(DataError, match=message) as err:
-        model.predict([good, bad])
+        model.predict([good, bad], sample_rate=rate)
     assert "\n" not in str(err.value)

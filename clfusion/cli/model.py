@@ -75,7 +75,10 @@ def add_commands(sub: Any, param_type: Any) -> None:
     predict = sub.add_parser("predict", help="classify the files of a manifest folder")
     predict.add_argument("--model", type=Path, required=True)
     predict.add_argument(
-        "--data", type=Path, required=True, help="a manifest folder (or, with --domain, files)"
+        "--data",
+        type=Path,
+        required=True,
+        help="a manifest folder or .npz file, as fit takes (or, with --domain, a folder of files)",
     )
     predict.add_argument(
         "--domain",

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from clfusion.core import registry
+from clfusion.core import capabilities, registry
 from clfusion.core.errors import DataError, UsageError
 from clfusion.core.source import SPLITS, DomainData, Source
 
@@ -115,10 +115,59 @@ def labels_of(y: Any, samples: dict[str, list[np.ndarray]]) -> dict[str, list[st
             raise DataError(
                 f"domain {name!r}: expected {len(rows)} labels (one per sample), got {len(labels)}"
             )
-        names = [str(v) for v in labels.tolist()]
+        names = class_names(labels.tolist(), f"domain {name!r}")
         if any(not n.strip() for n in names):
             raise DataError(f"domain {name!r}: a label is empty (every sample learned needs one)")
         out[name] = names
+    return out
+
+
+def class_names(values: Sequence[Any], where: str) -> list[str]:
+    """Labels as class names, one spelling per number: a float that is a whole number is
+    that integer (``3.0`` is ``"3"``, as a folder's ``3`` is), so float and int labels of
+    ten digits stay ten classes; a fractional or non-finite float and ``None`` are refused
+    in one line (``str`` made them classes ``'0.5'``, ``'nan'``, ``'None'``)."""
+    out = []
+    for i, v in enumerate(values):
+        if v is None:
+            raise DataError(f"{where}: label {i} is None (every sample learned needs a class)")
+        if isinstance(v, (float, np.floating)):
+            if not np.isfinite(v) or v != int(v):
+                raise DataError(
+                    f"{where}: label {i} is {v!r}, not a class name (a float label must be a "
+                    "whole number, or give names as strings)"
+                )
+            v = int(v)
+        out.append(str(v))
+    return out
+
+
+def at_rates(
+    samples: dict[str, list[np.ndarray]], kinds: Mapping[str, str], sample_rate: Any
+) -> dict[str, list[np.ndarray]]:
+    """Each waveform domain's samples (a ``takes_waveform`` modality: audio) brought from
+    their ``sample_rate`` (Hz: one number, or a mapping of domain to rate) to the modality's
+    own rate, as a file's are when it is loaded. Without a rate they are refused: a 16 kHz
+    waveform read as 8 kHz is an octave low and was silently misclassified."""
+    out = dict(samples)
+    for name, rows in samples.items():
+        modality = registry.lookup("modalities", kinds[name])
+        rate = sample_rate.get(name) if isinstance(sample_rate, Mapping) else sample_rate
+        if not capabilities.has(modality, "takes_waveform"):
+            if isinstance(sample_rate, Mapping) and rate is not None:
+                raise UsageError(f"domain {name!r} is {kinds[name]}: it takes no sample rate")
+            continue
+        if rate is None:
+            raise UsageError(
+                f"domain {name!r}: {kinds[name]} waveforms need their sample rate: pass "
+                f"sample_rate=HZ (or {{{name!r}: HZ}}); they are resampled to the modality's "
+                f"{modality.sample_rate} Hz"
+            )
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not rate > 0:
+            raise UsageError(
+                f"domain {name!r}: sample_rate must be a number of Hz > 0, got {rate!r}"
+            )
+        out[name] = [modality.resample(w, float(rate)) if w.ndim == 1 else w for w in rows]
     return out
 
 
@@ -162,13 +211,17 @@ def as_source(
     splits: Any = None,
     groups: Any = None,
     modalities: Mapping[str, str] | None = None,
+    sample_rate: Any = None,
 ) -> Source:
     """``X, y`` as the :class:`~clfusion.core.source.Source` a folder would give, so arrays
     are learned (``model``) or fitted (``None``) by the very path a manifest is. ``splits``
     (``train``, ``pretrain``, ``test``, ``''``: a manifest's column, default ``''``) and
     ``groups`` are per sample, one sequence or a mapping per domain; a domain the model lacks
-    needs its modality in ``modalities`` unless its name is a modality's."""
+    needs its modality in ``modalities`` unless its name is a modality's; waveforms are
+    resampled from ``sample_rate`` (:func:`at_rates`)."""
     samples = samples_of(model, X, domain, known=False)
+    kinds = {name: _modality(model, name, modalities) for name in samples}
+    samples = at_rates(samples, kinds, sample_rate)
     if y is None:
         raise UsageError("learning from arrays needs y, one class name per sample")
     labels = labels_of(y, samples)
@@ -188,7 +241,7 @@ def as_source(
     domains = [
         DomainData(
             name,
-            _modality(model, name, modalities),
+            kinds[name],
             rows,
             np.array([index[n] for n in labels[name]], dtype=np.int64),
             np.array(group_of[name], dtype=object),

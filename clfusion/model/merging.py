@@ -136,10 +136,25 @@ def _union_classes(merged: Model, other: Model) -> dict[int, int]:
 
 def extend_classes(classes: list[str], names: list[str]) -> list[int]:
     """Each of ``names``' index in ``classes``, appending the new ones (in place, in their
-    order): linear in both lists, where ``list.index`` per name was quadratic."""
+    order): linear in both lists, where ``list.index`` per name was quadratic. A new name that
+    is a known class's number spelled otherwise (``3.0`` beside ``3``) is refused in one line:
+    float labels once made ten digits twenty classes."""
+    from clfusion.core.errors import DataError
+    from clfusion.experiment.data import class_sort_key
+
     position = {name: i for i, name in enumerate(classes)}
+    numbers = {k[1]: c for c in classes if (k := class_sort_key(c))[0] == 0}
     for name in names:
-        if name not in position:
-            position[name] = len(classes)
-            classes.append(name)
+        if name in position:
+            continue
+        key = class_sort_key(name)
+        if key[0] == 0 and key[1] in numbers:
+            raise DataError(
+                f"label {name!r} is class {numbers[key[1]]!r} spelled otherwise (one number "
+                "written two ways); give labels as the model names its classes"
+            )
+        if key[0] == 0:
+            numbers[key[1]] = name
+        position[name] = len(classes)
+        classes.append(name)
     return [position[name] for name in names]

@@ -96,14 +96,15 @@ class Model:
         modalities: dict[str, str] | None = None,
         splits: Any = None,
         groups: Any = None,
+        sample_rate: Any = None,
         **options: Any,
     ) -> Model:
         """Pre-train and learn (module docstring); ``data`` is a manifest folder or .npz,
         ``benchmark`` a registered benchmark, or ``X, y`` decoded samples and their class
-        names with ``modalities`` (domain to modality, default the domain's name), ``splits``
-        and ``groups``, as :meth:`learn` takes them. The other keywords are
-        :meth:`fit_source`'s (``params``, ``pretrain_protocol``, ``progress``, ``cache``,
-        ``unknown_quantile``, ``checkpoint``)."""
+        names with ``modalities`` (domain to modality, default the domain's name), ``splits``,
+        ``groups`` and waveforms' ``sample_rate``, as :meth:`learn` takes them. The other
+        keywords are :meth:`fit_source`'s (``params``, ``pretrain_protocol``, ``progress``,
+        ``cache``, ``unknown_quantile``, ``checkpoint``)."""
         from clfusion.experiment.plan import resolve_source
         from clfusion.model.arrays import as_source
 
@@ -113,7 +114,10 @@ class Model:
             return cls.fit_source(strategy, resolve_source(benchmark, data)[1], **options)
         if benchmark is not None or data is not None:
             raise UsageError("fit takes X, y or data= or benchmark=, not both")
-        source = as_source(None, X, y, domain, splits=splits, groups=groups, modalities=modalities)
+        source = as_source(
+            None, X, y, domain, splits=splits, groups=groups, modalities=modalities,
+            sample_rate=sample_rate,
+        )  # fmt: skip
         return cls.fit_source(strategy, source, **options)
 
     @classmethod
@@ -166,6 +170,7 @@ class Model:
         splits: Any = None,
         groups: Any = None,
         modalities: dict[str, str] | None = None,
+        sample_rate: Any = None,
         progress: bool = False,
         cache: Path | None = None,
     ) -> dict[str, Any]:
@@ -173,9 +178,11 @@ class Model:
         manifest folder (``y`` then unused), or decoded samples with their class names ``y``
         (:mod:`clfusion.model.arrays`: a mapping of domain to samples, or one domain's with
         ``domain=``; ``splits``, ``groups`` and, for a new domain, ``modalities`` as a
-        manifest's columns). A domain the model lacks is pre-trained first, by the model's
-        protocol (:meth:`_new_domain`); rows marked ``test`` or ``pretrain`` are not learned.
-        Returns what was learned (:attr:`learned`); a refused learn changes nothing."""
+        manifest's columns; waveforms need their ``sample_rate`` in Hz, one number or per
+        domain, and are resampled to the modality's rate). A domain the model lacks is
+        pre-trained first, by the model's protocol (:meth:`_new_domain`); rows marked
+        ``test`` or ``pretrain`` are not learned. Returns what was learned (:attr:`learned`);
+        a refused learn changes nothing."""
         from clfusion.experiment.plan import resolve_source
         from clfusion.model.arrays import as_source
 
@@ -185,8 +192,9 @@ class Model:
             source, what = resolve_source(None, X)[1], str(X)
         else:
             source = as_source(
-                self, X, y, domain, splits=splits, groups=groups, modalities=modalities
-            )
+                self, X, y, domain, splits=splits, groups=groups, modalities=modalities,
+                sample_rate=sample_rate,
+            )  # fmt: skip
             what = "arrays"
         kept = (list(self.classes), list(self.pretrain_classes), dict(self.domains))
         try:
@@ -357,14 +365,25 @@ class Model:
         :meth:`decision_function` (scikit-learn's ``classes_``): the learned classes."""
         return np.array(self.learned_classes, dtype=object)
 
-    def decision_function(self, X: Any, domain: str | None = None) -> np.ndarray:
+    def decision_function(
+        self, X: Any, domain: str | None = None, *, sample_rate: Any = None
+    ) -> np.ndarray:
         """Class scores ``(n, len(classes_))``, higher is closer. One domain's samples: the
         strategy's raw scores (exfecam: minus the Mahalanobis distance); a mapping of several
         domains, whose sample ``i`` is one observation: the fused posterior in [0, 1] (rows sum
-        to 1; :meth:`fuse`, the rule of ``bench``'s fused accuracy and of ROS)."""
-        return self._decide(X, domain)[0]
+        to 1; :meth:`fuse`, the rule of ``bench``'s fused accuracy and of ROS). Waveforms
+        need their ``sample_rate`` (Hz, one number or per domain;
+        :func:`clfusion.model.arrays.at_rates`)."""
+        return self._decide(X, domain, sample_rate)[0]
 
-    def predict(self, X: Any, domain: str | None = None, *, return_unknown: bool = False) -> Any:
+    def predict(
+        self,
+        X: Any,
+        domain: str | None = None,
+        *,
+        return_unknown: bool = False,
+        sample_rate: Any = None,
+    ) -> Any:
         """Class names of decoded samples (``X`` as :meth:`decision_function`): an array of
         ``n`` names, and with ``return_unknown`` also a boolean array, True for a sample far
         from every class (:meth:`classify`; an observation of several domains is judged on all
@@ -376,27 +395,33 @@ class Model:
                     "a folder's records carry an unknown column: leave out return_unknown"
                 )
             return predict_folder(self, Path(X), domain)
-        scores, unknown = self._decide(X, domain)
+        scores, unknown = self._decide(X, domain, sample_rate)
         best = np.argmax(scores, axis=1)
         names = np.array([self.learned_classes[b] for b in best], dtype=object)
         return (names, unknown) if return_unknown else names
 
-    def score(self, X: Any, y: Any, domain: str | None = None) -> float:
+    def score(self, X: Any, y: Any, domain: str | None = None, *, sample_rate: Any = None) -> float:
         """Mean accuracy of :meth:`predict` against the class names ``y`` (a fraction, as
         scikit-learn's ``score``); an unknown flag does not count against it."""
-        names = self.predict(X, domain)
-        truth = np.asarray(y).astype(str)
+        from clfusion.model.arrays import class_names
+
+        names = self.predict(X, domain, sample_rate=sample_rate)
+        truth = np.array(class_names(np.asarray(y).tolist(), "y"), dtype=object)
         if truth.shape != names.shape:
             raise DataError(
                 f"expected {len(names)} labels (one per observation), got {truth.shape}"
             )
         return float(np.mean(names.astype(str) == truth))
 
-    def _decide(self, X: Any, domain: str | None) -> tuple[np.ndarray, np.ndarray]:
+    def _decide(
+        self, X: Any, domain: str | None, sample_rate: Any = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Scores and unknown flags of ``X``, fused over the domains of a mapping."""
-        from clfusion.model.arrays import paired_length, samples_of
+        from clfusion.model.arrays import at_rates, paired_length, samples_of
 
         samples = samples_of(self, X, domain)
+        kinds = {name: self.domains[name].modality for name in samples}
+        samples = at_rates(samples, kinds, sample_rate)
         if len(samples) > 1:
             paired_length(samples)
         per = [self.classify(name, raws) for name, raws in samples.items()]

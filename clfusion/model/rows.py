@@ -22,8 +22,11 @@ PREDICT_COLUMNS = (
 
 
 def load_row(modality: Any, row: dict[str, Any]) -> np.ndarray:
+    """The row's decoded sample: read from its file, or an ``.npz`` row's own array."""
     from clfusion.experiment.decode import load_raw
 
+    if "raw" in row:
+        return row["raw"]
     return load_raw(modality, row["file"], row["origin"])
 
 
@@ -63,6 +66,30 @@ def read_rows(folder: Path, model: Model) -> list[dict[str, Any]]:
                 "origin": f"{MANIFEST} row {line} ({rel})",
             }
         )
+    return rows
+
+
+def read_npz_rows(path: Path, model: Model) -> list[dict[str, Any]]:
+    """The rows of an ``.npz`` (``fit --data X.npz``'s layout, labels optional), each with its
+    feature vector; every row's domain checked against the model before any is predicted."""
+    from clfusion.experiment.data import load_npz
+
+    source = load_npz(path)
+    rows = []
+    for dom in source.domains:
+        model._check_domain(dom.name, dom.modality)
+        for i, raw in enumerate(dom.items):
+            label = int(dom.labels[i])
+            rows.append(
+                {
+                    "path": dom.origins[i],
+                    "domain": dom.name,
+                    "group": str(dom.groups[i]),
+                    "label": source.classes[label] if label >= 0 else "",
+                    "origin": dom.origins[i],
+                    "raw": raw,
+                }
+            )
     return rows
 
 
@@ -125,9 +152,15 @@ def summarise_predictions(records: list[dict[str, Any]], classes: list[str]) -> 
 
 def predict_folder(model: Model, data: Path, domain: str | None = None) -> list[dict[str, Any]]:
     """:meth:`Model.predict` of a folder: one record per sample of ``data/manifest.csv``
-    (labels optional), or with ``domain`` per file of that domain's modality in the folder
+    (labels optional) or of an ``.npz`` as ``fit`` reads it (``path`` is ``FILE row I``), or
+    with ``domain`` per file of that domain's modality in the folder
     (no manifest, no labels), with the columns of :data:`PREDICT_COLUMNS`."""
-    rows = read_rows(data, model) if domain is None else read_files(data, model, domain)
+    if domain is None and data.is_file() and data.suffix.lower() == ".npz":
+        rows = read_npz_rows(data, model)
+    elif domain is None:
+        rows = read_rows(data, model)
+    else:
+        rows = read_files(data, model, domain)
     out: list[dict[str, Any]] = [{} for _ in rows]
     scores_of: dict[int, np.ndarray] = {}
     for name in dict.fromkeys(r["domain"] for r in rows):
