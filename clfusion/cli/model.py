@@ -54,6 +54,14 @@ def add_commands(sub: Any, param_type: Any) -> None:
         "every class's rows and every label is learned; disjoint, bench's protocol for "
         "measuring a method, is refused where it would draw labels to pre-train only)",
     )
+    fit.add_argument(
+        "--base",
+        type=Path,
+        default=None,
+        metavar="MODEL",
+        help="fit on this model's extractors and preprocessing (nothing pre-trained again; "
+        "strategy and parameters the base's unless given): models fitted on one base merge",
+    )
     fit.add_argument("--out", type=Path, required=True, help="the model folder to write")
     fit.add_argument(
         "--unknown-quantile",
@@ -130,6 +138,8 @@ def run(args: argparse.Namespace) -> int:
     from clfusion.model.locking import bundle_lock
     from clfusion.model.model import Model
 
+    if args.command == "fit" and args.base is not None:
+        return _fit_on_base(args)
     if args.command == "fit":
         from clfusion.experiment.plan import resolve_source
 
@@ -200,6 +210,32 @@ def _check_overwrite(out: Path, force: bool) -> None:
     if out.exists() and not force:
         what = "a model bundle" if (out / "model.json").exists() else "something"
         raise UsageError(f"{out} holds {what} already: pass --force to replace it")
+
+
+def _fit_on_base(args: argparse.Namespace) -> int:
+    """``fit --base MODEL``: a new model on the base's extractors (no pre-training, so no
+    protocol to choose and nothing to resume: a fit over frozen extractors is quick)."""
+    from clfusion.experiment.plan import resolve_source
+    from clfusion.model.model import Model
+
+    if args.resume:
+        raise UsageError("fit --base pre-trains nothing to resume: leave out --resume")
+    if args.strategy is None and args.params is not None:
+        raise UsageError("fit --base --params FILE needs --strategy (whose parameters they are)")
+    params = _fit_params(args) if args.strategy is not None else dict(args.param)
+    _check_overwrite(args.out, args.force)
+    base = Model.load(args.base)
+    source = resolve_source(args.benchmark, args.data)[1]
+    model = Model.fit_on_base(
+        base,
+        source,
+        strategy=args.strategy,
+        params=params,
+        progress=not args.quiet,
+        unknown_quantile=args.unknown_quantile,
+    )
+    _report_learned(model, model.save(args.out))
+    return 0
 
 
 def _fit_params(args: argparse.Namespace) -> dict[str, Any]:

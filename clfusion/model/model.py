@@ -86,7 +86,7 @@ class Model:
     @classmethod
     def fit(
         cls,
-        strategy: Any,
+        strategy: Any = None,
         *,
         benchmark: str | None = None,
         data: str | Path | None = None,
@@ -97,6 +97,7 @@ class Model:
         splits: Any = None,
         groups: Any = None,
         sample_rate: Any = None,
+        base: Model | None = None,
         **options: Any,
     ) -> Model:
         """Pre-train and learn (module docstring); ``data`` is a manifest folder or .npz,
@@ -104,21 +105,60 @@ class Model:
         names with ``modalities`` (domain to modality, default the domain's name), ``splits``,
         ``groups`` and waveforms' ``sample_rate``, as :meth:`learn` takes them. The other
         keywords are :meth:`fit_source`'s (``params``, ``pretrain_protocol``, ``progress``,
-        ``cache``, ``unknown_quantile``, ``checkpoint``)."""
+        ``cache``, ``unknown_quantile``, ``checkpoint``). With ``base`` (a model), no
+        extractor is pre-trained: :meth:`fit_on_base` (``strategy`` then defaults to the base's)."""
         from clfusion.experiment.plan import resolve_source
         from clfusion.model.arrays import as_source
 
         if X is None:
             if benchmark is None and data is None:  # was: av-digits, silently
                 raise UsageError("fit needs data: data= (a folder or .npz), benchmark= or X, y")
-            return cls.fit_source(strategy, resolve_source(benchmark, data)[1], **options)
-        if benchmark is not None or data is not None:
+            source = resolve_source(benchmark, data)[1]
+        elif benchmark is not None or data is not None:
             raise UsageError("fit takes X, y or data= or benchmark=, not both")
-        source = as_source(
-            None, X, y, domain, splits=splits, groups=groups, modalities=modalities,
-            sample_rate=sample_rate,
-        )  # fmt: skip
+        else:
+            source = as_source(
+                base, X, y, domain, splits=splits, groups=groups, modalities=modalities,
+                sample_rate=sample_rate,
+            )  # fmt: skip
+        if base is not None:
+            return cls.fit_on_base(base, source, strategy=strategy, **options)
+        if strategy is None:
+            raise UsageError("fit needs a strategy (a registered name, a class or an instance)")
         return cls.fit_source(strategy, source, **options)
+
+    @classmethod
+    def fit_on_base(
+        cls,
+        base: Model,
+        source: Any,
+        *,
+        strategy: Any = None,
+        params: dict[str, Any] | None = None,
+        progress: bool = False,
+        cache: Path | None = None,
+        unknown_quantile: float | None = None,
+    ) -> Model:
+        """A new model of ``source`` on ``base``'s extractors and preprocessing, none
+        pre-trained again: models a fleet fits separately on one base share their extractors,
+        so they :meth:`merge`. The strategy is the base's with its parameters unless given;
+        a domain the base lacks is pre-trained by the base's protocol, as :meth:`learn` does."""
+        if strategy is None:
+            strategy, params = type(base.strategy), {**base.strategy.get_params(), **(params or {})}
+        quantile = base.unknown_quantile if unknown_quantile is None else unknown_quantile
+        if not 0.0 < quantile <= 1.0:
+            raise UsageError(f"unknown quantile must be in (0, 1], got {quantile!r}")
+        model = cls(_strategy(strategy, params or {}), [], dict(base.domains))
+        model.unknown_quantile, model.pretrain_protocol = quantile, base.pretrain_protocol
+        model.pretrain_classes = list(base.pretrain_classes)
+        learned, added = model._prepare_learning(source, source.name, progress, cache)
+        model.learned = model._learn(learned)
+        from clfusion.model.merging import extractor_digest
+
+        digests = {name: extractor_digest(part) for name, part in base.domains.items()}
+        note = {"fit": source.name, "pretrain": base.pretrain_protocol, "base": digests}
+        model.history.append({**note, **({"new_domains": added} if added else {})})
+        return model
 
     @classmethod
     def fit_source(
