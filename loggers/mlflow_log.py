@@ -1,4 +1,5 @@
-"""MLflow runs in a local file store, ``OUT/mlruns`` (no server; ``mlflow ui
+"""MLflow runs in the tracking store ``MLFLOW_TRACKING_URI`` names where it is set (a server
+the user runs, a database), otherwise a local file store, ``OUT/mlruns`` (no server; ``mlflow ui
 --backend-store-uri OUT/mlruns`` shows them): one MLflow run per seed, the strategy's
 parameters as params, a_t per experience and A_D as metrics; and one run ``pretrain`` with each
 domain's extractor pre-training: ``pretrain_loss_<domain>`` and ``pretrain_accuracy_<domain>``
@@ -22,10 +23,11 @@ from clfusion.core.hookspecs import hookimpl
 
 
 class MLflowLogger:
-    """An ``MlflowClient`` on the run folder's own store: nothing global is touched."""
+    """An ``MlflowClient`` on ``MLFLOW_TRACKING_URI`` or the run folder's own store: nothing
+    global is touched."""
 
     name: ClassVar[str] = "mlflow"
-    description: ClassVar[str] = "MLflow runs in the local file store OUT/mlruns"
+    description: ClassVar[str] = "MLflow runs in $MLFLOW_TRACKING_URI or the file store OUT/mlruns"
     extra: ClassVar[str | None] = "mlflow"
     needs: ClassVar[str] = "mlflow"
 
@@ -83,8 +85,7 @@ def _start(run: dict, out: Path, name: str, tags: dict, params: dict) -> tuple[A
     logged: the client and the run's id."""
     from mlflow.tracking import MlflowClient
 
-    os.environ.setdefault("MLFLOW_ALLOW_FILE_STORE", "true")
-    client = MlflowClient(tracking_uri=(Path(out) / "mlruns").resolve().as_uri())
+    client = MlflowClient(tracking_uri=tracking_uri(out))
     experiment = str(run.get("benchmark") or "clfusion")
     found = client.get_experiment_by_name(experiment)
     exp_id = found.experiment_id if found else client.create_experiment(experiment)
@@ -92,6 +93,16 @@ def _start(run: dict, out: Path, name: str, tags: dict, params: dict) -> tuple[A
     for pname, value in params.items():
         client.log_param(made.info.run_id, pname, value)
     return client, made.info.run_id
+
+
+def tracking_uri(out: Path) -> str:
+    """``MLFLOW_TRACKING_URI`` where the user set it (MLflow's own convention: a team's
+    server receives the runs), else the run folder's file store, allowed for this process."""
+    uri = os.environ.get("MLFLOW_TRACKING_URI", "").strip()
+    if uri:
+        return uri
+    os.environ.setdefault("MLFLOW_ALLOW_FILE_STORE", "true")
+    return (Path(out) / "mlruns").resolve().as_uri()
 
 
 @hookimpl

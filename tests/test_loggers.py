@@ -197,3 +197,20 @@ def test_wandb_refusing_to_start_is_one_line(digits_npz, tmp_path, capsys, monke
     assert code == 2 and line.startswith("clfusion: error: logger 'wandb' could not start a run")
     assert "wandb login" in line and "WANDB_MODE=offline" in line
     assert not (tmp_path / "o" / "results.json").exists()
+
+
+@installed("mlflow")
+def test_mlflow_honours_the_tracking_uri(digits_npz, tmp_path, monkeypatch):
+    """``MLFLOW_TRACKING_URI`` set by the user (MLflow's convention: a team's store) receives
+    the runs; the run folder then holds no ``mlruns`` of its own."""
+    from mlflow.tracking import MlflowClient
+
+    store = (tmp_path / "team-store").resolve().as_uri()
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", store)
+    monkeypatch.setenv("MLFLOW_ALLOW_FILE_STORE", "true")
+    argv = ["bench", "--strategy", "fecam", "--data", str(digits_npz), "--seeds", "1"]
+    assert main([*argv, "--quiet", "--logger", "mlflow", "--out", str(tmp_path / "o")]) == 0
+    assert not (tmp_path / "o" / "mlruns").exists()
+    client = MlflowClient(tracking_uri=store)
+    runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
+    assert [r.info.run_name for r in runs] == ["fecam-seed0"] and "A_D" in runs[0].data.metrics
