@@ -22,3 +22,14 @@ def test_abbreviated_options_are_refused(argv, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "unrecognized arguments" in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize(("strategy", "says"), [("fecam", True), ("exfecam", False)])
+def test_ssl_says_when_the_strategy_ignores_unlabeled_rows(
+    digits_npz, tmp_path, capsys, strategy, says
+):
+    argv = ["bench", "--strategy", strategy, "--data", str(digits_npz), "--seeds", "1", "--quiet"]
+    assert main([*argv, "--ssl", "random", "--out", str(tmp_path / "o")]) == 0
+    err = capsys.readouterr().err
+    line = f"clfusion: note: --ssl random: strategy {strategy!r} learns nothing from unlabeled rows"
+    assert (line in err) is says

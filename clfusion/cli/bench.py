@@ -157,6 +157,7 @@ def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str]
     for exp, (*_, ablation) in zip(experiments, jobs, strict=True):
         if ablation is not None:
             exp.extra["ablation"] = ablation
+    _ssl_notes(experiments)
     prepared = _prepare_once(args, experiments)
     _write_config(stage / "config.json", options)
     tasks = [
@@ -213,6 +214,16 @@ def _experiment(
     )
     exp.command, exp.options = list(argv) if argv is not None else None, options
     return exp
+
+
+def _ssl_notes(experiments: list[Experiment]) -> None:
+    """One line per strategy that ``--ssl`` offers unlabeled rows to and that learns none."""
+    from clfusion.experiment.ssl import ignores_unlabeled_note
+
+    for cls in dict.fromkeys(e.strategy_cls for e in experiments):
+        note = ignores_unlabeled_note(cls, experiments[0].ssl)
+        if note:
+            print(f"clfusion: note: {note}", file=sys.stderr)
 
 
 def _prepare_once(args: argparse.Namespace, experiments: list[Experiment]) -> Any:

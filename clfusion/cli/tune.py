@@ -84,6 +84,11 @@ def cmd_tune(args: argparse.Namespace) -> int:
         pretrain=args.pretrain,
         split="validation",
     )
+    from clfusion.experiment.ssl import ignores_unlabeled_note
+
+    note = ignores_unlabeled_note(exp.strategy_cls, exp.ssl)
+    if note:
+        print(f"clfusion: note: {note}", file=sys.stderr)
     for params in tune_space.corner_params(space, fixed):
         exp.strategy_cls.from_params(params)  # a bound the strategy refuses fails now
     best = tune.run(_job(args, exp, space, fixed), workers=args.workers, progress=not args.quiet)

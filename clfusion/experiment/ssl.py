@@ -99,6 +99,23 @@ class SSLConfig:
         }
 
 
+def ignores_unlabeled_note(strategy_cls: type, config: SSLConfig) -> str | None:
+    """A line for ``--ssl`` with a strategy that keeps :class:`~clfusion.core.strategy.Strategy`'s
+    default ``partial_fit_unlabeled`` (reject every row): its summary says "accepted 0 of N"
+    and the user should know that is the strategy, not the data."""
+    from clfusion.core.strategy import Strategy
+
+    own = getattr(strategy_cls, "partial_fit_unlabeled", None)
+    if not config.active or own is not Strategy.partial_fit_unlabeled:
+        return None
+    name = getattr(strategy_cls, "name", strategy_cls.__name__)
+    return (
+        f"--ssl {config.protocol}: strategy {name!r} learns nothing from unlabeled rows (it "
+        "keeps the default partial_fit_unlabeled, which rejects every row): it learns from "
+        "the labeled rows only"
+    )
+
+
 def parse_domains(text: str | None) -> tuple[str, ...] | None:
     """``--ssl-domains a,b`` as a tuple (``None`` when the option is not given)."""
     if text is None:
