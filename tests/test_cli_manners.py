@@ -33,3 +33,29 @@ def test_ssl_says_when_the_strategy_ignores_unlabeled_rows(
     err = capsys.readouterr().err
     line = f"clfusion: note: --ssl random: strategy {strategy!r} learns nothing from unlabeled rows"
     assert (line in err) is says
+
+
+def test_progress_without_a_terminal_is_one_line_per_stage(digits_npz, tmp_path, capsys):
+    """stderr is not a terminal here (captured): each stage ends with one line, no ``\\r``."""
+    argv = ["bench", "--strategy", "fecam", "--data", str(digits_npz), "--seeds", "2"]
+    assert main([*argv, "--out", str(tmp_path / "o")]) == 0
+    err = capsys.readouterr().err
+    assert "\r" not in err
+    lines = err.splitlines()
+    loads = [ln for ln in lines if ln.startswith("load ")]
+    assert sorted(ln.split(":")[0] for ln in loads) == ["load pixels", "load voice"]
+    seeds = [ln for ln in lines if ln.startswith("fecam seed ")]
+    assert [ln.split(":")[0] for ln in seeds] == ["fecam seed 0", "fecam seed 1"]
+    assert all(" in " in ln and ln.endswith(" s") for ln in seeds)
+
+
+def test_a_stage_line_counts_and_says_its_postfix(capsys):
+    from clfusion.core.progress import StageLine
+
+    stage = StageLine(range(3), desc="pre-train vision")
+    for _ in stage:
+        stage.set_postfix(loss="0.125")
+    err = capsys.readouterr().err
+    assert err.startswith("pre-train vision: 3/3 in ") and err.endswith(" s (loss=0.125)\n")
+    assert StageLine(range(2), desc="x", disable=True).close() is None
+    assert capsys.readouterr().err == ""

@@ -37,7 +37,8 @@ def test_a_data_error_is_not_glued_to_the_progress_bar(tmp_path):
         timeout=300,
     )
     assert done.returncode == 1, done.stderr
-    assert "load camera" in done.stderr  # a bar was drawn: what the error could be glued to
+    # stderr is a pipe: no bar redrawn with carriage returns, one line per finished stage
+    assert "\r" not in done.stderr
     lines = done.stderr.split("\n")
     errors = [line for line in lines if "clfusion: error:" in line]
     assert len(errors) == 1, done.stderr

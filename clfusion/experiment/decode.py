@@ -41,8 +41,8 @@ def wrap_sample_errors(dom: Any, call: Any, *args: Any, index: np.ndarray | None
 def load_domain(dom: Any, modality: Any, progress: bool) -> list[np.ndarray]:
     """Every sample of one domain decoded by its modality, a bad file named by its row.
     Shared: :mod:`clfusion.model.model` decodes the data it fits and learns the same way."""
-    from tqdm.auto import tqdm
+    from clfusion.core.progress import bar as progress_bar
 
     pairs = list(zip(dom.items, dom.origins, strict=True))
-    bar = tqdm(pairs, desc=f"load {dom.name}", disable=not progress, leave=False)
+    bar = progress_bar(pairs, desc=f"load {dom.name}", disable=not progress, leave=False)
     return [load_raw(modality, item, origin) for item, origin in bar]

@@ -314,7 +314,8 @@ def _train(
     epoch's mean loss and accuracy (:attr:`Extractor.history`, which the loggers receive)."""
     import torch
     from torch import nn
-    from tqdm.auto import tqdm
+
+    from clfusion.core.progress import bar as progress_bar
 
     settings = modality.training()
     device = current_device()
@@ -327,7 +328,7 @@ def _train(
     gen = torch.Generator().manual_seed(seed)
     acc = 0.0
     history: list[dict[str, float]] = []
-    bar = tqdm(
+    bar = progress_bar(
         range(settings.epochs), desc=f"pre-train {modality.name}", disable=not progress,
         leave=False,
     )  # fmt: skip

@@ -159,11 +159,11 @@ def _replay(
 ) -> list[dict]:
     """The run loop: learn each experience between its lifecycle hooks; return per experience
     what its unlabeled rows gave (empty without a semi-supervised protocol)."""
-    from tqdm.auto import tqdm
+    from clfusion.core.progress import bar as progress_bar
 
     desc = f"{ctx.run.get('strategy')} seed {ctx.run['seed']}"
     done, ssl_rows, save = resume
-    for exp in tqdm(stream, total=total, desc=desc, disable=not progress, leave=False):
+    for exp in progress_bar(stream, total=total, desc=desc, disable=not progress, leave=False):
         if exp.index < done:  # learned before the interruption: replayed, not relearned
             continue
         at = {"experience": exp.as_dict(), "exp": exp.observed()}

@@ -251,14 +251,15 @@ class Worker:
     def loop(self) -> int:
         """Run trials; returns how many this process completed."""
         from optuna.trial import TrialState
-        from tqdm.auto import tqdm
+
+        from clfusion.core.progress import bar as progress_bar
 
         job, study = self.job, self.study
         dists = distributions(job.space)
         who = f"{socket.gethostname()}:{os.getpid()}"
         mine = 0
         done = len(complete_trials(study))
-        bar = tqdm(
+        bar = progress_bar(
             total=job.trials,
             initial=min(done, job.trials),
             desc="trials",
