@@ -234,11 +234,15 @@ print(buf.getvalue())
         )  # fmt: skip
         assert proc.returncode == 0, proc.stderr
         strategies = proc.stdout.split("modalities:")[0]
-        lines[key] = [ln for ln in strategies.splitlines() if ln.strip().startswith("av-")]
-    assert sorted(ln.split()[0] for ln in lines["here"]) == sorted(NAMES)
+        lines[key] = strategies.splitlines()
+    listed = [ln.split()[0] for ln in lines["here"] if ln.strip().startswith("av-")]
+    assert sorted(listed) == sorted(NAMES)
     assert not any("not installed" in ln for ln in lines["here"])
-    need = "(not installed: needs avalanche, pip install 'clfusion[avalanche]')"
-    assert len(lines["hidden"]) == len(NAMES) and all(need in ln for ln in lines["hidden"])
+    # without Avalanche they are listed apart: one line, with the extra that adds them
+    assert not any(ln.strip().startswith("av-") for ln in lines["hidden"])
+    need = "  not installed (pip install 'clfusion[avalanche]'): "
+    apart = [ln for ln in lines["hidden"] if ln.startswith(need)]
+    assert len(apart) == 1 and sorted(apart[0][len(need) :].split(", ")) == sorted(NAMES)
 
 
 def test_running_one_without_avalanche_says_how_to_install_it(tmp_path):

@@ -5,6 +5,8 @@ without a terminal is one line per stage, ``list`` sets unavailable strategies a
 
 from __future__ import annotations
 
+import sys
+
 import pytest
 
 from clfusion.cli.main import main
@@ -59,3 +61,42 @@ def test_a_stage_line_counts_and_says_its_postfix(capsys):
     assert err.startswith("pre-train vision: 3/3 in ") and err.endswith(" s (loss=0.125)\n")
     assert StageLine(range(2), desc="x", disable=True).close() is None
     assert capsys.readouterr().err == ""
+
+
+def test_list_sets_strategies_without_their_package_apart(monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "avalanche", None)  # as if the extra were not installed
+    assert main(["list"]) == 0
+    strategies = capsys.readouterr().out.split("modalities:")[0].splitlines()
+    listed = [ln.split()[0] for ln in strategies[1:] if not ln.startswith("  not installed")]
+    assert "exfecam" in listed and not any(n.startswith("av-") for n in listed)
+    assert strategies[-1].startswith("  not installed (pip install 'clfusion[avalanche]'): av-")
+
+
+def test_all_is_the_installed_strategies_and_names_the_rest(monkeypatch):
+    from clfusion.core import registry
+    from clfusion.experiment.comparison import skipped_by_all, strategy_names
+
+    assert skipped_by_all() is None or "avalanche" not in skipped_by_all()
+    monkeypatch.setitem(sys.modules, "avalanche", None)
+    names = strategy_names("all")
+    assert "exfecam" in names and not any(n.startswith("av-") for n in names)
+    skipped = [n for n in registry.strategies() if n not in names]
+    line = skipped_by_all()
+    assert line == (
+        f"--strategy all skips what is not installed: {', '.join(skipped)} "
+        "(pip install 'clfusion[avalanche]')"
+    )
+
+
+@pytest.mark.slow  # seven strategies, one seed each
+def test_bench_all_runs_what_is_installed_and_names_what_it_skipped(
+    digits_npz, tmp_path, capsys, monkeypatch
+):
+    monkeypatch.setitem(sys.modules, "avalanche", None)
+    argv = ["bench", "--strategy", "all", "--data", str(digits_npz), "--seeds", "1", "--quiet"]
+    assert main([*argv, "--experiences", "2", "--out", str(tmp_path / "o")]) == 0
+    err = capsys.readouterr().err
+    note = [ln for ln in err.splitlines() if "--strategy all skips" in ln]
+    assert len(note) == 1 and note[0].endswith("(pip install 'clfusion[avalanche]')")
+    ran = sorted(p.name for p in (tmp_path / "o").iterdir() if (p / "results.json").is_file())
+    assert "exfecam" in ran and "fecam" in ran and not any(n.startswith("av-") for n in ran)

@@ -139,6 +139,9 @@ def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str]
     use_device(args.device)
     limit_threads(args.threads)
     jobs = comparison.plan_runs(args.strategy, args.ablate_layers, _bench_params(args))
+    skipped = comparison.skipped_by_all() if args.strategy.strip() == "all" else None
+    if skipped:
+        print(f"clfusion: note: {skipped}", file=sys.stderr)
     single = len(jobs) == 1 and args.ablate_layers is None
     if args.jobs > 1 and len(jobs) == 1:
         print(f"--jobs {args.jobs}: one run planned, so it runs in this process", file=sys.stderr)

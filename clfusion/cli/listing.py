@@ -28,12 +28,20 @@ def cmd_list() -> int:
 
 def _print_items(kind: str) -> None:
     """One registry's items with what they are and where they come from (an item whose bare
-    name another plugin holds is shown as DISTRIBUTION:NAME), then a note per name clash."""
+    name another plugin holds is shown as DISTRIBUTION:NAME), then the items whose package
+    is missing, apart, one line per install command, then a note per name clash."""
     table = getattr(registry, kind)()
     origins = registry.origins(kind)
     print(f"{kind}:")
+    missing: dict[str, list[str]] = {}
     for name, item in table.items():
-        print(f"  {name:<16} {item.description}{_missing(item)}  [{_where(origins[name])}]")
+        hint = registry.install_hint(item)
+        if hint is not None:
+            missing.setdefault(hint, []).append(name)
+            continue
+        print(f"  {name:<16} {item.description}  [{_where(origins[name])}]")
+    for hint, names in missing.items():
+        print(f"  not installed ({hint}): {', '.join(names)}")
     for note in registry.notes(kind):
         print(f"  note: {note}")
 
@@ -50,25 +58,6 @@ def _print_group(group: str, header: bool = True) -> None:
         print(f"  {entry.entry_point:<16} {hooks}  [{_where(entry)}]")
     if header and not entries:
         print("  (none installed)")
-
-
-def _missing(item: object) -> str:
-    """`` (needs ...)`` for an item whose declared module (``needs``, installed by the pip
-    extra ``extra``, as a logger declares them) cannot be imported here; found without
-    importing it, so listing stays fast and imports no optional package."""
-    from importlib.util import find_spec
-
-    needs = getattr(item, "needs", None)
-    if not needs:
-        return ""
-    try:
-        if find_spec(needs) is not None:
-            return ""
-    except (ImportError, ValueError):  # a broken or blocked install counts as missing
-        pass
-    extra = getattr(item, "extra", None)
-    how = f"pip install 'clfusion[{extra}]'" if extra else f"pip install {needs}"
-    return f" (not installed: needs {needs}, {how})"
 
 
 def _where(entry: registry.PluginInfo) -> str:

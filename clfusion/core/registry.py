@@ -425,3 +425,22 @@ def name_of(kind: str, item: Any) -> str:
 def group_plugins(group: str) -> list[PluginInfo]:
     """The entry points of ``group`` that loaded (``clfusion.reports``, ``clfusion.loggers``)."""
     return [p for p in plugin_list() if p.group == group]
+
+
+def install_hint(item: Any) -> str | None:
+    """How to install what a listed item declares it needs (``needs``: a module; ``extra``:
+    the pip extra that installs it), or ``None`` where that module is importable. Found
+    without importing it, so listing stays fast and imports no optional package; ``list``
+    and ``bench --strategy all`` set such items apart instead of failing on them."""
+    from importlib.util import find_spec
+
+    needs = getattr(item, "needs", None)
+    if not needs:
+        return None
+    try:
+        if find_spec(needs) is not None:
+            return None
+    except (ImportError, ValueError):  # a broken or blocked install counts as missing
+        pass
+    extra = getattr(item, "extra", None)
+    return f"pip install 'clfusion[{extra}]'" if extra else f"pip install {needs}"

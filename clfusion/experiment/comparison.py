@@ -22,13 +22,15 @@ from clfusion.experiment import uncertainty
 
 def strategy_names(spec: str) -> list[str]:
     """``all``, one name or a comma-separated list, each checked against the registry.
-    ``all`` is every listed strategy, each class once: the bare-named ones and those reachable
-    only as ``DISTRIBUTION:NAME`` (a clash's other side)."""
+    ``all`` is every listed strategy whose packages are installed (:func:`skipped_by_all`
+    names the others), each class once: the bare-named ones and those reachable only as
+    ``DISTRIBUTION:NAME`` (a clash's other side)."""
     installed = registry.strategies()
     if spec.strip() == "all":
-        if not installed:
+        usable = [n for n, cls in installed.items() if registry.install_hint(cls) is None]
+        if not usable:
             raise UsageError("no strategies are installed")
-        return list(installed)
+        return usable
     names = [n.strip() for n in spec.split(",") if n.strip()]
     if not names:
         raise UsageError("--strategy needs a name, a comma-separated list or 'all'")
@@ -36,6 +38,20 @@ def strategy_names(spec: str) -> list[str]:
     for name in names:  # fecam,clfusion:fecam is one class: run once
         chosen.setdefault(registry.lookup("strategies", name), name)
     return list(chosen.values())
+
+
+def skipped_by_all() -> str | None:
+    """The line ``bench --strategy all`` prints for the strategies it leaves out because a
+    package they need is missing, with the extra that adds them; ``None`` where none is."""
+    missing: dict[str, list[str]] = {}
+    for name, cls in registry.strategies().items():
+        hint = registry.install_hint(cls)
+        if hint is not None:
+            missing.setdefault(hint, []).append(name)
+    if not missing:
+        return None
+    parts = [f"{', '.join(names)} ({hint})" for hint, names in missing.items()]
+    return f"--strategy all skips what is not installed: {'; '.join(parts)}"
 
 
 def folder_label(name: str) -> str:
