@@ -225,3 +225,22 @@ def test_core_names_no_plugin():
             elif text.startswith(PLUGIN_PACKAGES):
                 bad.append(f"{rel}:{line}: names a plugin package in {text[:60]!r}")
     assert not bad, "the core depends on a plugin: " + "; ".join(bad)
+
+
+def test_torchvision_is_not_required_and_not_imported():
+    """No clfusion module imports torchvision (only the Avalanche shim, for Avalanche's own
+    import), so the package does not require it: a fresh venv's torchvision that fails to
+    import ("operator torchvision::nms does not exist") cannot break clfusion."""
+    text = (ROOT / "pyproject.toml").read_text()
+    deps = text.split("\ndependencies = [", 1)[1].split("\n]", 1)[0]  # no tomllib on 3.10
+    assert "torch>=" in deps and not re.search(r'^\s*"torchvision', deps, re.M)
+    folders = ("clfusion", "strategies", "plugins", "benchmarks", "reports", "loggers", "metrics")
+    importing = []
+    for path in _files(*folders):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            if any(n.split(".")[0] == "torchvision" for n in names):
+                importing.append(str(path.relative_to(ROOT)))
+    assert importing == []

@@ -23,6 +23,12 @@ PREDICT_OUT = "CSV file (default or '-': stdout; a device or FIFO is written int
 
 def add_commands(sub: Any, param_type: Any) -> None:
     """The four subcommands on ``sub`` (the main parser's subparsers)."""
+    _fit_parser(sub, param_type)
+    _other_parsers(sub)
+
+
+def _fit_parser(sub: Any, param_type: Any) -> None:
+    """``fit`` and its options: what to learn from, how, and where the model goes."""
     from clfusion.cli.parsing import add_config_option
     from clfusion.experiment.stream import PRETRAIN_PROTOCOLS
 
@@ -80,6 +86,10 @@ def add_commands(sub: Any, param_type: Any) -> None:
         "--force", action="store_true", help="replace --out where a model bundle is there already"
     )
     fit.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _other_parsers(sub: Any) -> None:
+    """``predict``, ``learn`` and ``merge``: the commands over saved models."""
     predict = sub.add_parser("predict", help="classify the files of a manifest folder")
     predict.add_argument("--model", type=Path, required=True)
     predict.add_argument(
@@ -216,6 +226,7 @@ def _fit_on_base(args: argparse.Namespace) -> int:
     """``fit --base MODEL``: a new model on the base's extractors (no pre-training, so no
     protocol to choose and nothing to resume: a fit over frozen extractors is quick)."""
     from clfusion.experiment.plan import resolve_source
+    from clfusion.model.base import fit_on_base
     from clfusion.model.model import Model
 
     if args.resume:
@@ -226,7 +237,7 @@ def _fit_on_base(args: argparse.Namespace) -> int:
     _check_overwrite(args.out, args.force)
     base = Model.load(args.base)
     source = resolve_source(args.benchmark, args.data)[1]
-    model = Model.fit_on_base(
+    model = fit_on_base(
         base,
         source,
         strategy=args.strategy,

@@ -253,6 +253,28 @@ def as_source(
     return Source("arrays", classes, domains)
 
 
+def fit_source_of(
+    base: Model | None,
+    benchmark: Any,
+    data: Any,
+    X: Any,
+    y: Any,
+    domain: str | None,
+    **columns: Any,
+) -> Source:
+    """What ``Model.fit`` learns from: a benchmark, a folder or ``.npz``, or ``X, y`` with
+    their per-sample ``columns`` (:func:`as_source`; checked against ``base``, if any)."""
+    from clfusion.experiment.plan import resolve_source
+
+    if X is None:
+        if benchmark is None and data is None:  # was: av-digits, silently
+            raise UsageError("fit needs data: data= (a folder or .npz), benchmark= or X, y")
+        return resolve_source(benchmark, data)[1]
+    if benchmark is not None or data is not None:
+        raise UsageError("fit takes X, y or data= or benchmark=, not both")
+    return as_source(base, X, y, domain, **columns)
+
+
 def _modality(model: Model | None, name: str, modalities: Mapping[str, str] | None) -> str:
     """The modality of domain ``name``: the model's, or for a new domain the one given."""
     given = (modalities or {}).get(name)

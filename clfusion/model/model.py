@@ -32,7 +32,7 @@ import numpy as np
 
 from clfusion.core import capabilities, registry
 from clfusion.core.bundle import BundleReader, BundleWriter, read_consistently
-from clfusion.core.errors import ClfusionError, DataError, UsageError
+from clfusion.core.errors import DataError, UsageError
 from clfusion.core.strategy import Strategy, flatten_state
 from clfusion.experiment import fusion
 from clfusion.model.calibration import (
@@ -51,6 +51,7 @@ from clfusion.model.reading import (
     json_object,
     load_part,
     make_strategy,
+    probe,
     read_calibration,
     read_scales,
     restore_strategy,
@@ -105,60 +106,20 @@ class Model:
         names with ``modalities`` (domain to modality, default the domain's name), ``splits``,
         ``groups`` and waveforms' ``sample_rate``, as :meth:`learn` takes them. The other
         keywords are :meth:`fit_source`'s (``params``, ``pretrain_protocol``, ``progress``,
-        ``cache``, ``unknown_quantile``, ``checkpoint``). With ``base`` (a model), no
-        extractor is pre-trained: :meth:`fit_on_base` (``strategy`` then defaults to the base's)."""
-        from clfusion.experiment.plan import resolve_source
-        from clfusion.model.arrays import as_source
+        ``cache``, ``unknown_quantile``, ``checkpoint``); ``base``: :mod:`clfusion.model.base`."""
+        from clfusion.model.arrays import fit_source_of
 
-        if X is None:
-            if benchmark is None and data is None:  # was: av-digits, silently
-                raise UsageError("fit needs data: data= (a folder or .npz), benchmark= or X, y")
-            source = resolve_source(benchmark, data)[1]
-        elif benchmark is not None or data is not None:
-            raise UsageError("fit takes X, y or data= or benchmark=, not both")
-        else:
-            source = as_source(
-                base, X, y, domain, splits=splits, groups=groups, modalities=modalities,
-                sample_rate=sample_rate,
-            )  # fmt: skip
+        source = fit_source_of(
+            base, benchmark, data, X, y, domain, splits=splits, groups=groups,
+            modalities=modalities, sample_rate=sample_rate,
+        )  # fmt: skip
         if base is not None:
-            return cls.fit_on_base(base, source, strategy=strategy, **options)
+            from clfusion.model.base import fit_on_base
+
+            return fit_on_base(base, source, strategy=strategy, **options)
         if strategy is None:
             raise UsageError("fit needs a strategy (a registered name, a class or an instance)")
         return cls.fit_source(strategy, source, **options)
-
-    @classmethod
-    def fit_on_base(
-        cls,
-        base: Model,
-        source: Any,
-        *,
-        strategy: Any = None,
-        params: dict[str, Any] | None = None,
-        progress: bool = False,
-        cache: Path | None = None,
-        unknown_quantile: float | None = None,
-    ) -> Model:
-        """A new model of ``source`` on ``base``'s extractors and preprocessing, none
-        pre-trained again: models a fleet fits separately on one base share their extractors,
-        so they :meth:`merge`. The strategy is the base's with its parameters unless given;
-        a domain the base lacks is pre-trained by the base's protocol, as :meth:`learn` does."""
-        if strategy is None:
-            strategy, params = type(base.strategy), {**base.strategy.get_params(), **(params or {})}
-        quantile = base.unknown_quantile if unknown_quantile is None else unknown_quantile
-        if not 0.0 < quantile <= 1.0:
-            raise UsageError(f"unknown quantile must be in (0, 1], got {quantile!r}")
-        model = cls(_strategy(strategy, params or {}), [], dict(base.domains))
-        model.unknown_quantile, model.pretrain_protocol = quantile, base.pretrain_protocol
-        model.pretrain_classes = list(base.pretrain_classes)
-        learned, added = model._prepare_learning(source, source.name, progress, cache)
-        model.learned = model._learn(learned)
-        from clfusion.model.merging import extractor_digest
-
-        digests = {name: extractor_digest(part) for name, part in base.domains.items()}
-        note = {"fit": source.name, "pretrain": base.pretrain_protocol, "base": digests}
-        model.history.append({**note, **({"new_domains": added} if added else {})})
-        return model
 
     @classmethod
     def fit_source(
@@ -217,12 +178,11 @@ class Model:
         """Continue learning: more rows of known classes, new classes, new domains. ``X`` is a
         manifest folder (``y`` then unused), or decoded samples with their class names ``y``
         (:mod:`clfusion.model.arrays`: a mapping of domain to samples, or one domain's with
-        ``domain=``; ``splits``, ``groups`` and, for a new domain, ``modalities`` as a
-        manifest's columns; waveforms need their ``sample_rate`` in Hz, one number or per
-        domain, and are resampled to the modality's rate). A domain the model lacks is
-        pre-trained first, by the model's protocol (:meth:`_new_domain`); rows marked
-        ``test`` or ``pretrain`` are not learned. Returns what was learned (:attr:`learned`);
-        a refused learn changes nothing."""
+        ``domain=``; ``splits``, ``groups``, a new domain's ``modalities`` as a manifest's
+        columns; waveforms' ``sample_rate``). A domain the model lacks is pre-trained first,
+        by the model's protocol (:meth:`_new_domain`); rows marked ``test`` or ``pretrain``
+        are not learned. Returns what was learned (:attr:`learned`); a refused learn changes
+        nothing."""
         from clfusion.experiment.plan import resolve_source
         from clfusion.model.arrays import as_source
 
@@ -412,8 +372,7 @@ class Model:
         strategy's raw scores (exfecam: minus the Mahalanobis distance); a mapping of several
         domains, whose sample ``i`` is one observation: the fused posterior in [0, 1] (rows sum
         to 1; :meth:`fuse`, the rule of ``bench``'s fused accuracy and of ROS). Waveforms
-        need their ``sample_rate`` (Hz, one number or per domain;
-        :func:`clfusion.model.arrays.at_rates`)."""
+        need their ``sample_rate`` (Hz: :func:`clfusion.model.arrays.at_rates`)."""
         return self._decide(X, domain, sample_rate)[0]
 
     def predict(
@@ -445,23 +404,19 @@ class Model:
         scikit-learn's ``score``); an unknown flag does not count against it."""
         from clfusion.model.arrays import class_names
 
-        names = self.predict(X, domain, sample_rate=sample_rate)
-        truth = np.array(class_names(np.asarray(y).tolist(), "y"), dtype=object)
+        names, truth = self.predict(X, domain, sample_rate=sample_rate), np.asarray(y)
         if truth.shape != names.shape:
             raise DataError(
                 f"expected {len(names)} labels (one per observation), got {truth.shape}"
             )
-        return float(np.mean(names.astype(str) == truth))
+        return float(np.mean(names.astype(str) == class_names(truth.tolist(), "y")))
 
-    def _decide(
-        self, X: Any, domain: str | None, sample_rate: Any = None
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _decide(self, X: Any, domain: str | None, rate: Any) -> tuple[np.ndarray, np.ndarray]:
         """Scores and unknown flags of ``X``, fused over the domains of a mapping."""
         from clfusion.model.arrays import at_rates, paired_length, samples_of
 
         samples = samples_of(self, X, domain)
-        kinds = {name: self.domains[name].modality for name in samples}
-        samples = at_rates(samples, kinds, sample_rate)
+        samples = at_rates(samples, {n: self.domains[n].modality for n in samples}, rate)
         if len(samples) > 1:
             paired_length(samples)
         per = [self.classify(name, raws) for name, raws in samples.items()]
@@ -611,31 +566,12 @@ class Model:
         model.pretrain_protocol = str(
             info.get("pretrain_protocol") or next(iter(fitted), None) or "disjoint"
         )
-        model._probe(bundle.path)
+        probe(model, bundle.path)
         return model
-
-    def _probe(self, where: Path) -> None:
-        """Each extractor's features must have the width the strategy learned."""
-        for name, part in self.domains.items():
-            X = np.zeros((1, *part.input_shape), dtype=np.float32)
-            try:
-                self.strategy.decision_function(self._features(name, X), name)
-            except ClfusionError as exc:
-                raise DataError(
-                    f"{where}: domain {name!r}: extractor does not match the prototypes ({exc})"
-                ) from None
-            except (TypeError, ValueError, IndexError, KeyError) as exc:
-                # a strategy's own state checks (load_state_arrays) are the first line; a
-                # state they let through that still cannot score is damaged, not a bug here
-                raise DataError(
-                    f"{where / STRATEGY_FILE}: domain {name!r}: the state cannot score "
-                    f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
-                ) from None
 
     @property
     def learned_classes(self) -> list[str]:
-        """Names of the classes the strategy has prototypes of (in any domain): the classes it
-        can predict. A class that only pre-trained the extractors is not among them."""
+        """The classes the strategy has prototypes of (in any domain): those it can predict."""
         return [self.classes[int(c)] for c in self.strategy.classes_]
 
     def describe(self) -> str:

@@ -257,3 +257,23 @@ def load_part(bundle: BundleReader, entry: dict[str, Any]) -> DomainPart:
     return DomainPart(
         name, modality_name, entry.get("config") or {}, shape, n_pre, state, extractor
     )
+
+
+def probe(model: Any, where: Path) -> None:
+    """Each extractor's features must have the width the strategy learned: a bundle whose
+    extractor and prototypes disagree is refused at load, not at the first prediction."""
+    for name, part in model.domains.items():
+        X = np.zeros((1, *part.input_shape), dtype=np.float32)
+        try:
+            model.strategy.decision_function(model._features(name, X), name)
+        except ClfusionError as exc:
+            raise DataError(
+                f"{where}: domain {name!r}: extractor does not match the prototypes ({exc})"
+            ) from None
+        except (TypeError, ValueError, IndexError, KeyError) as exc:
+            # a strategy's own state checks (load_state_arrays) are the first line; a
+            # state they let through that still cannot score is damaged, not a bug here
+            raise DataError(
+                f"{where / STRATEGY_FILE}: domain {name!r}: the state cannot score "
+                f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+            ) from None
