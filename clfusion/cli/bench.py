@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from clfusion.cli import runfolder
-from clfusion.cli.parsing import add_stream_options, noise, param, ssl_config
+from clfusion.cli.parsing import add_config_option, add_stream_options, noise, param, ssl_config
 from clfusion.core import capabilities
 from clfusion.core.device import DEFAULT_DEVICE, use_device
 from clfusion.core.errors import UsageError
@@ -40,14 +40,7 @@ def _what_options(bench: argparse.ArgumentParser) -> None:
         help="a registered strategy, a comma-separated list of them, or 'all' (required, "
         "here or in --config)",
     )
-    bench.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="options from a YAML or JSON file (a run's config.json repeats it); flags given "
-        "here win",
-    )
+    add_config_option(bench)
     bench.add_argument(
         "--logger",
         action="append",
@@ -146,6 +139,9 @@ def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str]
     use_device(args.device)
     limit_threads(args.threads)
     jobs = comparison.plan_runs(args.strategy, args.ablate_layers, _bench_params(args))
+    skipped = comparison.skipped_by_all() if args.strategy.strip() == "all" else None
+    if skipped:
+        print(f"clfusion: note: {skipped}", file=sys.stderr)
     single = len(jobs) == 1 and args.ablate_layers is None
     if args.jobs > 1 and len(jobs) == 1:
         print(f"--jobs {args.jobs}: one run planned, so it runs in this process", file=sys.stderr)
@@ -164,6 +160,7 @@ def cmd_bench(args: argparse.Namespace, options: dict[str, Any], argv: list[str]
     for exp, (*_, ablation) in zip(experiments, jobs, strict=True):
         if ablation is not None:
             exp.extra["ablation"] = ablation
+    _ssl_notes(experiments)
     prepared = _prepare_once(args, experiments)
     _write_config(stage / "config.json", options)
     tasks = [
@@ -221,6 +218,16 @@ def _experiment(
     )
     exp.command, exp.options = list(argv) if argv is not None else None, options
     return exp
+
+
+def _ssl_notes(experiments: list[Experiment]) -> None:
+    """One line per strategy that ``--ssl`` offers unlabeled rows to and that learns none."""
+    from clfusion.experiment.ssl import ignores_unlabeled_note
+
+    for cls in dict.fromkeys(e.strategy_cls for e in experiments):
+        note = ignores_unlabeled_note(cls, experiments[0].ssl)
+        if note:
+            print(f"clfusion: note: {note}", file=sys.stderr)
 
 
 def _prepare_once(args: argparse.Namespace, experiments: list[Experiment]) -> Any:

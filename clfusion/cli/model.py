@@ -23,14 +23,51 @@ PREDICT_OUT = "CSV file (default or '-': stdout; a device or FIFO is written int
 
 def add_commands(sub: Any, param_type: Any) -> None:
     """The four subcommands on ``sub`` (the main parser's subparsers)."""
+    _fit_parser(sub, param_type)
+    _other_parsers(sub)
+
+
+def _fit_parser(sub: Any, param_type: Any) -> None:
+    """``fit`` and its options: what to learn from, how, and where the model goes."""
+    from clfusion.cli.parsing import add_config_option
     from clfusion.experiment.stream import PRETRAIN_PROTOCOLS
 
     fit = sub.add_parser("fit", help="pre-train and learn a model a robot can use")
-    fit.add_argument("--strategy", required=True, help="a registered strategy")
+    fit.add_argument("--strategy", default=None, help="a registered strategy (or in --config)")
+    add_config_option(fit)
     fit.add_argument("--benchmark", default=None, help="a registered benchmark")
     fit.add_argument("--data", type=Path, default=None, help="a manifest folder or .npz file")
-    fit.add_argument("--param", action="append", default=[], type=param_type, metavar="N=V")
-    fit.add_argument("--pretrain", choices=PRETRAIN_PROTOCOLS, default="disjoint")
+    fit.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        type=param_type,
+        metavar="N=V",
+        help="a strategy parameter (repeatable; wins over --params)",
+    )
+    fit.add_argument(
+        "--params",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="strategy parameters from a JSON file (tune's best_params.json)",
+    )
+    fit.add_argument(
+        "--pretrain",
+        choices=PRETRAIN_PROTOCOLS,
+        default="shared",
+        help="pre-training protocol (default shared: the extractors pre-train on a share of "
+        "every class's rows and every label is learned; disjoint, bench's protocol for "
+        "measuring a method, is refused where it would draw labels to pre-train only)",
+    )
+    fit.add_argument(
+        "--base",
+        type=Path,
+        default=None,
+        metavar="MODEL",
+        help="fit on this model's extractors and preprocessing (nothing pre-trained again; "
+        "strategy and parameters the base's unless given): models fitted on one base merge",
+    )
     fit.add_argument("--out", type=Path, required=True, help="the model folder to write")
     fit.add_argument(
         "--unknown-quantile",
@@ -49,10 +86,17 @@ def add_commands(sub: Any, param_type: Any) -> None:
         "--force", action="store_true", help="replace --out where a model bundle is there already"
     )
     fit.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _other_parsers(sub: Any) -> None:
+    """``predict``, ``learn`` and ``merge``: the commands over saved models."""
     predict = sub.add_parser("predict", help="classify the files of a manifest folder")
     predict.add_argument("--model", type=Path, required=True)
     predict.add_argument(
-        "--data", type=Path, required=True, help="a manifest folder (or, with --domain, files)"
+        "--data",
+        type=Path,
+        required=True,
+        help="a manifest folder or .npz file, as fit takes (or, with --domain, a folder of files)",
     )
     predict.add_argument(
         "--domain",
@@ -104,17 +148,21 @@ def run(args: argparse.Namespace) -> int:
     from clfusion.model.locking import bundle_lock
     from clfusion.model.model import Model
 
+    if args.command == "fit" and args.base is not None:
+        return _fit_on_base(args)
     if args.command == "fit":
         from clfusion.experiment.plan import resolve_source
 
+        params = _fit_params(args)
         _check_overwrite(args.out, args.force or args.resume)
         source = resolve_source(args.benchmark, args.data)[1]
-        checkpoint = _fit_checkpoint(args, source)
+        _check_every_label(source, args.pretrain)
+        checkpoint = _fit_checkpoint(args, source, params)
         with _naming_out(args.out, checkpoint.path):
             model = Model.fit_source(
                 args.strategy,
                 source,
-                params=dict(args.param),
+                params=params,
                 pretrain_protocol=args.pretrain,
                 progress=not args.quiet,
                 unknown_quantile=args.unknown_quantile,
@@ -174,15 +222,80 @@ def _check_overwrite(out: Path, force: bool) -> None:
         raise UsageError(f"{out} holds {what} already: pass --force to replace it")
 
 
-def _fit_checkpoint(args: argparse.Namespace, source: Any) -> Any:
+def _fit_on_base(args: argparse.Namespace) -> int:
+    """``fit --base MODEL``: a new model on the base's extractors (no pre-training, so no
+    protocol to choose and nothing to resume: a fit over frozen extractors is quick)."""
+    from clfusion.experiment.plan import resolve_source
+    from clfusion.model.base import fit_on_base
+    from clfusion.model.model import Model
+
+    if args.resume:
+        raise UsageError("fit --base pre-trains nothing to resume: leave out --resume")
+    if args.strategy is None and args.params is not None:
+        raise UsageError("fit --base --params FILE needs --strategy (whose parameters they are)")
+    params = _fit_params(args) if args.strategy is not None else dict(args.param)
+    _check_overwrite(args.out, args.force)
+    base = Model.load(args.base)
+    source = resolve_source(args.benchmark, args.data)[1]
+    model = fit_on_base(
+        base,
+        source,
+        strategy=args.strategy,
+        params=params,
+        progress=not args.quiet,
+        unknown_quantile=args.unknown_quantile,
+    )
+    _report_learned(model, model.save(args.out))
+    return 0
+
+
+def _fit_params(args: argparse.Namespace) -> dict[str, Any]:
+    """``--params FILE`` (``tune``'s best_params.json, refused if tuned for another strategy)
+    overlaid by each ``--param``: tuned parameters reach the saved model as ``bench`` takes
+    them."""
+    if args.strategy is None:
+        raise UsageError("fit needs --strategy (or 'strategy' in --config)")
+    params = dict(args.param)
+    if args.params is None:
+        return params
+    from clfusion.tune.study import load_params_file
+
+    return {**load_params_file(args.params, args.strategy), **params}
+
+
+def _check_every_label(source: Any, protocol: str) -> None:
+    """A model a robot deploys learns every label it is given: ``disjoint`` drawing labels
+    to pre-train only is refused in one line before any pre-training; labels the data itself
+    declares ``pretrain`` or ``test`` only are named in a note, since the user chose them."""
+    from clfusion.model.domain import labels_not_learned
+
+    drawn, declared = labels_not_learned(source, protocol)
+    if drawn:
+        raise UsageError(
+            f"fit --pretrain {protocol} would not learn {', '.join(drawn)}: drawn to pre-train "
+            "the extractors only (bench's protocol for measuring a method); fit learns every "
+            "label under --pretrain shared (the default), or declare split=pretrain rows of "
+            "the labels to hold out"
+        )
+    if declared:
+        print(
+            f"clfusion: note: not learned: {', '.join(declared)} (every row of theirs is "
+            "declared pretrain or test)",
+            file=sys.stderr,
+        )
+
+
+def _fit_checkpoint(args: argparse.Namespace, source: Any, params: dict[str, Any]) -> Any:
     """``fit``'s checkpoint, beside the model folder (which is only swapped in at the end),
     bound to the data ``source`` it learns from; without ``--resume`` an old one is discarded
     and the fit starts afresh. With ``--resume``, a checkpoint of other arguments or other
-    data is refused now, before any pre-training."""
+    data is refused now, before any pre-training. The parameters are compared as resolved
+    (``--params`` file and ``--param`` flags together), not by the file's name."""
     from clfusion.experiment.resume import Checkpoint, settings_of
 
     out = Path(args.out)
-    checkpoint = Checkpoint(out.with_name(f".{out.name}.checkpoint"), settings_of(args), source)
+    settings = {**settings_of(args, "config", "params"), "param": params}
+    checkpoint = Checkpoint(out.with_name(f".{out.name}.checkpoint"), settings, source)
     if not args.resume:
         checkpoint.remove()
     else:

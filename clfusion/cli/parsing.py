@@ -29,10 +29,12 @@ class Help(argparse.HelpFormatter):
 
 
 class Parser(argparse.ArgumentParser):
-    """argparse, but an error is one line (no usage dump) and exits 2."""
+    """argparse, but an error is one line (no usage dump) and exits 2, and no option is
+    taken from an abbreviation: ``--seed 3`` silently meant ``--seeds 3``."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         kwargs.setdefault("formatter_class", Help)
+        kwargs.setdefault("allow_abbrev", False)
         super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> None:  # type: ignore[override]
@@ -60,6 +62,20 @@ def noise(text: str) -> tuple[str, float]:
     if not sep or not name.strip() or not (sigma >= 0 and sigma != float("inf")):
         raise UsageError(f"--noise takes DOMAIN=SIGMA with SIGMA a number >= 0, got {text!r}")
     return name.strip(), sigma
+
+
+def add_config_option(cmd: argparse.ArgumentParser) -> None:
+    """``--config FILE``: the command's options from a YAML or JSON mapping
+    (:mod:`clfusion.cli.config`), so a run (``bench``'s ``config.json``), a tuning and the
+    model fitted from its result are all written down the same way."""
+    cmd.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="options from a YAML or JSON file (a bench run's config.json repeats it); flags "
+        "given here win",
+    )
 
 
 def add_stream_options(cmd: argparse.ArgumentParser) -> None:

@@ -32,7 +32,7 @@ import numpy as np
 
 from clfusion.core import capabilities, registry
 from clfusion.core.bundle import BundleReader, BundleWriter, read_consistently
-from clfusion.core.errors import ClfusionError, DataError, UsageError
+from clfusion.core.errors import DataError, UsageError
 from clfusion.core.strategy import Strategy, flatten_state
 from clfusion.experiment import fusion
 from clfusion.model.calibration import (
@@ -51,6 +51,7 @@ from clfusion.model.reading import (
     json_object,
     load_part,
     make_strategy,
+    probe,
     read_calibration,
     read_scales,
     restore_strategy,
@@ -86,7 +87,7 @@ class Model:
     @classmethod
     def fit(
         cls,
-        strategy: Any,
+        strategy: Any = None,
         *,
         benchmark: str | None = None,
         data: str | Path | None = None,
@@ -96,24 +97,28 @@ class Model:
         modalities: dict[str, str] | None = None,
         splits: Any = None,
         groups: Any = None,
+        sample_rate: Any = None,
+        base: Model | None = None,
         **options: Any,
     ) -> Model:
         """Pre-train and learn (module docstring); ``data`` is a manifest folder or .npz,
         ``benchmark`` a registered benchmark, or ``X, y`` decoded samples and their class
-        names with ``modalities`` (domain to modality, default the domain's name), ``splits``
-        and ``groups``, as :meth:`learn` takes them. The other keywords are
-        :meth:`fit_source`'s (``params``, ``pretrain_protocol``, ``progress``, ``cache``,
-        ``unknown_quantile``, ``checkpoint``)."""
-        from clfusion.experiment.plan import resolve_source
-        from clfusion.model.arrays import as_source
+        names with ``modalities`` (domain to modality, default the domain's name), ``splits``,
+        ``groups`` and waveforms' ``sample_rate``, as :meth:`learn` takes them. The other
+        keywords are :meth:`fit_source`'s (``params``, ``pretrain_protocol``, ``progress``,
+        ``cache``, ``unknown_quantile``, ``checkpoint``); ``base``: :mod:`clfusion.model.base`."""
+        from clfusion.model.arrays import fit_source_of
 
-        if X is None:
-            if benchmark is None and data is None:  # was: av-digits, silently
-                raise UsageError("fit needs data: data= (a folder or .npz), benchmark= or X, y")
-            return cls.fit_source(strategy, resolve_source(benchmark, data)[1], **options)
-        if benchmark is not None or data is not None:
-            raise UsageError("fit takes X, y or data= or benchmark=, not both")
-        source = as_source(None, X, y, domain, splits=splits, groups=groups, modalities=modalities)
+        source = fit_source_of(
+            base, benchmark, data, X, y, domain, splits=splits, groups=groups,
+            modalities=modalities, sample_rate=sample_rate,
+        )  # fmt: skip
+        if base is not None:
+            from clfusion.model.base import fit_on_base
+
+            return fit_on_base(base, source, strategy=strategy, **options)
+        if strategy is None:
+            raise UsageError("fit needs a strategy (a registered name, a class or an instance)")
         return cls.fit_source(strategy, source, **options)
 
     @classmethod
@@ -123,7 +128,7 @@ class Model:
         source: Any,
         *,
         params: dict[str, Any] | None = None,
-        pretrain_protocol: str = "disjoint",
+        pretrain_protocol: str = "shared",
         progress: bool = False,
         cache: Path | None = None,
         unknown_quantile: float = UNKNOWN_QUANTILE,
@@ -166,16 +171,18 @@ class Model:
         splits: Any = None,
         groups: Any = None,
         modalities: dict[str, str] | None = None,
+        sample_rate: Any = None,
         progress: bool = False,
         cache: Path | None = None,
     ) -> dict[str, Any]:
         """Continue learning: more rows of known classes, new classes, new domains. ``X`` is a
         manifest folder (``y`` then unused), or decoded samples with their class names ``y``
         (:mod:`clfusion.model.arrays`: a mapping of domain to samples, or one domain's with
-        ``domain=``; ``splits``, ``groups`` and, for a new domain, ``modalities`` as a
-        manifest's columns). A domain the model lacks is pre-trained first, by the model's
-        protocol (:meth:`_new_domain`); rows marked ``test`` or ``pretrain`` are not learned.
-        Returns what was learned (:attr:`learned`); a refused learn changes nothing."""
+        ``domain=``; ``splits``, ``groups``, a new domain's ``modalities`` as a manifest's
+        columns; waveforms' ``sample_rate``). A domain the model lacks is pre-trained first,
+        by the model's protocol (:meth:`_new_domain`); rows marked ``test`` or ``pretrain``
+        are not learned. Returns what was learned (:attr:`learned`); a refused learn changes
+        nothing."""
         from clfusion.experiment.plan import resolve_source
         from clfusion.model.arrays import as_source
 
@@ -185,8 +192,9 @@ class Model:
             source, what = resolve_source(None, X)[1], str(X)
         else:
             source = as_source(
-                self, X, y, domain, splits=splits, groups=groups, modalities=modalities
-            )
+                self, X, y, domain, splits=splits, groups=groups, modalities=modalities,
+                sample_rate=sample_rate,
+            )  # fmt: skip
             what = "arrays"
         kept = (list(self.classes), list(self.pretrain_classes), dict(self.domains))
         try:
@@ -357,14 +365,24 @@ class Model:
         :meth:`decision_function` (scikit-learn's ``classes_``): the learned classes."""
         return np.array(self.learned_classes, dtype=object)
 
-    def decision_function(self, X: Any, domain: str | None = None) -> np.ndarray:
+    def decision_function(
+        self, X: Any, domain: str | None = None, *, sample_rate: Any = None
+    ) -> np.ndarray:
         """Class scores ``(n, len(classes_))``, higher is closer. One domain's samples: the
         strategy's raw scores (exfecam: minus the Mahalanobis distance); a mapping of several
         domains, whose sample ``i`` is one observation: the fused posterior in [0, 1] (rows sum
-        to 1; :meth:`fuse`, the rule of ``bench``'s fused accuracy and of ROS)."""
-        return self._decide(X, domain)[0]
+        to 1; :meth:`fuse`, the rule of ``bench``'s fused accuracy and of ROS). Waveforms
+        need their ``sample_rate`` (Hz: :func:`clfusion.model.arrays.at_rates`)."""
+        return self._decide(X, domain, sample_rate)[0]
 
-    def predict(self, X: Any, domain: str | None = None, *, return_unknown: bool = False) -> Any:
+    def predict(
+        self,
+        X: Any,
+        domain: str | None = None,
+        *,
+        return_unknown: bool = False,
+        sample_rate: Any = None,
+    ) -> Any:
         """Class names of decoded samples (``X`` as :meth:`decision_function`): an array of
         ``n`` names, and with ``return_unknown`` also a boolean array, True for a sample far
         from every class (:meth:`classify`; an observation of several domains is judged on all
@@ -376,27 +394,29 @@ class Model:
                     "a folder's records carry an unknown column: leave out return_unknown"
                 )
             return predict_folder(self, Path(X), domain)
-        scores, unknown = self._decide(X, domain)
+        scores, unknown = self._decide(X, domain, sample_rate)
         best = np.argmax(scores, axis=1)
         names = np.array([self.learned_classes[b] for b in best], dtype=object)
         return (names, unknown) if return_unknown else names
 
-    def score(self, X: Any, y: Any, domain: str | None = None) -> float:
+    def score(self, X: Any, y: Any, domain: str | None = None, *, sample_rate: Any = None) -> float:
         """Mean accuracy of :meth:`predict` against the class names ``y`` (a fraction, as
         scikit-learn's ``score``); an unknown flag does not count against it."""
-        names = self.predict(X, domain)
-        truth = np.asarray(y).astype(str)
+        from clfusion.model.arrays import class_names
+
+        names, truth = self.predict(X, domain, sample_rate=sample_rate), np.asarray(y)
         if truth.shape != names.shape:
             raise DataError(
                 f"expected {len(names)} labels (one per observation), got {truth.shape}"
             )
-        return float(np.mean(names.astype(str) == truth))
+        return float(np.mean(names.astype(str) == class_names(truth.tolist(), "y")))
 
-    def _decide(self, X: Any, domain: str | None) -> tuple[np.ndarray, np.ndarray]:
+    def _decide(self, X: Any, domain: str | None, rate: Any) -> tuple[np.ndarray, np.ndarray]:
         """Scores and unknown flags of ``X``, fused over the domains of a mapping."""
-        from clfusion.model.arrays import paired_length, samples_of
+        from clfusion.model.arrays import at_rates, paired_length, samples_of
 
         samples = samples_of(self, X, domain)
+        samples = at_rates(samples, {n: self.domains[n].modality for n in samples}, rate)
         if len(samples) > 1:
             paired_length(samples)
         per = [self.classify(name, raws) for name, raws in samples.items()]
@@ -546,31 +566,12 @@ class Model:
         model.pretrain_protocol = str(
             info.get("pretrain_protocol") or next(iter(fitted), None) or "disjoint"
         )
-        model._probe(bundle.path)
+        probe(model, bundle.path)
         return model
-
-    def _probe(self, where: Path) -> None:
-        """Each extractor's features must have the width the strategy learned."""
-        for name, part in self.domains.items():
-            X = np.zeros((1, *part.input_shape), dtype=np.float32)
-            try:
-                self.strategy.decision_function(self._features(name, X), name)
-            except ClfusionError as exc:
-                raise DataError(
-                    f"{where}: domain {name!r}: extractor does not match the prototypes ({exc})"
-                ) from None
-            except (TypeError, ValueError, IndexError, KeyError) as exc:
-                # a strategy's own state checks (load_state_arrays) are the first line; a
-                # state they let through that still cannot score is damaged, not a bug here
-                raise DataError(
-                    f"{where / STRATEGY_FILE}: domain {name!r}: the state cannot score "
-                    f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
-                ) from None
 
     @property
     def learned_classes(self) -> list[str]:
-        """Names of the classes the strategy has prototypes of (in any domain): the classes it
-        can predict. A class that only pre-trained the extractors is not among them."""
+        """The classes the strategy has prototypes of (in any domain): those it can predict."""
         return [self.classes[int(c)] for c in self.strategy.classes_]
 
     def describe(self) -> str:
