@@ -102,13 +102,8 @@ class Experiment:
         tuning: bool = False,
         source: Any = None,
     ) -> None:
-        check_counts(
-            seeds=seeds,
-            experiences=experiences,
-            classes_per_experience=classes_per_experience,
-            batch_size=batch_size,
-            threads=threads,
-        )
+        check_counts(seeds=seeds, experiences=experiences, batch_size=batch_size,
+                     classes_per_experience=classes_per_experience, threads=threads)  # fmt: skip
         if experiences is not None and classes_per_experience is not None:
             raise UsageError("give --experiences or --classes-per-experience, not both")
         self.classes_per_experience = classes_per_experience

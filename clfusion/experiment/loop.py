@@ -104,22 +104,17 @@ def run_seed(
     every installed one).
 
     With an active ``ssl`` protocol, the seed's labeled/unlabeled split is made here (not in
-    preparation, which all seeds share), and each experience's unlabeled rows are offered to
-    ``strategy.partial_fit_unlabeled`` after all its labeled batches, before
-    ``end_experience``.
+    preparation, which all seeds share), and each experience's unlabeled rows are offered
+    after all its labeled batches, before ``end_experience``.
 
     Resuming (:mod:`clfusion.experiment.resume`): ``checkpoint(progress)`` is called after
     every experience with the seed's progress (:func:`seed_progress`); ``resumed``, such a
     progress with ``resumed["arrays"]`` the strategy's saved state, continues the seed after
     its last learned experience. The stream is replayed from its seed, the learned
     experiences skipped (their hooks are not called again), so the rest of the run sees
-    exactly what an uninterrupted one would.
-
-    ``domain_order`` (``--domain-order``): the domains' names in the order the stream learns
-    them (default the source's).
+    exactly what an uninterrupted one would. ``domain_order``: :func:`_seed_domains`.
     """
-    domains, hidden = _seed_domains(strategy, prepared, seed, ssl)
-    domains = ordered_domains(domains, domain_order)
+    domains, hidden = _seed_domains(strategy, prepared, seed, ssl, domain_order)
     n, per = prepared.n_classes, classes_per_experience
     plan = experience_plan(domains, n, n_experiences, seed, classes_per_experience=per)
     ctx = SeedRun(hooks or Hooks(), dict(run_info or {}, seed=seed), out, strategy)
@@ -148,15 +143,21 @@ def _record_rows(result: dict[str, Any], measure: Any) -> None:
 
 
 def _seed_domains(
-    strategy: Any, prepared: Prepared, seed: int, ssl: SSLConfig | None
+    strategy: Any,
+    prepared: Prepared,
+    seed: int,
+    ssl: SSLConfig | None,
+    order: tuple[str, ...] | None = None,
 ) -> tuple[list[DomainFeatures], dict[str, np.ndarray]]:
-    """The domains as this seed's ``strategy`` learns them, and per domain the hidden labels
-    of its unlabeled pool (empty without an active ``ssl`` protocol)."""
+    """The domains as this seed's ``strategy`` learns them, in ``order`` (``--domain-order``;
+    default the source's, and the labeled/unlabeled split is the same in any order), and per
+    domain the hidden labels of its unlabeled pool (empty without an active ``ssl``)."""
     domains = strategy_view(strategy, prepared, seed)
-    if ssl is None or not ssl.active:
-        return domains, {}
-    domains, hidden_list = ssl_split(domains, ssl, seed)
-    return domains, {d.name: h for d, h in zip(domains, hidden_list, strict=True)}
+    hidden: dict[str, np.ndarray] = {}
+    if ssl is not None and ssl.active:
+        domains, hidden_list = ssl_split(domains, ssl, seed)
+        hidden = {d.name: h for d, h in zip(domains, hidden_list, strict=True)}
+    return ordered_domains(domains, order), hidden
 
 
 def _replay(
