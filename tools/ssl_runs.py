@@ -35,7 +35,7 @@ runs += [
         {"mode": "authors", "buffer_per_class": 0},
     ),
     ("authors/authors", "random", ("vision",), "pool", {"mode": "authors"}),
-    ("authors/exact-gate0.25", "random", ("vision",), "pool", {}),
+    ("authors/exact", "random", ("vision",), "pool", {}),
     (
         "authors/unseen-labeled-only",
         "unseen",
