@@ -111,6 +111,7 @@ def test_after_pretrain_is_called_once_per_run_before_the_first_seed(digits_npz)
             "modality": "features",
             "network": False,
             "from_cache": False,
+            "pretrained": False,
             "seconds": 0.0,
             "accuracy": None,
             "epochs": [],

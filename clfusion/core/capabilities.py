@@ -37,8 +37,15 @@ TAGS: dict[str, Tag] = {
     "trainable": Tag(
         "modality",
         True,
-        "build_network returns a network to pre-train (False: identity extractor, no "
-        "pre-training rows carved)",
+        "build_network returns a network to pre-train (False: no pre-training rows carved; an "
+        "identity extractor, or a pretrained one)",
+    ),
+    "pretrained": Tag(
+        "modality",
+        False,
+        "build_network's blocks are frozen with the modality's own pretrained weights "
+        "(load_pretrained), never pre-trained here; declared with trainable = False, so no "
+        "pre-training rows are carved",
     ),
     "takes_readings": Tag(
         "modality",

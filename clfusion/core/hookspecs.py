@@ -96,7 +96,8 @@ def clfusion_after_pretrain(run: dict, pretrain: dict, out: Path | None, params:
     extractor was made. ``run`` holds ``strategy`` and ``benchmark`` (no ``seed``: the
     extractors are shared by every seed); ``pretrain`` maps each domain's name to
     ``modality``, ``network`` (False for an identity extractor), ``from_cache`` (the weights
-    were loaded, nothing was trained), ``seconds`` (the training time; 0 from the cache),
+    were loaded, nothing was trained), ``pretrained`` (the modality's own pretrained weights,
+    frozen as loaded, nothing trained), ``seconds`` (the training time; 0 from the cache),
     ``accuracy`` (the last epoch's train accuracy in percent, ``None`` from the cache) and
     ``epochs``: per epoch ``{"epoch", "loss", "accuracy"}`` (mean training cross-entropy, train
     accuracy in percent), empty when nothing was trained.

@@ -183,3 +183,11 @@ class ModalityBase:
         got (a rotation, say). A linear head on the last block's flattened output learns to tell
         them apart beside the class head; both heads are dropped after pre-training."""
         raise NotImplementedError(f"{self.name} declares auxiliary_classes but no auxiliary()")
+
+    def load_pretrained(self, blocks: nn.ModuleList) -> None:
+        """Optional hook of a modality that declares ``pretrained = True``: fill ``blocks`` (as
+        :meth:`build_network` built them) with the modality's own weights, in place. The core
+        calls it instead of pre-training, so a backbone trained elsewhere (ImageNet, say) is
+        frozen as it was shipped; a saved model later restores the same weights from its
+        bundle without calling it."""
+        raise NotImplementedError(f"{self.name} declares pretrained but no load_pretrained()")

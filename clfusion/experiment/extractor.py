@@ -1,7 +1,9 @@
 """Pre-training, caching and use of a modality's frozen feature extractor.
 
 clfusion pre-trains each extractor itself, on the pre-training rows of the benchmark (disjoint
-from the stream's samples), then freezes it; no weights are ever downloaded. The trained blocks
+from the stream's samples), then freezes it; no weights are ever downloaded. A modality that
+declares ``pretrained`` (a backbone whose weights a package or the user has on disk) is frozen
+with its own weights instead, and nothing is trained or cached. The trained blocks
 are cached as safetensors (which loads without executing code) under a key made of everything
 that determines them, so a second run, another seed or another strategy reuses them.
 """
@@ -21,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from clfusion.core import capabilities
 from clfusion.core.device import current_device
 from clfusion.core.errors import UsageError
 from clfusion.core.files import atomic_write, file_lock
@@ -99,6 +102,8 @@ class Extractor:
     #: per epoch of pre-training ``{"epoch", "loss", "accuracy"}`` (mean training loss, train
     #: accuracy in percent); empty when the weights came from the cache (nothing was trained)
     history: list[dict[str, float]] = field(default_factory=list)
+    #: the modality's own pretrained weights, frozen as loaded (nothing trained, no cache)
+    pretrained: bool = False
 
     @property
     def n_blocks(self) -> int:
@@ -217,6 +222,8 @@ def pretrain(
     built = modality.build_network(tuple(X.shape[1:]), max(n_classes, 1))
     if built is None:
         return Extractor(modality.name, None)
+    if capabilities.has(modality, "pretrained"):
+        return _pretrained(modality, built[0])
     if len(np.unique(y)) < 2:
         raise UsageError(f"{modality.name}: pre-training needs at least two classes of data")
     blocks, head = built
@@ -247,6 +254,15 @@ def pretrain(
     return Extractor(
         modality.name, blocks, acc, seconds, cache_note=note, cache_key=key, history=history
     )
+
+
+def _pretrained(modality: Any, blocks: Any) -> Extractor:
+    """The modality's own weights in its blocks, frozen: nothing is trained on the
+    benchmark's rows, so there is nothing to cache either (the weight file is the cache)."""
+    modality.load_pretrained(blocks)
+    blocks.eval()
+    blocks.requires_grad_(False)
+    return Extractor(modality.name, blocks, pretrained=True)
 
 
 #: the cache folders already warned about (a warning once per process, not per extractor)

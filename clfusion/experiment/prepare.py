@@ -57,6 +57,7 @@ class Prepared:
                 "modality": ex.modality,
                 "network": ex.blocks is not None,
                 "from_cache": ex.from_cache,
+                "pretrained": ex.pretrained,
                 "seconds": float(ex.pretrain_seconds),
                 "accuracy": ex.pretrain_accuracy,
                 "epochs": [dict(e) for e in ex.history],
@@ -220,6 +221,8 @@ def _pretrain_domain(
     extractor = pretrain(modality, X_all[pre], targets, seed, progress=progress, cache=cache)
     if extractor.blocks is None:
         return X_all, extractor, []
+    if extractor.pretrained:
+        return X_all, extractor, [f"{dom.name}: {modality.name} pretrained extractor, frozen"]
     how = (
         "loaded from cache"
         if extractor.from_cache
