@@ -149,6 +149,9 @@ def perf_copy(tmp_path) -> Path:
          lambda r: r["fused"].update(auroc=0.1234), "| 0.123 |"),
         ("ros-latency-table", "ros.md", "ros-latency.json",
          lambda r: r["latency_node_ms"].update(median=31.27), "| 31.27 / "),
+        ("backbone-cost-table", "backbone.md", "backbone-cost.json",
+         lambda r: r["extractors"]["lite0-224"]["frame_cpu"].update(median=77.77),
+         "| 77.8 / "),
     ],
 )  # fmt: skip
 def test_a_perf_table_is_its_stored_file_and_a_changed_file_makes_it_stale(

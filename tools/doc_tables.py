@@ -30,7 +30,9 @@ table, from ``perf/model-av-digits.json``, ``perf/model-icub-grasp.json`` and
 ``perf/ros_latency.py`` writes) and ``extractor-study-table`` (docs/model.md, from
 ``perf/extractor-study.json``, which ``tools/extractor_study.py`` writes) and
 ``unknown-score-vision-table`` / ``unknown-score-audio-table`` (docs/model.md, from
-``perf/unknown-score-study.json``, which ``tools/unknown_score_study.py`` writes). Every table is
+``perf/unknown-score-study.json``, which ``tools/unknown_score_study.py`` writes) and
+``backbone-cost-table`` (docs/backbone.md, from ``perf/backbone-cost.json``, which
+``tools/backbone_study.py cost`` writes). Every table is
 written by
 :func:`clfusion.experiment.comparison.markdown_rows`.
 
@@ -338,6 +340,44 @@ def audio_score_table(root: Path = ROOT) -> str:
     return score_study_table(root, "audio")
 
 
+BACKBONE_HEADER = [
+    "extractor", "input side", "prepare, median", "features (last 2 blocks), median / p95",
+    "frame, wall clock, median / p95", "frame, CPU time, median / p95",
+    "keeps up with 20 Hz on one core",
+]  # fmt: skip
+#: how ``perf/backbone-cost.json`` labels each extractor
+EXTRACTORS = {
+    "cnn": "from-scratch CNN (`vision`)",
+    "lite0": "EfficientNet-Lite0 (`vision-backbone`)",
+}
+
+
+def _spread(entry: dict) -> str:
+    return f"{entry['median']:.1f} / {entry['p95']:.1f} ms"
+
+
+def backbone_cost_table(root: Path = ROOT) -> str:
+    """docs/backbone.md's per-frame cost, from ``perf/backbone-cost.json``
+    (``tools/backbone_study.py cost``), with the load the machine was under."""
+    run = json.loads((root / "perf" / "backbone-cost.json").read_text())
+    body = [
+        [
+            EXTRACTORS[label.split("-")[0]], f"{row['side']}x{row['side']}",
+            f"{row['prepare']['median']:.1f} ms", _spread(row["features"]),
+            _spread(row["frame"]), _spread(row["frame_cpu"]),
+            "yes" if row["keeps_up_20hz"] else "no",
+        ]
+        for label, row in run["extractors"].items()
+    ]  # fmt: skip
+    load = run["load_average_1_5_15"]
+    note = (
+        f"\n{run['frames']} frames each at {run['threads']} thread on {run['cpu']}, torch "
+        f"{run['torch']}, load average {load[0]:.2f} (1 min) on the shared machine. Keeping up: "
+        f"the frame's CPU time, 95th percentile, within {run['frame_budget_ms']:g} ms.\n"
+    )
+    return comparison.markdown_rows(BACKBONE_HEADER, body, rule=" --- ") + note
+
+
 #: the blocks of perf tables: ``<!-- NAME -->`` ... ``<!-- /NAME -->``, and their writers
 PERF = {
     "model-table": model_table,
@@ -346,6 +386,7 @@ PERF = {
     "extractor-study-audio-table": audio_study_table,
     "unknown-score-vision-table": score_study_table,
     "unknown-score-audio-table": audio_score_table,
+    "backbone-cost-table": backbone_cost_table,
 }
 PERF_BLOCK = re.compile(
     r"(?P<open><!-- (?P<name>" + "|".join(map(re.escape, PERF)) + r") -->\n)(?P<body>.*?)"
