@@ -256,3 +256,14 @@ def test_fit_save_load_predict_with_lite0(tmp_path, monkeypatch) -> None:
     monkeypatch.setenv(ENV_SIZE, "96")  # another backbone configuration than the saved one
     with pytest.raises(DataError, match="does not fit the vision-backbone network"):
         Model.load(tmp_path / "model")
+
+
+def test_fit_with_the_backbone_learns_every_label_under_the_default_protocol(tiny, tmp_path):
+    """No row pre-trains a pretrained extractor, so ``disjoint`` holds no class out of a
+    folder whose only domain is the backbone's: the model learns all six digits."""
+    from clfusion import Model
+
+    folder = _digit_folder(tmp_path / "digits", 6, classes=tuple("012345"))
+    model = Model.fit("exfecam", data=folder, cache=tmp_path / "cache")
+    assert sorted(model.classes) == list("012345")
+    assert model.pretrain_classes == []
