@@ -221,8 +221,10 @@ def _pretrain_domain(
     extractor = pretrain(modality, X_all[pre], targets, seed, progress=progress, cache=cache)
     if extractor.blocks is None:
         return X_all, extractor, []
-    if extractor.pretrained:
-        return X_all, extractor, [f"{dom.name}: {modality.name} pretrained extractor, frozen"]
+    if extractor.pretrained:  # the input side says which configuration of the weights ran
+        side = "x".join(str(n) for n in X_all.shape[1:])
+        note = f"{dom.name}: {modality.name} pretrained extractor, frozen, input {side}"
+        return X_all, extractor, [note]
     how = (
         "loaded from cache"
         if extractor.from_cache
