@@ -23,6 +23,7 @@ nav:
       - Bring your own data: data.md
       - A model a robot can use: model.md
       - A scikit-learn estimator: estimator.md
+      - A pretrained camera backbone: backbone.md
       - Writing a strategy plugin: strategy-plugin.md
       - Writing a modality plugin: modality-plugin.md
       - Loggers: loggers.md
