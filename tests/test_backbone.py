@@ -11,6 +11,7 @@ import csv
 import hashlib
 import json
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -267,3 +268,13 @@ def test_fit_with_the_backbone_learns_every_label_under_the_default_protocol(tin
     model = Model.fit("exfecam", data=folder, cache=tmp_path / "cache")
     assert sorted(model.classes) == list("012345")
     assert model.pretrain_classes == []
+
+
+def test_without_the_extra_the_builtin_says_how_to_install_it(monkeypatch) -> None:
+    monkeypatch.delenv(ENV_BACKBONE, raising=False)
+    monkeypatch.setitem(sys.modules, "efficientnet_lite_pytorch", None)  # import fails
+    with pytest.raises(UsageError, match=r"pip install 'clfusion\[backbone\]'"):
+        BackboneModality().build_network((3, 224, 224), 1)
+    monkeypatch.setattr(backbone, "find_spec", lambda name: None)
+    with pytest.raises(UsageError, match=r"needs the package .*clfusion\[backbone\]"):
+        EFFICIENTNET_LITE0.weight_path()

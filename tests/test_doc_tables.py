@@ -135,10 +135,14 @@ def test_ssl_columns_come_from_the_results_ssl_counts(stored, tmp_path):
 
 @pytest.fixture
 def perf_copy(tmp_path) -> Path:
-    """A root holding a copy of the stored perf results the perf tables are made of."""
+    """A root holding a copy of the stored perf results the perf tables are made of (and of
+    the backbone's results files, which docs/backbone.md's results table shows beside its perf
+    table)."""
     (tmp_path / "perf").mkdir()
     for path in (ROOT / "perf").glob("*.json"):
         shutil.copy(path, tmp_path / "perf" / path.name)
+    backbone = "docs/results/backbone-av-digits"
+    shutil.copytree(ROOT / backbone, tmp_path / backbone)
     return tmp_path
 
 
