@@ -200,7 +200,7 @@ def test_the_ros_latency_row_reads_every_cell_from_the_file(perf_copy):
 
 def test_a_perf_file_without_a_value_is_one_clear_line(perf_copy, capsys):
     tool = _tool()
-    (perf_copy / "docs").mkdir()
+    (perf_copy / "docs").mkdir(exist_ok=True)  # the fixture may have made it
     (perf_copy / "README.md").write_text("# r\n")
     shutil.copy(ROOT / "docs" / "ros.md", perf_copy / "docs" / "ros.md")
     assert tool.main(["--check"], perf_copy) == 0
