@@ -135,10 +135,14 @@ def test_ssl_columns_come_from_the_results_ssl_counts(stored, tmp_path):
 
 @pytest.fixture
 def perf_copy(tmp_path) -> Path:
-    """A root holding a copy of the stored perf results the perf tables are made of."""
+    """A root holding a copy of the stored perf results the perf tables are made of (and of
+    the backbone's results files, which docs/backbone.md's results table shows beside its perf
+    table)."""
     (tmp_path / "perf").mkdir()
     for path in (ROOT / "perf").glob("*.json"):
         shutil.copy(path, tmp_path / "perf" / path.name)
+    backbone = "docs/results/backbone-av-digits"
+    shutil.copytree(ROOT / backbone, tmp_path / backbone)
     return tmp_path
 
 
@@ -149,6 +153,9 @@ def perf_copy(tmp_path) -> Path:
          lambda r: r["fused"].update(auroc=0.1234), "| 0.123 |"),
         ("ros-latency-table", "ros.md", "ros-latency.json",
          lambda r: r["latency_node_ms"].update(median=31.27), "| 31.27 / "),
+        ("backbone-cost-table", "backbone.md", "backbone-cost.json",
+         lambda r: r["extractors"]["lite0-224"]["frame_cpu"].update(median=77.77),
+         "| 77.8 / "),
     ],
 )  # fmt: skip
 def test_a_perf_table_is_its_stored_file_and_a_changed_file_makes_it_stale(
@@ -193,7 +200,7 @@ def test_the_ros_latency_row_reads_every_cell_from_the_file(perf_copy):
 
 def test_a_perf_file_without_a_value_is_one_clear_line(perf_copy, capsys):
     tool = _tool()
-    (perf_copy / "docs").mkdir()
+    (perf_copy / "docs").mkdir(exist_ok=True)  # the fixture may have made it
     (perf_copy / "README.md").write_text("# r\n")
     shutil.copy(ROOT / "docs" / "ros.md", perf_copy / "docs" / "ros.md")
     assert tool.main(["--check"], perf_copy) == 0
