@@ -374,3 +374,39 @@ def test_prototype_with_pooling_is_the_pooled_estimate():
     got_mean, got = model.prototype("v", 1)
     np.testing.assert_allclose(got_mean, mean, rtol=1e-12)
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+
+
+def test_blend_pooled_by_hand():
+    """``(1 - w) S_c + w S_pooled`` and Satterthwaite's row count ``1 / (w_c^2 / dof_c +
+    w_o^2 / dof_o) + 1``, with ``w_o = w dof_o / dof`` the other classes' share of the pool:
+    a class of 4 rows beside one of 5 (w = 0.3), a class of one row (w = 1, no covariance of
+    its own: worth the pool's dof + 1), a class alone in its domain (w = 0.5: the pool is its
+    own scatter), and w = 0 (the class's own covariance and count)."""
+    from clfusion_strategies.common.pooling import blend_pooled, pooled_scatter
+    from clfusion_strategies.common.prototypes import RunningMoments
+
+    rng = np.random.default_rng(6)
+
+    def moments(n):
+        m = RunningMoments(3)
+        m.update(rng.normal(size=(n, 3)))
+        return m
+
+    four, five, one = moments(4), moments(5), moments(1)
+    pooled = pooled_scatter([four, five, one], 3)
+    scatter, dof = pooled
+    assert dof == 7
+    blend, rows = blend_pooled(four, pooled, 0.3)
+    np.testing.assert_allclose(blend, 0.7 * four.covariance() + 0.3 * scatter / 7, atol=1e-12)
+    w_other = 0.3 * 4 / 7
+    assert rows == pytest.approx(1 / ((1 - w_other) ** 2 / 3 + w_other**2 / 4) + 1, rel=1e-12)
+    blend, rows = blend_pooled(one, pooled, 1.0)
+    np.testing.assert_allclose(blend, scatter / 7, atol=1e-12)
+    assert rows == pytest.approx(8.0, rel=1e-12)
+    alone = pooled_scatter([four], 3)
+    blend, rows = blend_pooled(four, alone, 0.5)
+    np.testing.assert_allclose(blend, four.covariance(), atol=1e-12)
+    assert rows == pytest.approx(3 + 1, rel=1e-12)
+    blend, rows = blend_pooled(four, pooled, 0.0)
+    np.testing.assert_array_equal(blend, four.covariance())
+    assert rows == 4.0 and type(rows) is float
