@@ -4,6 +4,8 @@ hand (written to kill what mutmut found surviving in ``strategies/exfecam.py`` a
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from clfusion_strategies.common.pooling import pool_weight
@@ -176,10 +178,12 @@ def test_processed_diagonal_is_what_the_estimate_adds_beyond_the_scaled_scatter(
 
     cov, mean = _low_rank_case(d, 3)
     g1, g2, n = 0.7, 0.4, 3
-    full = process_covariance(cov, n, gamma1=g1, gamma2=g2, floor=1e-6, shrinkage=shrinkage,
-                              mean=mean, scale=scale)  # fmt: skip
-    diag = processed_diagonal(cov, n, gamma1=g1, gamma2=g2, shrinkage=shrinkage, mean=mean,
-                              scale=scale)  # fmt: skip
+    with warnings.catch_warnings():  # numpy's deprecations (finfo(None)) are errors to come
+        warnings.simplefilter("error", DeprecationWarning)
+        full = process_covariance(cov, n, gamma1=g1, gamma2=g2, floor=1e-6,
+                                  shrinkage=shrinkage, mean=mean, scale=scale)  # fmt: skip
+        diag = processed_diagonal(cov, n, gamma1=g1, gamma2=g2, shrinkage=shrinkage,
+                                  mean=mean, scale=scale)  # fmt: skip
     v1 = np.trace(cov) / d
     v2 = (cov.sum() - np.trace(cov)) / (d * d - d) if d > 1 else 0.0
     var = np.diag(cov) + g1 * v1
@@ -207,6 +211,27 @@ def test_processed_diagonal_reads_the_mean_for_a_dead_feature():
     fixed = processed_diagonal(cov, 10, gamma1=1.0, gamma2=1.0, shrinkage="fixed", mean=mean)
     got = processed_diagonal(cov, 10, gamma1=1.0, gamma2=1.0, shrinkage="oas", mean=mean)
     np.testing.assert_allclose(got, (1 - rho) * fixed + rho, rtol=1e-12)
+    from clfusion_strategies.common.estimates import process_covariance
+    from clfusion_strategies.common.prototypes import shrink_to_identity
+
+    args = {"gamma1": 1.0, "gamma2": 1.0, "floor": 1e-4, "mean": mean}
+    plain = process_covariance(cov, 10, shrinkage="fixed", **args)
+    np.testing.assert_allclose(process_covariance(cov, 10, shrinkage="oas", **args),
+                               shrink_to_identity(plain, rho), rtol=1e-12)  # fmt: skip
+
+
+def test_process_covariance_clips_at_the_floor_it_is_given():
+    """A scatter of two rows in four dimensions: the shrunk matrix's smallest eigenvalues
+    are below a floor of 0.5 of the mean variance, which then binds (the default 1e-4 does
+    not): the estimate is the normalised clipped matrix, not the default's."""
+    from clfusion_strategies.common.estimates import process_covariance
+    from clfusion_strategies.common.prototypes import normalize_cov, shrink_definite
+
+    cov, mean = _low_rank_case(4, 2)
+    args = {"gamma1": 0.2, "gamma2": 0.0, "shrinkage": "fixed", "mean": mean}
+    got = process_covariance(cov, 2, floor=0.5, **args)
+    np.testing.assert_allclose(got, normalize_cov(shrink_definite(cov, 0.2, 0.0, 0.5)), rtol=1e-12)
+    assert not np.allclose(got, process_covariance(cov, 2, floor=1e-4, **args))
 
 
 # -- authors mode ---------------------------------------------------------------------------
@@ -410,3 +435,34 @@ def test_blend_pooled_by_hand():
     blend, rows = blend_pooled(four, pooled, 0.0)
     np.testing.assert_array_equal(blend, four.covariance())
     assert rows == 4.0 and type(rows) is float
+
+
+def test_an_exact_prototype_reads_its_class_mean_for_a_dead_feature():
+    """``space=tukey`` with ``beta=1`` (rows as they are, no pooling): a feature at 1e8 that
+    varies by 1e-5 is dead only by the mean's rule, so the prototype's estimate is the one
+    given the class mean, which differs from the one without it."""
+    from clfusion_strategies.common.estimates import process_covariance
+
+    rng = np.random.default_rng(8)
+    live = rng.normal(size=(12, 1)) + 0.5 * rng.normal(size=(12, 3))
+    X = np.column_stack([live, 1e8 + 1e-5 * rng.normal(size=12)])
+    model = _fitted(X, np.zeros(12, np.int64), space="tukey", beta=1.0)
+    cov, mean = np.cov(X, rowvar=False), X.mean(axis=0)
+    args = {"gamma1": 1.0, "gamma2": 1.0, "floor": 1e-4, "shrinkage": "oas"}
+    want = process_covariance(cov, 12, mean=mean, **args)
+    np.testing.assert_allclose(model.prototype("v", 0)[1], want, rtol=1e-6, atol=1e-9)
+    assert not np.allclose(want, process_covariance(cov, 12, **args), rtol=1e-6, atol=1e-9)
+
+
+def test_predicting_refuses_unfinalised_rows_and_another_width():
+    from clfusion.core.errors import DataError, UsageError
+
+    X, y = _rows()
+    with pytest.raises(UsageError) as err:
+        _fitted(X, y, end=False).decision_function(X, "v")
+    assert str(err.value) == (
+        "strategy 'exfecam' has rows not finalised yet: call end_experience (or finalise) "
+        "before predicting"
+    )
+    with pytest.raises(DataError, match="has 5 features, this domain was learned with 6"):
+        _fitted(X, y).decision_function(X[:, :5], "v")
