@@ -310,18 +310,22 @@ def test_a_domain_without_test_rows_is_refused(tiny, tmp_path):
 
 
 def test_shared_carves_pretraining_rows_from_the_stream_and_holds_nothing_out(tiny, tmp_path):
-    """``shared`` with no declared pretrain row: the undeclared rows of touch are carved
-    (some pre-train, the rest split), no class is held out, and the stream's classes
-    pre-train (overlap)."""
+    """``shared`` with no declared split: the rows of touch are carved (some pre-train, the
+    rest split), no class is held out, and the stream's classes pre-train (overlap); plain,
+    which has no extractor to pre-train, gives no row to pre-training."""
     from clfusion.experiment.prepare import prepare
 
     src = _pretraining_source()
     src.domains[0].splits[:] = ""
+    src.domains[1].splits[:] = ""
     got = prepare(src, {1}, progress=False, cache=tmp_path, pretrain_protocol="shared")
     assert got.pretrain == {"protocol": "shared", "classes": [], "overlap": True}
     assert got.notes[0] == "pre-training: shared (pre-training rows share the stream's classes)"
     carved = [n for n in got.notes if n.startswith("touch: no pretrain rows: carved")]
     assert len(carved) == 1 and got.extractors["touch"].blocks is not None
+    assert not [n for n in got.notes if n.startswith("plain: no pretrain rows")]
+    plain = got.domains(1)[1]
+    assert len(plain.y["train"]) + len(plain.y["test"]) == 13
 
 
 def test_a_trainable_domain_without_pretraining_rows_is_refused_before_fitting(tiny, tmp_path):
