@@ -204,11 +204,12 @@ def test_prepare_pretrains_on_the_held_out_classes_and_extracts_every_k(tiny, tm
     assert capsys.readouterr().err == ""  # progress=False: no bar
 
 
-def test_prepare_loads_the_cached_extractor_and_says_so(tiny, tmp_path, capsys):
+def test_prepare_loads_the_cached_extractor_and_says_so(tiny, tmp_path, capsys, monkeypatch):
     """By default: seed 0, no inputs kept, progress bars for decoding and pre-training; a
     second run loads the cached weights, a damaged cache file is re-trained and said so."""
     from clfusion.experiment.prepare import prepare
 
+    monkeypatch.delenv("TQDM_DISABLE", raising=False)  # the bars are tqdm's
     first = prepare(_pretraining_source(), {1}, cache=tmp_path)
     err = capsys.readouterr().err
     assert "load touch" in err and "load plain" in err and "pre-train tiny" in err
