@@ -466,3 +466,17 @@ def test_predicting_refuses_unfinalised_rows_and_another_width():
     )
     with pytest.raises(DataError, match="has 5 features, this domain was learned with 6"):
         _fitted(X, y).decision_function(X[:, :5], "v")
+
+
+def test_processed_diagonal_of_a_feature_without_variance_divides_by_one():
+    """With ``gamma1 = 0`` a feature constant within the class has no variance even after
+    the shrinkage: its scale is taken as 1 (no division by zero), the others' as their
+    variance."""
+    from clfusion_strategies.common.estimates import processed_diagonal
+
+    cov, _ = _low_rank_case(4, 6)
+    cov[3, :] = cov[:, 3] = 0.0
+    got = processed_diagonal(cov, 6, gamma1=0.0, gamma2=0.5, shrinkage="fixed")
+    ridge = -0.5 * (cov.sum() - np.trace(cov)) / 12
+    want = ridge / np.array([*np.diag(cov)[:3], 1.0])
+    np.testing.assert_allclose(got, want, rtol=1e-12)
