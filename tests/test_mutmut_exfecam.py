@@ -480,3 +480,14 @@ def test_processed_diagonal_of_a_feature_without_variance_divides_by_one():
     ridge = -0.5 * (cov.sum() - np.trace(cov)) / 12
     want = ridge / np.array([*np.diag(cov)[:3], 1.0])
     np.testing.assert_allclose(got, want, rtol=1e-12)
+
+
+def test_authors_mode_pseudo_inverts_a_class_of_identical_rows():
+    """The authors' estimate of two identical rows is the zero matrix; its pseudo-inverse is
+    zero too, so every row is at distance 0 from that class (their ``np.linalg.pinv``), where
+    an inverse would fail."""
+    X = np.array([[1.0, 2, 3, 4], [1, 2, 3, 4], [0.5, 1, 0.2, 3], [0.1, 2, 1, 0.3], [2, 0.3, 1, 1]])
+    model = _fitted(X, np.array([0, 0, 1, 1, 1]), mode="authors")
+    np.testing.assert_array_equal(model.prototype("v", 0)[1], np.zeros((4, 4)))
+    scores = np.asarray(model.decision_function(X, "v"))
+    assert np.isfinite(scores).all() and (scores[:, 0] == 0).all() and (scores[:, 1] < 0).all()
