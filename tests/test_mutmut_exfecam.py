@@ -375,7 +375,8 @@ def test_the_gate_never_lets_through_a_row_below_the_threshold():
     X, y = _rows()
     model = _fitted(X, y, end=False, gate=1.0, threshold=0.9999)
     row = X[y == 0].mean(axis=0, keepdims=True)
-    assert model.partial_fit_unlabeled(row, "v").tolist() == [-1]
+    rows = np.vstack([X[:1], row])  # a buffered row itself (cosine 1), then the mean
+    assert model.partial_fit_unlabeled(rows, "v").tolist() == [0, -1]
     loose = _fitted(X, y, end=False, gate=1.0, threshold=0.0)
     assert loose.partial_fit_unlabeled(row, "v").tolist() == [0]  # the gate alone takes it
 
@@ -387,7 +388,7 @@ def test_prototype_with_pooling_is_the_pooled_estimate():
     from clfusion_strategies.common.estimates import process_covariance
 
     X, y = _rows()
-    model = _fitted(X, y, pool=1.0)
+    model = _fitted(X, y, pool=1.0, shrinkage="fixed")  # OAS would take 11 rows to the identity
     Z = model._features(X)
     scatter = sum(
         (Z[y == c] - Z[y == c].mean(0)).T @ (Z[y == c] - Z[y == c].mean(0)) for c in range(3)
@@ -395,10 +396,11 @@ def test_prototype_with_pooling_is_the_pooled_estimate():
     dof = len(y) - 1 - 3  # class 3's one row adds nothing
     mean = Z[y == 1].mean(0)
     want = process_covariance(scatter / dof, dof + 1, gamma1=1.0, gamma2=1.0, floor=1e-4,
-                              shrinkage="oas", mean=mean, scale="trace")  # fmt: skip
+                              shrinkage="fixed", mean=mean, scale="trace")  # fmt: skip
     got_mean, got = model.prototype("v", 1)
     np.testing.assert_allclose(got_mean, mean, rtol=1e-12)
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+    assert not np.allclose(got, np.diag(np.diag(got)), atol=1e-3)  # not the identity's shape
 
 
 def test_blend_pooled_by_hand():
