@@ -493,3 +493,85 @@ def test_authors_mode_pseudo_inverts_a_class_of_identical_rows():
     np.testing.assert_array_equal(model.prototype("v", 0)[1], np.zeros((4, 4)))
     scores = np.asarray(model.decision_function(X, "v"))
     assert np.isfinite(scores).all() and (scores[:, 0] == 0).all() and (scores[:, 1] < 0).all()
+
+
+@pytest.mark.parametrize(
+    ("params", "message"),
+    [
+        ({"mode": "authors", "beta": 0.7},
+         "exfecam mode=authors fixes beta, gamma2, shrinkage, floor; leave beta unset"),
+        ({"mode": "paper", "pool": 0.5},
+         "exfecam pool needs mode=exact (it sums the classes' streaming scatters), "
+         "got mode=paper; leave pool unset or 0"),
+        ({"mode": "paper", "space": "unit"},
+         "exfecam space=unit needs mode=exact, got mode=paper; leave space unset or tukey"),
+    ],
+)  # fmt: skip
+def test_parameters_that_need_exact_mode_are_refused_in_one_line(params, message):
+    from clfusion.core.errors import UsageError
+
+    with pytest.raises(UsageError) as err:
+        ExFeCAM(**params)
+    assert str(err.value) == message
+
+
+def test_defaults_take_two_layers_and_a_buffer_of_one_keeps_one_row_a_class():
+    assert ExFeCAM().layers == 2
+    X, y = _rows()
+    model = _fitted(X, y, end=False, buffer_per_class=1)
+    assert sorted(model.buffer_) == [("v", c) for c in range(4)]
+    assert all(len(rows) == 1 for rows in model.buffer_.values())
+
+
+def test_the_reservoir_is_vitters_algorithm_r_with_the_models_generator():
+    """Per class, the first ``k`` rows fill the buffer; row ``t`` after them (``seen`` rows
+    before it) draws ``j`` uniform in ``[0, seen]`` from the seeded generator and replaces
+    slot ``j`` when ``j < k``: replayed here with the same generator, row by row."""
+    rng = np.random.default_rng(11)
+    X = rng.normal(size=(40, 3))
+    y = rng.integers(0, 2, size=40)
+    model = ExFeCAM(buffer_per_class=3, seed=4)
+    model.partial_fit(np.abs(X), y, "v")
+    draws, want, seen = np.random.default_rng(4), {0: [], 1: []}, {0: 0, 1: 0}
+    for row, cls in zip(np.abs(X), y, strict=True):
+        cls = int(cls)
+        if seen[cls] < 3:
+            want[cls].append(row)
+        else:
+            j = int(draws.integers(0, seen[cls] + 1))
+            if j < 3:
+                want[cls][j] = row
+        seen[cls] += 1
+    for cls in (0, 1):
+        np.testing.assert_array_equal(model.buffer_[("v", cls)], np.array(want[cls]))
+
+
+def test_paper_mode_checks_the_width_and_processes_each_batch_with_its_rows_and_mean():
+    """``paper``: a first batch's prototype is the estimate of its rows (their count, not the
+    dimension, and their mean, which marks the feature at 1e8 dead); a later batch of
+    another width is refused; the scores are the Mahalanobis distances to that estimate's
+    inverse (FeCAM's, on L2-normalised rows and mean)."""
+    from clfusion_strategies.common.estimates import process_covariance
+    from clfusion_strategies.common.prototypes import definite_inverse, mahalanobis
+
+    from clfusion.core.errors import DataError
+
+    rng = np.random.default_rng(8)
+    live = rng.normal(size=(12, 1)) + 0.5 * rng.normal(size=(12, 3))
+    X = np.column_stack([live, 1e8 + 1e-5 * rng.normal(size=12)])
+    model = ExFeCAM(mode="paper", beta=1.0)
+    model.partial_fit(X, np.zeros(12, np.int64), "v")
+    with pytest.raises(DataError, match="has 3 features, this domain was learned with 4"):
+        model.partial_fit(X[:, :3], np.zeros(12, np.int64), "v")
+    mean, cov = model.prototype("v", 0)
+    args = {"gamma1": 1.0, "gamma2": 1.0, "floor": 1e-4, "shrinkage": "oas"}
+    want = process_covariance(np.cov(X, rowvar=False), 12, mean=X.mean(axis=0), **args)
+    np.testing.assert_allclose(cov, want, rtol=1e-6, atol=1e-9)
+    model.partial_fit(np.abs(X[:6]) + 1, np.ones(6, np.int64), "v")
+    model.end_experience("v")
+    means = np.stack([model.prototype("v", c)[0] for c in (0, 1)])
+    inverses = np.stack([definite_inverse(model.prototype("v", c)[1]) for c in (0, 1)])
+    rows = np.abs(X[:4]) + 0.5
+    distances = mahalanobis(model._features(rows), means, inverses)
+    got = -np.asarray(model.decision_function(rows, "v"), dtype=np.float64)
+    np.testing.assert_allclose(got, distances, rtol=1e-3, atol=1e-4)
