@@ -24,6 +24,7 @@ MUTATED_STRATEGY_MODULES = (
     "common.pooling",
     "common.estimates",
     "common.holdout",
+    "common.pseudo",
     "fetril",
     "exfecam",
 )

@@ -55,6 +55,7 @@ MODULES = {
         "strategies.common.pooling.*",
         "strategies.common.estimates.*",
         "strategies.common.holdout.*",
+        "strategies.common.pseudo.*",
     ],
 }
 ROOT = Path(__file__).resolve().parent.parent
