@@ -57,6 +57,7 @@ def build_data(
     pairs: list,
     per_group: int = 5,
     size: tuple[int, int] | None = None,
+    camera: str = "vision",
 ) -> None:
     """A manifest folder: per trial and pair one group, its encoders CSV and ``per_group``
     digit images (symbolic links to the vendored PNGs, or with ``size`` (W, H) copies
@@ -84,7 +85,7 @@ def build_data(
                 dst = folder / "vision" / Path(src).name
                 if not dst.exists():
                     _place(AV / src, dst, size)
-                lines.append(f"vision/{dst.name},{cls},vision,{group},{split},vision")
+                lines.append(f"vision/{dst.name},{cls},{camera},{group},{split},vision")
     (folder / "manifest.csv").write_text("\n".join(lines) + "\n")
 
 
@@ -98,11 +99,11 @@ def _place(src: Path, dst: Path, size: tuple[int, int] | None) -> None:
     cv2.imwrite(str(dst), cv2.resize(image, size, interpolation=cv2.INTER_LINEAR))
 
 
-def fit_model(root: Path) -> Path:
+def fit_model(root: Path, camera: str = "vision") -> Path:
     from clfusion import Model
 
-    build_data(root / "train", range(1, 13), "train", PAIRS)
-    build_data(root / "pre", range(1, 13), "pretrain", PRETRAIN)
+    build_data(root / "train", range(1, 13), "train", PAIRS, camera=camera)
+    build_data(root / "pre", range(1, 13), "pretrain", PRETRAIN, camera=camera)
     merged = (root / "train" / "manifest.csv").read_text() + "".join(
         (root / "pre" / "manifest.csv").read_text().splitlines(True)[1:]
     )
@@ -217,9 +218,11 @@ def replay(procs: Procs, model: Path, args: argparse.Namespace) -> tuple[Listene
 
 
 def run(args: argparse.Namespace, root: Path) -> dict:
-    model = fit_model(root)
+    model = fit_model(root, args.camera_modality)
     groups = range(15, 15 + -(-args.windows // len(PAIRS)))
-    build_data(root / "replay", groups, "test", PAIRS, size=args.frame_size)
+    build_data(
+        root / "replay", groups, "test", PAIRS, size=args.frame_size, camera=args.camera_modality
+    )
     sys.path.insert(0, str(ROOT / "tests"))
     from roshelp import roscore  # the tests' private roscore: 127.0.0.1, a free port
 
@@ -238,6 +241,7 @@ def run(args: argparse.Namespace, root: Path) -> dict:
         "threads": 1,
         "hold_s": args.hold,
         "frame_size": list(args.frame_size) if args.frame_size else "28x28 (av-digits)",
+        "camera_modality": args.camera_modality,
         "rates_hz": {"sensor": 10.0, "camera": 20.0, "actuation": 0.2},
         "load_average_1_5_15": {"before": load_before, "after": load_after},
         "windows_replayed": args.windows,
@@ -285,6 +289,12 @@ def main() -> None:
         default=None,
         metavar="WxH",
         help="replay the images at this size (e.g. 640x480; default their own 28x28)",
+    )
+    parser.add_argument(
+        "--camera-modality",
+        default="vision",
+        help="the camera's modality: vision (the CNN clfusion pre-trains) or vision-backbone "
+        "(the frozen pretrained EfficientNet-Lite0, docs/backbone.md)",
     )
     args = parser.parse_args()
     from clfusion.core.threads import limit_threads

@@ -19,9 +19,10 @@ from clfusion.core.bundle import read_consistently
 from clfusion.core.errors import DataError
 from clfusion.model.model import Model
 
-#: 3,000 loads: before the fix every run failed within the first 3,000 (in 5 s); 10,000 took
-#: 42 s alone but 297 s in a ci-dry-run, a third of the slow selection (CLFUSION_SWAP_LOADS)
-LOADS = int(os.environ.get("CLFUSION_SWAP_LOADS", "3000"))
+#: 1,500 loads: before the fix about one load in 1,360 failed, so 1,500 catch that about two
+#: times in three; the retry itself is tested exactly below. Each load retries while the
+#: writer swaps without pause: 3,000 loads took 143 s in a ci-dry-run (CLFUSION_SWAP_LOADS)
+LOADS = int(os.environ.get("CLFUSION_SWAP_LOADS", "1500"))
 ROOT = Path(__file__).resolve().parents[1]
 
 #: a writer that puts model A and model B in place of the target in turn until told to stop

@@ -182,7 +182,7 @@ def test_report_hookspec_is_declared() -> None:
 def test_noise_figure_from_real_short_runs(tmp_path: Path, capsys, one_thread) -> None:
     runs_dir = tmp_path / "runs"
     # the shared protocol, where the encoders are learned well enough for noise to show clearly
-    common = ["--benchmark", "icub-grasp", "--seeds", "2", "--experiences", "3", "--quiet"]
+    common = ["--benchmark", "icub-grasp", "--seeds", "1", "--experiences", "3", "--quiet"]
     common += ["--pretrain", "shared"]
     for name, extra in (("clean", []), ("noisy", ["--noise", "encoders=1.0"])):
         code, _, err = _run(

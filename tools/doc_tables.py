@@ -26,7 +26,8 @@ The measurements of ``perf/`` have their own blocks (:data:`PERF`), one per tabl
 ``<!-- NAME -->`` and ``<!-- /NAME -->``: ``model-table`` (docs/model.md, the unknown-object
 table, from ``perf/model-av-digits.json``, ``perf/model-icub-grasp.json`` and
 ``perf/model-icub-grasp-objects.json``, which ``tools/measure_model.py`` writes) and
-``ros-latency-table`` (docs/ros.md, from ``perf/ros-latency.json``, which
+``ros-latency-table`` and ``ros-latency-backbone-table`` (docs/ros.md, from
+``perf/ros-latency.json`` and ``perf/ros-latency-backbone.json``, which
 ``perf/ros_latency.py`` writes) and ``extractor-study-table`` (docs/model.md, from
 ``perf/extractor-study.json``, which ``tools/extractor_study.py`` writes) and
 ``unknown-score-vision-table`` / ``unknown-score-audio-table`` (docs/model.md, from
@@ -226,9 +227,9 @@ def _ms(value: float) -> str:
     return repr(round(float(value), 2))
 
 
-def ros_latency_table(root: Path = ROOT) -> str:
+def ros_latency_table(root: Path = ROOT, name: str = "ros-latency.json") -> str:
     """docs/ros.md's latency table, from ``perf/ros-latency.json`` (one run, one row)."""
-    run = json.loads((root / "perf" / "ros-latency.json").read_text())
+    run = json.loads((root / "perf" / name).read_text())
     load = run["load_average_1_5_15"]
     streams = ", ".join(
         f"{d} {sent:,} / {run['received'][d]:,} ({run['dropped'][d]:,})"
@@ -382,6 +383,9 @@ def backbone_cost_table(root: Path = ROOT) -> str:
 PERF = {
     "model-table": model_table,
     "ros-latency-table": ros_latency_table,
+    "ros-latency-backbone-table": lambda root=ROOT: ros_latency_table(
+        root, "ros-latency-backbone.json"
+    ),
     "extractor-study-table": extractor_study_table,
     "extractor-study-audio-table": audio_study_table,
     "unknown-score-vision-table": score_study_table,
