@@ -22,7 +22,6 @@ so the extractor's identity in results.json and a model bundle's check follow th
 
 from __future__ import annotations
 
-import hashlib
 import importlib
 import json
 import os
@@ -35,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from clfusion_modalities.vision import VisionModality, _to_rgb_unit
 
+from clfusion.core.bundle import sha256
 from clfusion.core.errors import DataError, UsageError
 from clfusion.core.hookspecs import hookimpl
 
@@ -227,13 +227,8 @@ def split_blocks(model: nn.Module, spec: Backbone) -> nn.ModuleList:
     return blocks
 
 
-def file_digest(path: Path) -> str:
-    """SHA-256 of a file, read in 1 MiB pieces."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for piece in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(piece)
-    return digest.hexdigest()
+#: SHA-256 of a file, read in 1 MiB pieces: the bundle's own digest
+file_digest = sha256
 
 
 def read_weights(spec: Backbone) -> dict[str, torch.Tensor]:

@@ -12,7 +12,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from clfusion.cli import runfolder
-from clfusion.cli.parsing import add_config_option, add_stream_options, noise, param, ssl_config
+from clfusion.cli.parsing import (
+    add_config_option,
+    add_param_options,
+    add_stream_options,
+    noise,
+    param,
+    ssl_config,
+)
 from clfusion.core import capabilities
 from clfusion.core.device import DEFAULT_DEVICE, use_device
 from clfusion.core.errors import UsageError
@@ -51,21 +58,7 @@ def _what_options(bench: argparse.ArgumentParser) -> None:
     )
     add_stream_options(bench)
     bench.add_argument("--seeds", type=int, default=3, help="number of seeds (0, 1, ...)")
-    bench.add_argument(
-        "--param",
-        action="append",
-        default=[],
-        type=param,
-        metavar="NAME=VALUE",
-        help="a strategy parameter (repeatable; wins over --params)",
-    )
-    bench.add_argument(
-        "--params",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="strategy parameters from a JSON file (tune's best_params.json)",
-    )
+    add_param_options(bench, param, "NAME=VALUE")
     bench.add_argument(
         "--noise",
         type=noise,

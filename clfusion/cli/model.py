@@ -29,7 +29,7 @@ def add_commands(sub: Any, param_type: Any) -> None:
 
 def _fit_parser(sub: Any, param_type: Any) -> None:
     """``fit`` and its options: what to learn from, how, and where the model goes."""
-    from clfusion.cli.parsing import add_config_option
+    from clfusion.cli.parsing import add_config_option, add_param_options
     from clfusion.experiment.stream import PRETRAIN_PROTOCOLS
 
     fit = sub.add_parser("fit", help="pre-train and learn a model a robot can use")
@@ -37,21 +37,7 @@ def _fit_parser(sub: Any, param_type: Any) -> None:
     add_config_option(fit)
     fit.add_argument("--benchmark", default=None, help="a registered benchmark")
     fit.add_argument("--data", type=Path, default=None, help="a manifest folder or .npz file")
-    fit.add_argument(
-        "--param",
-        action="append",
-        default=[],
-        type=param_type,
-        metavar="N=V",
-        help="a strategy parameter (repeatable; wins over --params)",
-    )
-    fit.add_argument(
-        "--params",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="strategy parameters from a JSON file (tune's best_params.json)",
-    )
+    add_param_options(fit, param_type, "N=V")
     fit.add_argument(
         "--pretrain",
         choices=PRETRAIN_PROTOCOLS,

@@ -78,6 +78,26 @@ def add_config_option(cmd: argparse.ArgumentParser) -> None:
     )
 
 
+def add_param_options(cmd: argparse.ArgumentParser, parse: Any, metavar: str) -> None:
+    """``--param`` (repeatable, parsed by ``parse``) and ``--params FILE``: a strategy's
+    parameters, as ``bench`` and ``fit`` take them."""
+    cmd.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        type=parse,
+        metavar=metavar,
+        help="a strategy parameter (repeatable; wins over --params)",
+    )
+    cmd.add_argument(
+        "--params",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="strategy parameters from a JSON file (tune's best_params.json)",
+    )
+
+
 def add_stream_options(cmd: argparse.ArgumentParser) -> None:
     """Options shared by ``bench`` and ``tune``: what stream, and which SSL protocol."""
     from clfusion.experiment.stream import PRETRAIN_PROTOCOLS
