@@ -73,7 +73,7 @@ def _inputs() -> dict[str, dict[str, np.ndarray]]:
 
     real, prepare.pretrain = prepare.pretrain, capture
     try:
-        prepared = Experiment("exfecam", "av-digits", seeds=1, progress=False).prepare()
+        prepared = Experiment("exfecam", "av-digits", seeds=1, progress=False).prepare().first
     finally:
         prepare.pretrain = real
     for dom in next(iter(prepared.features.values())):

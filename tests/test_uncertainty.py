@@ -143,7 +143,7 @@ def test_a_run_records_its_rows_digests_and_decoders(digits_npz, tmp_path):
         .data
     )
     stored = json.loads((out / "results.json").read_text())
-    assert stored["schema_version"] == results.SCHEMA_VERSION == 3
+    assert stored["schema_version"] == results.SCHEMA_VERSION == 4
     for seed in data["per_seed"]:
         for d, rec in seed["correct"].items():
             assert rec["n"] == data["test_rows"][d]

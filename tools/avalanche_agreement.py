@@ -44,7 +44,7 @@ def _predictions(prepared, seed: int, errors: dict[str, str]) -> dict[str, dict]
 
 def agreement(benchmark: str, seeds: int) -> dict:
     """Disagreement counts between the three, per domain, summed over ``seeds`` seeds."""
-    prepared = Experiment("fecam", benchmark, seeds=1, progress=False).prepare()
+    prepared = Experiment("fecam", benchmark, seeds=1, progress=False).prepare().first
     domains = {d.name: d.y["test"] for d in prepared.domains(1)}
     table: dict[str, dict] = {}
     errors: dict[str, str] = {}

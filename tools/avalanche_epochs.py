@@ -35,7 +35,7 @@ BATCH = 32
 
 def _first_experiences(benchmark: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per domain, the training rows of its first experience in seed 0's stream."""
-    prepared = Experiment("av-naive", benchmark, seeds=1, progress=False).prepare()
+    prepared = Experiment("av-naive", benchmark, seeds=1, progress=False).prepare().first
     domains = prepared.domains(1)
     plan = experience_plan(domains, prepared.n_classes, None, 0)
     out = {}

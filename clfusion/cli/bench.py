@@ -57,7 +57,18 @@ def _what_options(bench: argparse.ArgumentParser) -> None:
         "clfusion list); experiences.csv is written beside results.json whatever this says",
     )
     add_stream_options(bench)
-    bench.add_argument("--seeds", type=int, default=3, help="number of seeds (0, 1, ...)")
+    bench.add_argument(
+        "--seeds",
+        type=int,
+        default=3,
+        help="number of seeds (0, 1, ...); each draws its own stream and extractor",
+    )
+    bench.add_argument(
+        "--one-extractor",
+        action="store_true",
+        help="one extractor for every seed (pre-trained with seed 0): the seeds then vary only "
+        "the stream",
+    )
     add_param_options(bench, param, "NAME=VALUE")
     bench.add_argument(
         "--noise",
@@ -208,6 +219,7 @@ def _experiment(
         progress=not args.quiet,
         threads=args.threads,
         source=source,
+        extractor="one" if args.one_extractor else "per-seed",
     )
     exp.command, exp.options = list(argv) if argv is not None else None, options
     return exp
@@ -230,12 +242,12 @@ def _prepare_once(args: argparse.Namespace, experiments: list[Experiment]) -> An
 
     first = experiments[0]
     keep = any(capabilities.has(e.strategy_cls, "uses_inputs") for e in experiments)
-    prepared = first.prepare(layers={e.layers for e in experiments}, keep_inputs=keep)
-    for note in prepared.notes:
+    draws = first.prepare(layers={e.layers for e in experiments}, keep_inputs=keep)
+    for note in draws.notes:
         print(note, file=sys.stderr)
     if args.ablate_layers is not None:
-        check_ablation(prepared, comparison.ablation_values(args.ablate_layers))
-    return prepared
+        check_ablation(draws.first, comparison.ablation_values(args.ablate_layers))
+    return draws
 
 
 def _ended(folder: Path) -> bool:

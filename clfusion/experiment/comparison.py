@@ -132,7 +132,7 @@ def rows(results: list[dict[str, Any]], labels: list[str]) -> tuple[list[str], l
     header = (
         ["strategy"]
         + [f"A_T {d}" for d in doms]
-        + ["A_D"]
+        + ["A_D", AD_INTERVAL]
         + [f"final {d}" for d in doms]
         + ["fused", "forgetting", "BWT", "rehearsal", "memory MB", "s/seed"]
         + [INTERVAL, VERSUS]
@@ -142,6 +142,7 @@ def rows(results: list[dict[str, Any]], labels: list[str]) -> tuple[list[str], l
         cells = [label]
         cells += [mean_std(r.get("A_T", {}).get(d)) for d in doms]
         cells.append(mean_std(r.get("A_D")))
+        cells.append(uncertainty.seed_interval_cell(r, "A_D"))
         cells += [mean_std(r.get("final", {}).get(d)) for d in doms]
         cells.append(mean_std(r.get("fused")))
         cells.append(mean_std(r.get("forgetting")))
@@ -158,12 +159,15 @@ def rows(results: list[dict[str, Any]], labels: list[str]) -> tuple[list[str], l
 #: the columns of the bootstrap (:mod:`clfusion.experiment.uncertainty`): the final accuracy
 #: (mean over domains) with its 95% interval, and the difference from the first row
 INTERVAL = "final 95% CI"
+#: A_D's 95% interval over seeds (Student's t: A_D has no per-row record to resample)
+AD_INTERVAL = "A_D 95% CI"
 VERSUS = "vs first"
 #: how the two columns are computed, in one line under every table that shows them
 INTERVAL_NOTE = (
     f"{INTERVAL}: final accuracy (mean over domains and seeds) and its 95% interval; "
     f"{VERSUS}: the difference from the first row, *differs* where its 95% interval excludes "
-    "0 (paired bootstrap over test rows and seeds, docs/results.md)"
+    "0 (paired bootstrap over test rows and seeds, docs/results.md); "
+    f"{AD_INTERVAL}: Student's t interval over the seeds' A_D"
 )
 
 
@@ -188,8 +192,13 @@ def _extractor_of(result: dict[str, Any], domain: str) -> tuple[str | None, str 
     """The run's extractor of ``domain``: its weight digest and its cache key (either
     ``None`` where not recorded)."""
     prov = result.get("provenance") or {}
-    digest = (prov.get("extractors") or {}).get(domain)
-    return digest, (prov.get("extractor_cache") or {}).get(domain)
+    digest = _hashable((prov.get("extractors") or {}).get(domain))
+    return digest, _hashable((prov.get("extractor_cache") or {}).get(domain))
+
+
+def _hashable(value: Any) -> Any:
+    """A per-seed list of digests or keys (schema 4) as a tuple, so runs compare by it."""
+    return tuple(value) if isinstance(value, list) else value
 
 
 def _extractors_differ(results: list[dict[str, Any]], domain: str) -> int:
@@ -301,7 +310,7 @@ def csv_text(results: list[dict[str, Any]], labels: list[str]) -> str:
     metrics += [(k, lambda r, k=k: r.get(k)) for k in ("fused", "forgetting", "seconds")]
     header = ["benchmark", "run", "strategy", "seeds"]
     header += [f"{name}_{part}" for name, _ in metrics for part in ("mean", "std")]
-    header += ["memory_bytes", *BOOTSTRAP_COLUMNS]
+    header += ["memory_bytes", *BOOTSTRAP_COLUMNS, "A_D_ci_low", "A_D_ci_high"]
     text = io.StringIO()
     writer = csv.writer(text, lineterminator="\n")
     writer.writerow(header)
@@ -310,7 +319,11 @@ def csv_text(results: list[dict[str, Any]], labels: list[str]) -> str:
         for _, get in metrics:
             ms = get(r) or {}
             row += [_number(ms.get("mean")), _number(ms.get("std"))]
-        writer.writerow([*row, r.get("memory_bytes", ""), *_bootstrap_cells(results[0], r, i)])
+        ad = uncertainty.seed_interval(uncertainty.seed_values(r, "A_D"))
+        bounds = [_number(ad.low), _number(ad.high)] if ad is not None else ["", ""]
+        writer.writerow(
+            [*row, r.get("memory_bytes", ""), *_bootstrap_cells(results[0], r, i), *bounds]
+        )
     return text.getvalue()
 
 

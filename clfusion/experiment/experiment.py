@@ -38,7 +38,13 @@ from clfusion.experiment.plan import (
     resolve_strategy,
     strategy_name,
 )
-from clfusion.experiment.prepare import Prepared, check_noise, prepare
+from clfusion.experiment.prepare import (
+    EXTRACTOR_DRAWS,
+    Draws,
+    Prepared,
+    check_noise,
+    prepare_draws,
+)
 from clfusion.experiment.recorders import ExperienceTable
 from clfusion.experiment.results import Results
 from clfusion.experiment.resume import Checkpoint
@@ -72,6 +78,9 @@ class Experiment:
     default (:data:`~clfusion.core.threads.DEFAULT_THREADS`), so both pre-train the same
     extractor and give the same numbers; the caller's counts are put back after; ``None``
     runs on the process's own counts (``clfusion tune``'s workers set theirs).
+    ``extractor``: ``per-seed`` (each seed pre-trains its own extractor, seeded by it) or
+    ``one`` (one extractor for every seed: the seeds vary only the stream), see
+    :mod:`clfusion.experiment.prepare`.
     """
 
     def __init__(
@@ -101,6 +110,7 @@ class Experiment:
         threads: int | None = DEFAULT_THREADS,
         tuning: bool = False,
         source: Any = None,
+        extractor: str = "per-seed",
     ) -> None:
         check_counts(seeds=seeds, experiences=experiences, batch_size=batch_size,
                      classes_per_experience=classes_per_experience, threads=threads)  # fmt: skip
@@ -112,7 +122,8 @@ class Experiment:
         self.data = Path(data).resolve() if data is not None else None
         self.seeds, self.experiences, self.batch_size = seeds, experiences, batch_size
         self.ssl = resolve_ssl(ssl)
-        self._check_plan(pretrain, split)
+        self._check_plan(pretrain, split, extractor)
+        self.extractor = extractor
         self.domain_order = check_domain_order(domain_order, [d.name for d in self.source.domains])
         self.pretrain, self.split, self.noise = pretrain, split, noise
         self.noise_record = check_noise(self.source, noise)
@@ -137,8 +148,12 @@ class Experiment:
         """The strategy's name, as results.json records it."""
         return strategy_name(self.strategy_cls)
 
-    def _check_plan(self, pretrain: str, split: str) -> None:
+    def _check_plan(self, pretrain: str, split: str, extractor: str) -> None:
         """The choices, and the SSL options against the source's domains and groups."""
+        if extractor not in EXTRACTOR_DRAWS:
+            raise UsageError(
+                f"extractor must be one of {', '.join(EXTRACTOR_DRAWS)}, got {extractor!r}"
+            )
         if pretrain not in PRETRAIN_PROTOCOLS:
             raise UsageError(
                 f"pretrain must be one of {', '.join(PRETRAIN_PROTOCOLS)}, got {pretrain!r}"
@@ -165,6 +180,7 @@ class Experiment:
             "noise": self.noise_record,
             "split": self.split,
             "threads": self.threads,
+            "extractor": self.extractor,
             # only when given: the settings of a run made without it stay what they were
             **(
                 {"classes_per_experience": self.classes_per_experience}
@@ -183,34 +199,41 @@ class Experiment:
     def layers(self) -> int:
         return int(self.strategy_cls.from_params(self.params).layers)
 
-    def prepare(self, layers: set[int] | None = None, keep_inputs: bool | None = None) -> Prepared:
-        """Decode, pre-train and extract (:func:`~clfusion.experiment.prepare.prepare`), for
-        this strategy's ``layers`` or every value of ``layers``; with ``split="validation"``
-        the test rows are replaced by a validation split of the training rows."""
+    def prepare(self, layers: set[int] | None = None, keep_inputs: bool | None = None) -> Draws:
+        """Decode, pre-train and extract (:func:`~clfusion.experiment.prepare.prepare_draws`:
+        one extractor per seed, or one for all), for this strategy's ``layers`` or every value
+        of ``layers``; with ``split="validation"`` the test rows are replaced by a validation
+        split of the training rows."""
         uses = capabilities.has(self.strategy_cls, "uses_inputs")
         keep = uses if keep_inputs is None else keep_inputs
         with threads_limited(self.threads):  # the count keys the extractor cache
-            prepared = prepare(
+            draws = prepare_draws(
                 self.source,
                 layers or {self.layers},
+                list(range(self.seeds)),
+                self.extractor,
                 progress=self.progress,
                 cache=self.cache,
                 noise=self.noise,
                 pretrain_protocol=self.pretrain,
                 keep_inputs=keep,
             )
-        return validation_view(prepared) if self.split == "validation" else prepared
+        return draws.map(validation_view) if self.split == "validation" else draws
 
     # -- the run ----------------------------------------------------------------------------
-    def run(self, prepared: Prepared | None = None) -> Results:
+    def run(self, prepared: Draws | Prepared | None = None) -> Results:
         """Every seed not yet done (all of them, unless resuming); the summarised results,
         written to ``out`` when there is one. ``prepared`` (from :meth:`prepare`, shared by
-        several experiments on one benchmark) saves preparing again."""
+        several experiments on one benchmark) saves preparing again; a single
+        :class:`~clfusion.experiment.prepare.Prepared` serves every seed, and results.json
+        then says one extractor was used."""
         with threads_limited(self.threads):
             return self._run(prepared)
 
-    def _run(self, prepared: Prepared | None) -> Results:
-        prepared = prepared if prepared is not None else self.prepare()
+    def _run(self, given: Draws | Prepared | None) -> Results:
+        draws = given if given is not None else self.prepare()
+        if isinstance(draws, Prepared):
+            draws = Draws.one(draws, range(self.seeds))
         per_seed, current, strategy = self._resume_point()
         info = {"strategy": self.name, "benchmark": self.benchmark}
         info.update({"tuning": True} if self.tuning else {})
@@ -222,15 +245,17 @@ class Experiment:
             self.hooks.add(table)
         if not per_seed and current is None:  # a fresh run, not one resumed
             params = self.recorded_params()
-            pretrain = prepared.pretraining()
+            pretrain = draws.first.pretraining()
             self.hooks.hook.clfusion_after_pretrain(
                 run=info, pretrain=pretrain, out=self.out, params=params
             )
         for seed in range(len(per_seed), self.seeds):
             strategy = self.strategy_for(seed)
-            per_seed.append(self._seed(strategy, prepared, seed, info, per_seed, current))
+            prepared = draws.for_seed(seed)
+            done = self._seed(strategy, prepared, seed, info, per_seed, current)
+            per_seed.append({**done, "extractors": provenance.digests(prepared)})
             self._save(per_seed, None, strategy.state_arrays())
-        return self._finish(prepared, per_seed, strategy)
+        return self._finish(draws, per_seed, strategy)
 
     def _seed(
         self, strategy: Any, prepared: Prepared, seed: int, info: dict, done: list, current: Any
@@ -256,19 +281,21 @@ class Experiment:
             resumed=current if current and current["seed"] == seed else None,
         )
 
-    def _finish(self, prepared: Prepared, per_seed: list[dict], strategy: Any) -> Results:
+    def _finish(self, draws: Draws, per_seed: list[dict], strategy: Any) -> Results:
         import torch
 
         from clfusion.core.device import current_device
 
         result = summarise(
-            self.name, self.benchmark, self.recorded_params(), per_seed, prepared, self.metrics
+            self.name, self.benchmark, self.recorded_params(), per_seed, draws.first, self.metrics
         )
+        result["prepare_seconds"] = draws.seconds
+        result["extractor_draws"] = draws.mode
         result["threads"] = self.threads if self.threads is not None else torch.get_num_threads()
         result["device"] = current_device()
         result.update(self.extra)
         result["provenance"] = provenance.collect(
-            self.command, self.options if self.options is not None else self.settings(), prepared
+            self.command, self.options if self.options is not None else self.settings(), draws
         )
         results = Results(result, strategy)
         if self.out is not None:

@@ -1,6 +1,13 @@
-"""Preparation, once per benchmark and shared by every seed and strategy: decode every sample,
-apply the pre-training protocol and the splits, pre-train each domain's extractor (cached) and
-extract the frozen features for each number of intra-layer blocks ``k``.
+"""Preparation, shared by every strategy of a run: decode every sample, apply the pre-training
+protocol and the splits, pre-train each domain's extractor (cached) and extract the frozen
+features for each number of intra-layer blocks ``k``.
+
+A seed draws its own extractor (:class:`Draws`): pre-training is seeded by the stream seed, so
+the seeds cover every random choice of a run, the extractor's included. On av-digits the
+extractor moved exFeCAM by more than the gap between methods while the stream order did not
+move it at all; a spread over seeds that left the extractor fixed hid that. ``one`` extractor
+for every seed (pre-training seed 0) remains an option, named as such: the seeds then vary only
+the stream. Samples are decoded once for all draws.
 """
 
 from __future__ import annotations
@@ -41,6 +48,8 @@ class Prepared:
     #: per domain the SHA-256 of its ``decoded`` samples and of its ``prepared`` inputs
     #: (every row, before any noise): what was measured, in results.json's provenance
     digests: dict[str, dict[str, str]] = field(default_factory=dict)
+    #: the seed its extractors were pre-trained with
+    pretrain_seed: int = 0
 
     @property
     def n_classes(self) -> int:
@@ -107,6 +116,7 @@ def prepare(
     noise: tuple[Any, ...] | None = None,
     pretrain_protocol: str = "disjoint",
     keep_inputs: bool = False,
+    raws: list[list[np.ndarray]] | None = None,
 ) -> Prepared:
     """Decode, split, pre-train each domain's extractor and extract features for each ``k``.
 
@@ -121,12 +131,13 @@ def prepare(
     paper's noise experiment: a clean extractor, degraded sensor readings);
     ``(domain, sigma, "train")`` spares the test inputs, as the authors' code does. ``keep_inputs``
     also keeps the prepared inputs in ``DomainFeatures.inputs`` (for ``uses_inputs``).
+    ``raws``: the samples :func:`decode` gave, for a caller preparing several draws.
     """
     start = time.perf_counter()
     noise_info = check_noise(source, noise)
     modalities = [registry.lookup("modalities", dom.modality) for dom in source.domains]
     trainable = [capabilities.has(m, "trainable") for m in modalities]
-    raws = [load_domain(d, m, progress) for d, m in zip(source.domains, modalities, strict=True)]
+    raws = raws if raws is not None else decode(source, progress)
     plan = source_pretrain_plan(source, pretrain_protocol, any(trainable))
     held = plan.classes if plan.protocol == "disjoint" else None
     notes = [_pretrain_note(plan, source.classes)]
@@ -149,7 +160,86 @@ def prepare(
     record = {"protocol": plan.protocol, "classes": [source.classes[c] for c in plan.classes]}
     record["overlap"] = overlap
     seconds = time.perf_counter() - start
-    return Prepared(source, feats, extractors, notes, seconds, noise_info, record, digests)
+    return Prepared(
+        source, feats, extractors, notes, seconds, noise_info, record, digests, pretrain_seed
+    )
+
+
+def decode(source: Source, progress: bool = True) -> list[list[np.ndarray]]:
+    """Every sample of every domain decoded by its modality (a broken file named by its row)."""
+    modalities = [registry.lookup("modalities", dom.modality) for dom in source.domains]
+    return [load_domain(d, m, progress) for d, m in zip(source.domains, modalities, strict=True)]
+
+
+#: how a run's seeds draw extractors: ``per-seed`` (each seed pre-trains its own, seeded by
+#: the stream seed; the default) or ``one`` (pre-training seed 0 for every seed: the seeds
+#: vary only the stream)
+EXTRACTOR_DRAWS = ("per-seed", "one")
+
+
+@dataclass
+class Draws:
+    """Every seed's preparation (module docstring): ``by_seed`` maps a stream seed to the
+    :class:`Prepared` whose extractors it uses; ``mode`` is one of :data:`EXTRACTOR_DRAWS`."""
+
+    by_seed: dict[int, Prepared]
+    mode: str
+
+    @classmethod
+    def one(cls, prepared: Prepared, seeds: range | list[int] = range(1)) -> Draws:
+        """One preparation for every seed (the caller's own, or the ``one`` mode)."""
+        return cls({s: prepared for s in seeds}, "one")
+
+    def for_seed(self, seed: int) -> Prepared:
+        """The preparation of stream seed ``seed`` (``one`` mode: the one there is)."""
+        if seed in self.by_seed:
+            return self.by_seed[seed]
+        if self.mode == "one":
+            return self.first
+        raise KeyError(f"no extractor was drawn for seed {seed}")
+
+    @property
+    def first(self) -> Prepared:
+        """The first seed's preparation: what the draws share (source, splits, protocol,
+        notes on the data) is read from it."""
+        return next(iter(self.by_seed.values()))
+
+    def distinct(self) -> list[Prepared]:
+        """Each preparation once, in seed order."""
+        return list({id(p): p for p in self.by_seed.values()}.values())
+
+    @property
+    def notes(self) -> list[str]:
+        """Every draw's notes, each line once, in order."""
+        return list(dict.fromkeys(n for p in self.distinct() for n in p.notes))
+
+    @property
+    def seconds(self) -> float:
+        return float(sum(p.seconds for p in self.distinct()))
+
+    def map(self, change: Any) -> Draws:
+        """The draws with ``change(prepared)`` applied to each preparation once."""
+        made = {id(p): change(p) for p in self.distinct()}
+        return Draws({s: made[id(p)] for s, p in self.by_seed.items()}, self.mode)
+
+
+def prepare_draws(
+    source: Source, layers: set[int], seeds: list[int], mode: str = "per-seed", **options: Any
+) -> Draws:
+    """:func:`prepare` for each seed's extractor (:data:`EXTRACTOR_DRAWS`), the samples
+    decoded once; ``options`` go to :func:`prepare`. Where no domain has an extractor to
+    pre-train, every seed shares one preparation (there is nothing to draw)."""
+    if mode not in EXTRACTOR_DRAWS:
+        known = ", ".join(EXTRACTOR_DRAWS)
+        raise UsageError(f"extractor draws must be one of {known}, got {mode!r}")
+    raws = decode(source, options.get("progress", True))
+    modalities = [registry.lookup("modalities", dom.modality) for dom in source.domains]
+    if mode == "one" or not any(capabilities.has(m, "trainable") for m in modalities):
+        return Draws.one(prepare(source, layers, raws=raws, **options), seeds)
+    return Draws(
+        {s: prepare(source, layers, pretrain_seed=s, raws=raws, **options) for s in seeds},
+        mode,
+    )
 
 
 def source_pretrain_plan(source: Source, protocol: str, trainable: bool) -> Any:

@@ -35,19 +35,23 @@ def command_line(argv: list[str] | None) -> str:
     return shlex.join(["clfusion", *args])
 
 
-def collect(argv: list[str] | None, options: dict[str, Any], prepared: Any) -> dict[str, Any]:
+def collect(argv: list[str] | None, options: dict[str, Any], draws: Any) -> dict[str, Any]:
     """results.json's ``provenance``: ``clfusion``, ``git_commit``, ``torch``, ``numpy``,
     ``python``, ``command``, ``options`` (every resolved option, as ``config.json``),
     ``extractor_cache`` (cache key per domain, ``None`` for a domain with no extractor to
     pre-train), ``extractors`` (per domain the SHA-256 of the extractor's weights, as a model
     bundle records it; ``None`` likewise), ``data`` (per domain the SHA-256 of its
     ``decoded`` samples and ``prepared`` inputs), ``decoders`` (:func:`decoders`) and
-    ``timestamp`` (UTC, ISO 8601)."""
+    ``timestamp`` (UTC, ISO 8601). ``draws``: the run's
+    :class:`~clfusion.experiment.prepare.Draws`; where its seeds drew several extractors, a
+    domain's cache key and digest are lists, one per seed in seed order."""
     import numpy
     import torch
 
     from clfusion import __version__
 
+    seeds = sorted(draws.by_seed)
+    prepared = [draws.by_seed[s] for s in seeds]
     return {
         "clfusion": __version__,
         "git_commit": git_commit(),
@@ -56,14 +60,28 @@ def collect(argv: list[str] | None, options: dict[str, Any], prepared: Any) -> d
         "python": platform.python_version(),
         "command": command_line(argv),
         "options": options,
-        "extractor_cache": {
-            name: ext.cache_key for name, ext in sorted(prepared.extractors.items())
-        },
-        "extractors": {name: ext.digest() for name, ext in sorted(prepared.extractors.items())},
-        "data": {name: dict(d) for name, d in sorted(prepared.digests.items())},
+        "extractor_cache": _per_domain(
+            [{n: e.cache_key for n, e in p.extractors.items()} for p in prepared]
+        ),  # fmt: skip
+        "extractors": _per_domain([digests(p) for p in prepared]),
+        "data": {name: dict(d) for name, d in sorted(draws.first.digests.items())},
         "decoders": decoders(),
         "timestamp": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
+
+
+def digests(prepared: Any) -> dict[str, str | None]:
+    """Per domain the SHA-256 of a preparation's extractor weights (``None``: no network)."""
+    return {name: ext.digest() for name, ext in sorted(prepared.extractors.items())}
+
+
+def _per_domain(values: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per domain the one value every seed shares, or the list of each seed's."""
+    out: dict[str, Any] = {}
+    for name in sorted(values[0]):
+        seen = [v[name] for v in values]
+        out[name] = seen[0] if len(set(seen)) == 1 else seen
+    return out
 
 
 #: the libraries that decode and prepare samples (a file's bytes to a prepared array), by the

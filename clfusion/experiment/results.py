@@ -24,16 +24,19 @@ import numpy as np
 from clfusion.core.errors import DataError
 from clfusion.core.files import atomic_write
 
-#: 3: what was measured (``provenance``'s extractor and data digests and decoder versions,
+#: 4: seeds that draw their own extractors (``extractor_draws``; per seed its extractors'
+#: digests; ``provenance``'s extractor digests and cache keys a list per seed where they
+#: differ); 3: what was measured (``provenance``'s extractor and data digests and decoder versions,
 #: ``test_rows``) and per seed which test rows were right (``correct``, what the comparison's
 #: bootstrap draws); 2: the metric plugins' values (``metrics``, per seed and over seeds);
 #: 1: before them
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 SCHEMA_FILE = "results.schema.json"
 #: the shipped schema of every version :func:`validate` knows
 SCHEMA_FILES = {
     1: "results.v1.schema.json",
     2: "results.v2.schema.json",
+    3: "results.v3.schema.json",
     SCHEMA_VERSION: SCHEMA_FILE,
 }
 

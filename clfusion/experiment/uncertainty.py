@@ -193,3 +193,34 @@ def versus_cell(first: dict[str, Any], result: dict[str, Any], is_first: bool) -
     word = "differs" if found.differs else "same"
     how = "" if found.paired else ", unpaired"
     return f"{word}: {i.value:+.2f} [{i.low:+.2f}, {i.high:+.2f}]{how}"
+
+
+def seed_interval(values: list[float]) -> Interval | None:
+    """The mean of per-seed values and its :data:`LEVEL` Student's t interval over the seeds
+    (``None`` with fewer than two seeds). For a number such as A_D, which averages every
+    experience's accuracy and keeps no per-row record to resample, the seeds are the
+    replicates: with per-seed extractors (the default) they cover the extractor's
+    pre-training, the class order and every other random choice of a run, not the test rows."""
+    from scipy import stats
+
+    x = np.asarray(values, dtype=np.float64)
+    if len(x) < 2:
+        return None
+    mean = float(x.mean())
+    half = float(stats.t.ppf(0.5 + LEVEL / 2.0, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x)))
+    return Interval(mean, mean - half, mean + half)
+
+
+def seed_values(result: dict[str, Any], key: str = "A_D") -> list[float]:
+    """Each seed's ``key`` where its per-seed record holds a number."""
+    found = [s.get(key) for s in result.get("per_seed") or []]
+    return [float(v) for v in found if isinstance(v, (int, float))]
+
+
+def seed_interval_cell(result: dict[str, Any], key: str = "A_D") -> str:
+    """A table cell: the seeds' ``key`` (a per-seed number) as ``97.50 [96.11, 98.75]``, or
+    ``one seed`` where there is nothing to spread."""
+    found = seed_interval(seed_values(result, key))
+    if found is None:
+        return "one seed"
+    return f"{found.value:.2f} [{found.low:.2f}, {found.high:.2f}]"
