@@ -8,12 +8,16 @@ import json
 
 import numpy as np
 import pytest
-from test_mutmut_prepare import _pretraining_source, tiny  # noqa: F401  (fixture)
+from test_mutmut_prepare import _pretraining_source
+from test_mutmut_prepare import tiny as tiny_modality  # noqa: F401  (the fixture)
 
 from clfusion import Experiment
 from clfusion.core.errors import UsageError
 from clfusion.experiment import comparison, results, uncertainty
 from clfusion.experiment.prepare import Draws, prepare_draws
+
+#: the tiny trainable modality of test_mutmut_prepare, registered for every test here
+pytestmark = pytest.mark.usefixtures("tiny_modality")
 
 
 def _run(tmp_path, extractor: str = "per-seed", seeds: int = 2, **kw):
@@ -24,7 +28,7 @@ def _run(tmp_path, extractor: str = "per-seed", seeds: int = 2, **kw):
     return exp.run().data
 
 
-def test_each_seed_pretrains_its_own_extractor_and_the_record_says_which(tiny, tmp_path):
+def test_each_seed_pretrains_its_own_extractor_and_the_record_says_which(tmp_path):
     data = _run(tmp_path)
     results.validate(json.loads(results.dumps(data)))
     assert data["extractor_draws"] == "per-seed"
@@ -37,7 +41,7 @@ def test_each_seed_pretrains_its_own_extractor_and_the_record_says_which(tiny, t
     assert isinstance(keys, list) and len(set(keys)) == 2
 
 
-def test_one_extractor_serves_every_seed_and_its_seed_zero_is_the_default_runs(tiny, tmp_path):
+def test_one_extractor_serves_every_seed_and_its_seed_zero_is_the_default_runs(tmp_path):
     """``one``: pre-training seed 0 for all; so seed 0 is the same run either way."""
     one, drawn = _run(tmp_path, "one"), _run(tmp_path)
     results.validate(json.loads(results.dumps(one)))
@@ -49,14 +53,14 @@ def test_one_extractor_serves_every_seed_and_its_seed_zero_is_the_default_runs(t
     assert one["per_seed"][0]["correct"] == drawn["per_seed"][0]["correct"]
 
 
-def test_a_comparison_says_when_two_runs_drew_other_extractors(tiny, tmp_path):
+def test_a_comparison_says_when_two_runs_drew_other_extractors(tmp_path):
     one, drawn = _run(tmp_path, "one"), _run(tmp_path)
     assert comparison.measured_line([drawn, drawn]) is None
     line = comparison.measured_line([one, drawn])
     assert line is not None and "different extractors (touch: 2 of them)" in line
 
 
-def test_prepare_draws_decodes_once_and_shares_where_nothing_is_trained(tiny, tmp_path):
+def test_prepare_draws_decodes_once_and_shares_where_nothing_is_trained(tmp_path):
     draws = prepare_draws(_pretraining_source(), {1}, [0, 1, 2], progress=False,
                           cache=tmp_path)  # fmt: skip
     assert [draws.for_seed(s).pretrain_seed for s in range(3)] == [0, 1, 2]
@@ -69,7 +73,7 @@ def test_prepare_draws_decodes_once_and_shares_where_nothing_is_trained(tiny, tm
     assert shared.mode == "one" and len(shared.distinct()) == 1
 
 
-def test_a_single_preparation_handed_to_run_is_recorded_as_one_extractor(tiny, tmp_path):
+def test_a_single_preparation_handed_to_run_is_recorded_as_one_extractor(tmp_path):
     exp = Experiment("fecam", source=_pretraining_source(), seeds=2, experiences=2,
                      progress=False, cache=tmp_path)  # fmt: skip
     data = exp.run(exp.prepare().first).data
