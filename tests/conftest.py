@@ -48,6 +48,22 @@ def _alias_mutated_strategy_modules() -> None:
 if os.environ.get("MUTANT_UNDER_TEST"):
     _alias_mutated_strategy_modules()
 
+
+def pytest_configure(config):
+    """Under ``pytest -n 2`` (pytest-xdist, the README's command) each worker runs on one torch
+    and BLAS thread: two workers of the default one thread per core would oversubscribe the
+    2 cores, and multi-threaded BLAS slows many times over on a busy neighbour
+    (clfusion.core.threads). clfusion's own commands already default to one thread."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+            os.environ.setdefault(name, "1")  # the subprocesses a test starts inherit it
+        import torch
+        from threadpoolctl import threadpool_limits
+
+        torch.set_num_threads(1)
+        threadpool_limits(1)
+
+
 SPEAKERS = ("george", "jackson", "lucas", "theo")
 TRAIN_TAKES = range(0, 8)
 #: av-digits vendors takes 0-14 of george, jackson and lucas but only 0-9 of theo

@@ -88,8 +88,8 @@ def test_every_step_runs_in_order_when_all_pass(stub_repo: Path) -> None:
     assert _steps(calls) == [
         "ruff check .",
         "mkdocs build --strict --quiet",
-        "python -m pytest",
-        "python -m pytest -m slow or fuzz --durations=20",
+        "python -m pytest -n 2",
+        "python -m pytest -n 2 -m slow or fuzz --durations=25",
     ]
     assert any(line.startswith("pip install -q torch==2.13.0") for line in calls)
 
@@ -99,7 +99,7 @@ def test_every_step_runs_in_order_when_all_pass(stub_repo: Path) -> None:
     [
         ("ruff", ["ruff check ."]),
         ("mkdocs", ["ruff check .", "mkdocs build --strict --quiet"]),
-        ("pytest", ["ruff check .", "mkdocs build --strict --quiet", "python -m pytest"]),
+        ("pytest", ["ruff check .", "mkdocs build --strict --quiet", "python -m pytest -n 2"]),
     ],
 )
 def test_a_failing_step_stops_the_run_with_its_status(
