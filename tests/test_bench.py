@@ -180,27 +180,35 @@ def test_bad_data_exits_1_naming_the_row(tmp_path, capsys):
     assert len(err.strip().splitlines()) == 1
 
 
+#: the stored run of the README's headline command (docs/results/, tools/doc_tables.py)
+HEADLINE = Path(__file__).resolve().parents[1] / "docs" / "results" / "av-digits-disjoint"
+
+
 @pytest.mark.slow
-def test_main_job_av_digits_one_seed(tmp_path, capsys):
-    """The README's main job (one seed): real digits and spoken digits, both domains learned."""
+def test_main_job_lands_inside_the_interval_the_readme_states(tmp_path, capsys):
+    """The README's main job, as a fresh machine runs it (3 seeds, each its own extractor):
+    both domains learned, and its A_D and final accuracy inside the 95% intervals of the
+    stored run the README quotes; where its extractors are the stored ones, bit for bit the
+    same numbers."""
+    from clfusion.experiment import uncertainty
+
     out = tmp_path / "out"
-    code, stdout, err = _run(
-        capsys, "bench", "--strategy", "exfecam", "--seeds", "1", "--quiet", "--out", str(out)
-    )
+    code, _, err = _run(capsys, "bench", "--strategy", "exfecam", "--quiet", "--out", str(out))
     assert code == 0, err
     result = json.loads((out / "results.json").read_text())
-    assert result["domains"] == ["vision", "audio"]
-    # the default protocol holds 4 of the 10 digits out for pre-training: 6 stream classes,
-    # two per experience; chance A_T is 100 * (1/2 + 1/4 + 1/6) / 3 = 30.6%, pure forgetting
-    # 100 * (1 + 1/2 + 1/3) / 3 = 61.1% (both from the plan)
+    assert result["domains"] == ["vision", "audio"] and result["extractor_draws"] == "per-seed"
+    # 4 of the 10 digits pre-train only: 6 stream classes, two per experience
     assert [len(result["a_t"][d][0]) for d in result["domains"]] == [3, 3]
     assert_learns(result)
-    # the fused accuracy is over every stream class: chance 1/6, pure forgetting (only the
-    # last experience's classes right) 2/6
-    plan = result["per_seed"][0]["plan"]
-    stream = {c for e in plan for c in e["classes"]}
-    final_forgetting = 100 * len(plan[-1]["classes"]) / len(stream)
-    assert result["fused"]["mean"] > final_forgetting + (100 - final_forgetting) / 2
+    stored = json.loads((HEADLINE / "exfecam.json").read_text())
+    assert result["test_rows"] == stored["test_rows"]
+    a_d = uncertainty.seed_interval(uncertainty.seed_values(stored))
+    assert a_d.low <= result["A_D"]["mean"] <= a_d.high, (result["A_D"], a_d)
+    final = uncertainty.interval(uncertainty.rows_of(stored))
+    mine = uncertainty.rows_of(result).statistic()
+    assert final.low <= mine <= final.high, (mine, final)
+    if result["provenance"]["extractors"] == stored["provenance"]["extractors"]:
+        assert [s["A_D"] for s in result["per_seed"]] == [s["A_D"] for s in stored["per_seed"]]
 
 
 def test_an_earlier_run_is_not_replaced_without_force(digits_npz, tmp_path, capsys):

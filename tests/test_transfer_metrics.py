@@ -300,7 +300,10 @@ def test_results_of_schema_2_on_are_validated_and_version_1_files_still_fit_thei
         results.validate(broken)
     results.validate({**data, "metrics": {**data["metrics"], "mine": [1, "any JSON"]}})
     v2 = {k: v for k, v in data.items() if k != "test_rows"}  # before digests and correctness
-    v2["per_seed"] = [{k: v for k, v in r.items() if k != "correct"} for r in data["per_seed"]]
+    v2.pop("extractor_draws")  # and before seeds drew their own extractors (schema 4)
+    v2["per_seed"] = [
+        {k: v for k, v in r.items() if k not in ("correct", "extractors")} for r in data["per_seed"]
+    ]
     results.validate({**v2, "schema_version": 2})
     old = {k: v for k, v in v2.items() if k != "metrics"}
     old["per_seed"] = [{k: v for k, v in r.items() if k != "metrics"} for r in v2["per_seed"]]

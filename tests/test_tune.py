@@ -88,18 +88,19 @@ def test_tuning_never_reads_a_test_sample(digits_npz, monkeypatch, tmp_path):
     and the objective must be the validation A_D, not the test A_D."""
     import clfusion.experiment.experiment as runner  # where Experiment.prepare finds it
 
-    original = runner.prepare
+    original = runner.prepare_draws
     calls = []
 
     def poisoned(*args, **kwargs):
         calls.append(1)
-        prepared = original(*args, **kwargs)
-        for domains in prepared.features.values():
-            for dom in domains:
-                dom.X["test"] = np.full_like(dom.X["test"], np.nan)
-        return prepared
+        draws = original(*args, **kwargs)
+        for prepared in draws.distinct():
+            for domains in prepared.features.values():
+                for dom in domains:
+                    dom.X["test"] = np.full_like(dom.X["test"], np.nan)
+        return draws
 
-    monkeypatch.setattr(runner, "prepare", poisoned)
+    monkeypatch.setattr(runner, "prepare_draws", poisoned)
     job = tune.TuneJob(
         strategy="exfecam",
         benchmark="folder",
@@ -118,7 +119,8 @@ def test_tuning_never_reads_a_test_sample(digits_npz, monkeypatch, tmp_path):
     assert calls, "tuning did not prepare through the poisoned preparation"
     assert best["complete_trials"] == 2 and 0 < best["value"] <= 100
     # and the poison is real: evaluating the real test rows fails
-    prepared = poisoned(registry.lookup("benchmarks", "folder").build(digits_npz), {2})
+    draws = poisoned(registry.lookup("benchmarks", "folder").build(digits_npz), {2}, [0])
+    prepared = draws.for_seed(0)
     from clfusion.core.errors import DataError
     from clfusion.experiment.loop import run_seed
 

@@ -252,8 +252,7 @@ class Experiment:
         for seed in range(len(per_seed), self.seeds):
             strategy = self.strategy_for(seed)
             prepared = draws.for_seed(seed)
-            done = self._seed(strategy, prepared, seed, info, per_seed, current)
-            per_seed.append({**done, "extractors": provenance.digests(prepared)})
+            per_seed.append(self._seed(strategy, prepared, seed, info, per_seed, current))
             self._save(per_seed, None, strategy.state_arrays())
         return self._finish(draws, per_seed, strategy)
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from clfusion.core import capabilities, registry
 from clfusion.core.errors import UsageError
-from clfusion.experiment import metrics, pairing
+from clfusion.experiment import metrics, pairing, provenance
 from clfusion.experiment.evaluation import Evaluator
 from clfusion.experiment.hooks import Hooks
 from clfusion.experiment.prepare import Prepared
@@ -129,6 +129,7 @@ def run_seed(
     result = measure.results()
     _record_rows(result, measure)
     result["rehearsal_buffer"] = _rehearsal(strategy)
+    result["extractors"] = provenance.digests(prepared)  # the weights this seed's features had
     if hidden:
         result["ssl"] = ssl_seed_record(ssl, [d.name for d in domains], ssl_rows)
     ctx.call("clfusion_after_run", results=result)
@@ -291,6 +292,8 @@ def summarise(
         "notes": prepared.notes,
         "ssl": ssl_summary(per_seed),
         "test_rows": test_rows(prepared),
+        # one preparation summarised: :class:`~clfusion.Experiment` says what its seeds drew
+        "extractor_draws": "one",
     }
 
 
