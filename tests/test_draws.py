@@ -58,6 +58,12 @@ def test_a_comparison_says_when_two_runs_drew_other_extractors(tmp_path):
     assert comparison.measured_line([drawn, drawn]) is None
     line = comparison.measured_line([one, drawn])
     assert line is not None and "different extractors (touch: 2 of them)" in line
+    assert comparison.one_extractor_line([drawn, drawn]) is None
+    note = comparison.one_extractor_line([one, drawn])
+    assert note is not None and note.startswith("note: 1 of these 2 runs pre-trained one")
+    old = {k: v for k, v in one.items() if k != "extractor_draws"}  # stored before schema 4
+    assert comparison.one_extractor_line([old]).startswith("note: 1 of these 1 runs")
+    assert note in comparison.markdown([one, drawn], ["one", "drawn"])
 
 
 def test_prepare_draws_decodes_once_and_shares_where_nothing_is_trained(tmp_path):

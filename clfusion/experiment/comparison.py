@@ -273,10 +273,32 @@ def markdown(results: list[dict[str, Any]], labels: list[str]) -> str:
 def footer(results: list[dict[str, Any]], intervals: bool = True) -> str:
     """The lines under a table: :data:`INTERVAL_NOTE` (when it shows the intervals) and
     :func:`measured_line` (when it has something to say), each its own paragraph."""
-    lines = ([INTERVAL_NOTE] if intervals else []) + [
-        line for line in [measured_line(results)] if line
-    ]
+    found = [measured_line(results), one_extractor_line(results)]
+    lines = ([INTERVAL_NOTE] if intervals else []) + [line for line in found if line]
     return "".join(f"\n{line}\n" for line in lines)
+
+
+def one_extractor_line(results: list[dict[str, Any]]) -> str | None:
+    """One line when some runs of several seeds pre-trained one extractor for all of them
+    (``--one-extractor``, or a file stored before seeds drew their own: schema 3 and older):
+    their spread over seeds leaves out the extractor's draw, which on av-digits moved exFeCAM
+    more than the class order (docs/results.md, "Seeds and extractors")."""
+    count = sum(1 for r in results if _one_extractor_of_several(r))
+    if not count:
+        return None
+    return (
+        f"note: {count} of these {len(results)} runs pre-trained one extractor for all their "
+        "seeds (--one-extractor, or stored before each seed drew its own); their ± and "
+        "intervals leave the extractor's draw out"
+    )
+
+
+def _one_extractor_of_several(result: dict[str, Any]) -> bool:
+    """Whether a run of two seeds or more with a trained extractor drew only one."""
+    digests = (result.get("provenance") or {}).get("extractors") or {}
+    trained = any(v is not None for v in digests.values())
+    several = len(result.get("seeds") or []) > 1
+    return trained and several and result.get("extractor_draws", "one") == "one"
 
 
 def markdown_rows(header: list[str], body: list[list[str]], rule: str = "---") -> str:
