@@ -167,7 +167,7 @@ INTERVAL_NOTE = (
     f"{INTERVAL}: final accuracy (mean over domains and seeds) and its 95% interval; "
     f"{VERSUS}: the difference from the first row, *differs* where its 95% interval excludes "
     "0 (paired bootstrap over test rows and seeds, docs/results.md); "
-    f"{AD_INTERVAL}: Student's t interval over the seeds' A_D"
+    f"{AD_INTERVAL}: Student's t interval over the seeds' A_D, cut to 0-100"
 )
 
 

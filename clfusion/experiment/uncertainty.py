@@ -195,9 +195,12 @@ def versus_cell(first: dict[str, Any], result: dict[str, Any], is_first: bool) -
     return f"{word}: {i.value:+.2f} [{i.low:+.2f}, {i.high:+.2f}]{how}"
 
 
-def seed_interval(values: list[float]) -> Interval | None:
-    """The mean of per-seed values and its :data:`LEVEL` Student's t interval over the seeds
-    (``None`` with fewer than two seeds). For a number such as A_D, which averages every
+def seed_interval(
+    values: list[float], bounds: tuple[float, float] = (0.0, 100.0)
+) -> Interval | None:
+    """The mean of per-seed values and its :data:`LEVEL` Student's t interval over the seeds,
+    cut to ``bounds`` (an accuracy is a percent: a t interval knows no ceiling) (``None``
+    with fewer than two seeds). For a number such as A_D, which averages every
     experience's accuracy and keeps no per-row record to resample, the seeds are the
     replicates: with per-seed extractors (the default) they cover the extractor's
     pre-training, the class order and every other random choice of a run, not the test rows."""
@@ -208,7 +211,7 @@ def seed_interval(values: list[float]) -> Interval | None:
         return None
     mean = float(x.mean())
     half = float(stats.t.ppf(0.5 + LEVEL / 2.0, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x)))
-    return Interval(mean, mean - half, mean + half)
+    return Interval(mean, max(bounds[0], mean - half), min(bounds[1], mean + half))
 
 
 def seed_values(result: dict[str, Any], key: str = "A_D") -> list[float]:
