@@ -94,14 +94,14 @@ def test_an_unknown_draw_mode_is_one_line():
 
 
 def test_the_seed_interval_is_students_t_over_the_seeds():
-    found = uncertainty.seed_interval([1.0, 2.0, 3.0])
+    found = uncertainty.seed_interval([51.0, 52.0, 53.0])
     half = 4.302652729911275 / np.sqrt(3)  # t(0.975, 2) * s / sqrt(n), s = 1
-    assert found.value == 2.0
-    assert (found.low, found.high) == pytest.approx((2.0 - half, 2.0 + half), abs=1e-9)
+    assert found.value == 52.0
+    assert (found.low, found.high) == pytest.approx((52.0 - half, 52.0 + half), abs=1e-9)
     assert uncertainty.seed_interval([5.0]) is None
     top = uncertainty.seed_interval([99.0, 100.0, 100.0])  # t's upper end passes 100
     spread = 4.302652729911275 * np.sqrt(1 / 3) / np.sqrt(3)  # s = sqrt(1/3) here
     assert top.high == 100.0 and top.low == pytest.approx(100 - 1 / 3 - spread)
     cell = uncertainty.seed_interval_cell({"per_seed": [{"A_D": 1.0}, {"A_D": 2.0}, {"A_D": 3.0}]})
-    assert cell == f"2.00 [{2 - half:.2f}, {2 + half:.2f}]"
+    assert cell == f"2.00 [0.00, {2 + half:.2f}]"  # cut at 0
     assert uncertainty.seed_interval_cell({"per_seed": [{"A_D": 1.0}]}) == "one seed"
