@@ -1,7 +1,7 @@
 """The ``av-digits`` benchmark: the embedded default, real data that works on a fresh machine.
 
 Handwritten digit images (MNIST) and spoken digits (FSDD) are two domains over the classes
-0-9. The subset is vendored in ``data/av_digits`` as an ordinary manifest folder, so the default
+0-9. Every image of the 5000-image MNIST subset and every FSDD recording is vendored in ``data/av_digits`` as an ordinary manifest folder, so the default
 goes through the same loader and checks as a user's data; ``tools/vendor_av_digits.py`` made it
 and ``data/av_digits/LICENSE.md`` holds the licences and attribution.
 """
@@ -29,9 +29,11 @@ class AvDigitsBenchmark:
 
     name = "av-digits"
     description = (
-        "real MNIST digit images then FSDD spoken digits (vendored, 0-9); by default 4 digits "
-        "pre-train only and the other 6 form the stream (--pretrain shared: pre-training rows "
-        "of the stream's own digits)"
+        "real MNIST digit images then FSDD spoken digits (all 5000 and 3000, vendored, 0-9); "
+        "by default 4 digits pre-train only and the other 6 form the stream (600 vision, 450 "
+        "audio test rows); --pretrain shared: declared pre-training rows of all 10 digits, "
+        "which stream in the paper's shape with --experiences 5 (2 classes each; 1000 vision, "
+        "750 audio test rows)"
     )
     needs_data = False
     #: the benchmark a run uses when none is named (``clfusion bench`` with no --benchmark)

@@ -8,7 +8,8 @@ in CI (nothing outside the repository, nothing skipped):
   its ``LICENSE.md``);
 * iCub grasps: the vendored archive ``benchmarks/data/icub_grasp/icub_grasp.npz`` (copyright
   Harold Soh, see its ``README.txt``);
-* a few source files unchanged (MNIST csv rows, iCub grasp text files) under ``tests/data``,
+* a few source files unchanged (MNIST csv rows, FSDD WAVs, iCub grasp text files) under
+  ``tests/data``,
   so the vendored copies are checked against their sources (``tests/data/README.md``).
 
 It also holds :func:`levels`, the chance and pure-forgetting accuracies of a results file, which
@@ -33,18 +34,29 @@ SAMPLES = Path(__file__).resolve().parent / "data"
 MNIST_ROWS = SAMPLES / "mnist_rows.csv.gz"
 #: iCub grasp text files unchanged, and the authors' README.txt
 ICUB_FILES = SAMPLES / "icub_grasp"
-#: FSDD speakers and takes vendored in av-digits (speaker -> takes)
+#: FSDD speakers and takes vendored in av-digits (speaker -> takes): all of them
 FSDD_TAKES = {
-    **{s: range(0, 15) for s in ("george", "jackson", "lucas")},
-    **{s: range(0, 10) for s in ("theo", "yweweler", "nicolas")},
+    s: range(0, 50) for s in ("george", "jackson", "lucas", "theo", "yweweler", "nicolas")
 }
+#: FSDD recordings kept unchanged as WAV (``tools/vendor_test_samples.py``)
+FSDD_WAVS = SAMPLES / "fsdd"
 
 
 def fsdd(digit: int, speaker: str, take: int) -> Path:
-    """The vendored FSDD recording ``{digit}_{speaker}_{take}.wav`` (copied unchanged)."""
-    path = AV_DIGITS / "audio" / f"{digit}_{speaker}_{take}.wav"
+    """The vendored FSDD recording ``{digit}_{speaker}_{take}.flac`` (the WAV's samples,
+    losslessly re-encoded)."""
+    path = AV_DIGITS / "audio" / f"{digit}_{speaker}_{take}.flac"
     if not path.is_file():
         raise FileNotFoundError(f"{path} is not vendored (takes: {FSDD_TAKES})")
+    return path
+
+
+def fsdd_wav(digit: int, speaker: str, take: int) -> Path:
+    """The FSDD recording as its unchanged source WAV, for the few kept under ``tests/data``
+    (tests of the WAV container itself)."""
+    path = FSDD_WAVS / f"{digit}_{speaker}_{take}.wav"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is not kept (see tools/vendor_test_samples.py)")
     return path
 
 
@@ -59,7 +71,7 @@ def _vision_index() -> tuple[tuple[int, int, str], ...]:
 
 def mnist_images(per_class: int, labels=range(10)) -> dict[int, list[np.ndarray]]:
     """The first ``per_class`` vendored images of each label (in MNIST row order), as uint8
-    28x28 arrays; av-digits holds 160 a class."""
+    28x28 arrays; av-digits holds 500 a class."""
     import cv2
 
     found: dict[int, list[np.ndarray]] = {int(lab): [] for lab in labels}

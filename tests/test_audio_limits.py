@@ -106,7 +106,7 @@ def test_blocks_give_the_numbers_of_decoding_whole(tmp_path, monkeypatch, channe
 
 
 def test_a_real_clip_loads_as_before():
-    clip = sorted(CLIPS.glob("*.wav"))[0]
+    clip = sorted(CLIPS.glob("*.flac"))[0]
     data, rate = sf.read(str(clip), dtype="float32", always_2d=True)
     audio = registry.lookup("modalities", "audio")
     np.testing.assert_array_equal(

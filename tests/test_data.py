@@ -17,13 +17,13 @@ from types import SimpleNamespace
 import cv2
 import numpy as np
 import pytest
-from realdata import fsdd, mnist_csv_rows, mnist_images
+from realdata import fsdd_wav, mnist_csv_rows, mnist_images
 
 from clfusion.core.errors import DataError
 from clfusion.core.source import Benchmark, Source
 from clfusion.experiment.data import class_sort_key, load_folder, load_manifest, load_npz
 
-MODALITIES = {"vision": (".png", ".jpg"), "audio": (".wav",), "features": (".npy",)}
+MODALITIES = {"vision": (".png", ".jpg"), "audio": (".wav", ".flac"), "features": (".npy",)}
 HEADER = ("path", "label", "modality", "group", "split", "domain")
 
 # --------------------------------------------------------------------------------------------
@@ -50,7 +50,7 @@ def real_folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
     for digit in (0, 1, 2):
         for speaker, take in (("george", 0), ("george", 1), ("jackson", 0)):
             name = f"{digit}_{speaker}_{take}.wav"
-            shutil.copyfile(fsdd(digit, speaker, take), folder / "audio" / name)
+            shutil.copyfile(fsdd_wav(digit, speaker, take), folder / "audio" / name)
     return folder
 
 
@@ -377,11 +377,11 @@ def test_av_digits_vendored_manifest() -> None:
     source = load_manifest(folder, MODALITIES)
     assert source.classes == [str(d) for d in range(10)]
     vision, audio = source.domains
-    assert (vision.name, vision.modality, len(vision.items)) == ("vision", "vision", 1600)
-    assert (audio.name, audio.modality, len(audio.items)) == ("audio", "audio", 750)
+    assert (vision.name, vision.modality, len(vision.items)) == ("vision", "vision", 5000)
+    assert (audio.name, audio.modality, len(audio.items)) == ("audio", "audio", 3000)
     for domain, expected in (
-        (vision, {"pretrain": 1000, "train": 400, "test": 200}),
-        (audio, {"pretrain": 300, "train": 300, "test": 150}),
+        (vision, {"pretrain": 1000, "train": 3000, "test": 1000}),
+        (audio, {"pretrain": 1500, "train": 750, "test": 750}),
     ):
         splits, counts = np.unique(domain.splits, return_counts=True)
         assert dict(zip(splits.tolist(), counts.tolist(), strict=True)) == expected

@@ -34,6 +34,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from realdata import fsdd, fsdd_wav
 from smallbundle import small_bundle
 
 from clfusion.core import registry
@@ -147,7 +148,7 @@ def manifest_folder(scratch):
     folder.mkdir()
     for i in range(4):
         shutil.copy(next((AV / "vision").glob("*.png")), folder / f"a{i}.png")
-        shutil.copy(next((AV / "audio").glob("*.wav")), folder / f"b{i}.wav")
+        shutil.copy(fsdd_wav(0, "george", 0), folder / f"b{i}.wav")
         (folder / f"c{i}.csv").write_text(f"f1,f2\n1,{i}\n3,4\n")
     return folder
 
@@ -333,7 +334,7 @@ def _wav(frames: np.ndarray, rate: int, width: int) -> bytes:
     return buf.getvalue()
 
 
-WAVS = [p.read_bytes() for p in sorted((AV / "audio").glob("*.wav"))[:2]]
+WAVS = [fsdd_wav(0, "george", take).read_bytes() for take in (0, 1)]
 
 
 @pytest.fixture(scope="module")
@@ -341,7 +342,7 @@ def warm_audio():
     """Decode and prepare one real clip first: librosa's first call compiles (numba) for
     seconds, which is start-up, not a hang of the example that happens to come first."""
     audio = registry.lookup("modalities", "audio")
-    audio.prepare([audio.load(sorted((AV / "audio").glob("*.wav"))[0])], None)
+    audio.prepare([audio.load(fsdd(0, "george", 0))], None)
 
 
 def corrupted_copy(good: Path, work: Path, target: int, ops, swap, reseal: bool) -> Path:

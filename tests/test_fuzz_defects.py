@@ -136,8 +136,8 @@ def test_a_wav_header_with_a_tiny_sample_rate_is_refused_before_resampling(tmp_p
     from pathlib import Path
 
     audio = registry.lookup("modalities", "audio")
-    root = Path(__file__).resolve().parents[1] / "benchmarks" / "data" / "av_digits" / "audio"
-    data = bytearray(sorted(root.glob("*.wav"))[0].read_bytes())
+    root = Path(__file__).resolve().parent / "data" / "fsdd"
+    data = bytearray((root / "0_george_0.wav").read_bytes())
     data[24:28] = struct.pack("<I", 1)  # the sample-rate field: 1 Hz (was 8000)
     path = tmp_path / "x.wav"
     path.write_bytes(bytes(data))
