@@ -1,9 +1,10 @@
 """The ``av-digits`` benchmark: the embedded default, real data that works on a fresh machine.
 
 Handwritten digit images (MNIST) and spoken digits (FSDD) are two domains over the classes
-0-9. Every image of the 5000-image MNIST subset and every FSDD recording is vendored in ``data/av_digits`` as an ordinary manifest folder, so the default
-goes through the same loader and checks as a user's data; ``tools/vendor_av_digits.py`` made it
-and ``data/av_digits/LICENSE.md`` holds the licences and attribution.
+0-9. Every image of the 5000-image MNIST subset and every FSDD recording is vendored in
+``data/av_digits`` as an ordinary manifest folder, so the default goes through the same loader
+and checks as a user's data; ``tools/vendor_av_digits.py`` made it and
+``data/av_digits/LICENSE.md`` holds the licences and attribution.
 """
 
 from __future__ import annotations
