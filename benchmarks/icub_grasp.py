@@ -23,6 +23,10 @@ Choices, and why:
 * No rows are declared for pre-training: the runner carves 20% of the grasps per class (by
   group) for it and splits the rest 75/25 into train and test, identically in both domains
   (same rows in the same order, fixed split seed).
+  The test split is small: under the default ``--pretrain disjoint`` 4 of the 10 classes
+  pre-train and the other 6 leave 31 test grasps per domain (5-6 a class), so one grasp is
+  3.2 points of a domain's accuracy; ``--pretrain shared`` leaves 41 (2.4 points). Differences
+  of a few points between methods on this benchmark are within one or two grasps.
 
 The numbers are vendored losslessly in ``data/icub_grasp/icub_grasp.npz`` (made by
 ``tools/vendor_icub_grasp.py``) beside the authors' ``README.txt``, whose copyright and
@@ -82,7 +86,9 @@ class IcubGraspBenchmark:
     name = "icub-grasp"
     description = (
         "real iCub hand grasps (vendored): 9 objects + none, 20 grasps each; domains encoders "
-        "(9 joints) then taxels (60), tactile modality; full_coke (unreliable) dropped"
+        "(9 joints) then taxels (60), tactile modality; full_coke (unreliable) dropped; a small "
+        "test split: 31 test grasps per domain by default (one grasp is 3.2 points of "
+        "accuracy; 41 with --pretrain shared), too few to rank close methods"
     )
     needs_data = False
 

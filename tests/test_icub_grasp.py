@@ -105,6 +105,29 @@ def test_carved_splits_are_sane_and_identical_in_both_domains() -> None:
     np.testing.assert_array_equal(carved[0], carved[1])
 
 
+def test_the_description_states_the_real_size_of_the_test_split() -> None:
+    """The description's test grasps per domain are those the default protocol (disjoint:
+    4 classes held out) and shared leave, and one grasp's share of accuracy is stated."""
+    import re
+
+    from clfusion.experiment.stream import pretrain_plan
+
+    source = registry.lookup("benchmarks", "icub-grasp").build(None)
+    text = source.description
+    stated = {
+        "disjoint": int(re.search(r"(\d+) test grasps per domain", text).group(1)),
+        "shared": int(re.search(r"(\d+) with --pretrain shared", text).group(1)),
+    }
+    splits = [np.asarray(d.splits, dtype=str) for d in source.domains]
+    for protocol, want in stated.items():
+        plan = pretrain_plan([d.labels for d in source.domains], splits, 10, protocol)
+        held = plan.classes if protocol == "disjoint" else None
+        for dom, declared in zip(source.domains, splits, strict=True):
+            got, _ = assign_splits(dom.labels, dom.groups, declared, pretrain_classes=held)
+            assert int((got == "test").sum()) == want, (protocol, dom.name)
+    assert f"{100 / stated['disjoint']:.1f} points" in text
+
+
 # --------------------------------------------------------------------------------------------
 # a tactile manifest folder of real grasps
 
