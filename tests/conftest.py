@@ -50,7 +50,8 @@ if os.environ.get("MUTANT_UNDER_TEST"):
 
 SPEAKERS = ("george", "jackson", "lucas", "theo")
 TRAIN_TAKES = range(0, 8)
-#: av-digits vendors takes 0-14 of george, jackson and lucas but only 0-9 of theo
+#: av-digits vendors every take (0-49); the fixture keeps the size it had when theo's takes
+#: stopped at 9 (the suite's tuning and semi-supervised tests are timed on it)
 TEST_TAKES = {"george": range(8, 11), "jackson": range(8, 11), "lucas": range(8, 11)}
 TEST_TAKES["theo"] = range(8, 10)
 
