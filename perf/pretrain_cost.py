@@ -117,7 +117,7 @@ def _pretrain(name: str, data: dict[str, np.ndarray], objective: Any) -> dict[st
     found = extractor.Extractor(name, blocks)
     return {
         "seconds": round(seconds, 2), "cpu_seconds": round(cpu_seconds, 2),
-        "epochs": modality.training().epochs, "train_accuracy": round(acc, 2),
+        "epochs": modality.training().epochs_for(len(data["y"])), "train_accuracy": round(acc, 2),
         "probe_accuracy": round(_probe(found, data), 2),
     }  # fmt: skip
 

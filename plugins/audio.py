@@ -78,6 +78,9 @@ class AudioModality(ModalityBase):
     # not on speakers the repository lacks (0.82-0.84 either way; tools/extractor_study.py
     # --domain audio, seeds 0-2). Smaller batches generalised better than 32.
     epochs = 80
+    #: the 80 epochs are those of 300 clips (av-digits' four held-out digits before the whole
+    #: pool was vendored): about 1500 optimiser steps whatever the pool (1200 clips: 20 epochs)
+    reference_rows = 300
     batch_size = 16
     lr = 1e-3
     augment_batches = True

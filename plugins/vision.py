@@ -268,6 +268,9 @@ class VisionModality(ModalityBase):
     # accuracy 97% (tools/extractor_study.py, seeds 0-2). About 1 s an epoch for ~1000 32x32
     # images on one CPU thread.
     epochs = 24
+    #: the 24 epochs are those of 640 rows (av-digits' four held-out digits before the whole
+    #: pool was vendored): about 240 optimiser steps whatever the pool (2000 rows: 8 epochs)
+    reference_rows = 640
     batch_size = 64
     lr = 1e-3
     augment_batches = True

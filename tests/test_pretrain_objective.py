@@ -147,3 +147,36 @@ def test_one_forward_pass_serves_both_tasks(digits):
     key = extractor._training_key(settings)
     assert key["auxiliary_pass"] == extractor.AUXILIARY_PASS and key["optimizer"] == "adam-fused"
     assert "auxiliary_pass" not in extractor._training_key(_Plain().training())
+
+
+def test_a_larger_pool_trains_fewer_epochs_for_about_the_same_steps():
+    """``reference_rows``: a pool larger than the reference trains proportionally fewer
+    epochs (at least one), a smaller one its declared epochs; 0 leaves epochs as they are."""
+    budget = TrainingSettings(24, 64, 1e-3, reference_rows=640)
+    assert budget.epochs_for(640) == budget.epochs_for(100) == 24
+    assert budget.epochs_for(2000) == 8  # 24 x 640 / 2000 = 7.7: 256 steps against 240
+    assert budget.epochs_for(10**6) == 1
+    assert TrainingSettings(24, 64, 1e-3).epochs_for(2000) == 24
+    audio = AudioModality().training()
+    assert audio.epochs_for(1200) == 20 and audio.epochs_for(300) == 80
+
+
+def test_the_step_budget_keys_the_cache_and_sets_the_passes(digits):
+    """The reference pool enters the cache key (other weights, other entry), and ``_train``
+    runs :meth:`TrainingSettings.epochs_for` passes over the pool (one history row each)."""
+    X, y = digits
+
+    class _Budget(_Plain):
+        epochs = 6
+        reference_rows = len(y) // 2  # half the pool: 3 epochs
+
+    assert "reference_rows" not in extractor._training_key(TrainingSettings(6, 64, 1e-3))
+    assert extractor._training_key(_Budget().training())["reference_rows"] == len(y) // 2
+    assert extractor._cache_key(_Budget(), X.shape[1:], 3, 0, "d") != extractor._cache_key(
+        type("_NoBudget", (_Budget,), {"reference_rows": 0})(), X.shape[1:], 3, 0, "d"
+    )
+    modality = _Budget()
+    torch.manual_seed(0)
+    blocks, head = modality.build_network(tuple(X.shape[1:]), 3)
+    _, history = extractor._train(modality, blocks, head, X, y, 0, False)
+    assert [h["epoch"] for h in history] == [0, 1, 2]

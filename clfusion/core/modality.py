@@ -110,6 +110,14 @@ class TrainingSettings:
     apart from the last block's features. Features trained so flag never-seen classes better
     than plain cross-entropy's (docs/model.md, "Is it the features?"). Only fields that differ
     from their defaults enter the cache key, so plain cross-entropy keeps its old keys.
+
+    ``reference_rows`` makes ``epochs`` a budget of optimiser steps rather than of passes:
+    the epochs are those of a pool of that many rows, and a larger pool of ``n`` rows trains
+    ``epochs * reference_rows / n`` of them (rounded, at least one; :meth:`epochs_for`), so a
+    benchmark whose pre-training pool grows costs about what it did. A smaller pool keeps
+    ``epochs``: many more passes over a few rows would over-fit them, and a small user
+    folder would pre-train for longer than the default benchmark. 0 keeps ``epochs`` as
+    passes over any pool.
     """
 
     epochs: int
@@ -118,6 +126,15 @@ class TrainingSettings:
     augment: bool = False
     label_smoothing: float = 0.0
     auxiliary_classes: int = 0
+    reference_rows: int = 0
+
+    def epochs_for(self, rows: int) -> int:
+        """The passes over a pool of ``rows`` rows: ``epochs``, or fewer where the pool is
+        larger than ``reference_rows`` (about ``epochs * reference_rows / batch_size``
+        optimiser steps)."""
+        if self.reference_rows <= 0 or rows <= self.reference_rows:
+            return self.epochs
+        return max(1, round(self.epochs * self.reference_rows / rows))
 
 
 class ModalityBase:
@@ -135,6 +152,8 @@ class ModalityBase:
     augment_batches = False
     label_smoothing = 0.0
     auxiliary_classes = 0
+    #: the pool size ``epochs`` is meant for (:attr:`TrainingSettings.reference_rows`); 0: none
+    reference_rows = 0
     #: capabilities (:mod:`clfusion.core.capabilities`): False for identity extractors, for
     #: which no pre-training rows are carved; whether ROS carries its samples as readings or
     #: as frames or as a waveform (none: ``ros classify`` refuses its domains)
@@ -167,6 +186,7 @@ class ModalityBase:
             augment=bool(self.augment_batches),
             label_smoothing=float(self.label_smoothing),
             auxiliary_classes=int(self.auxiliary_classes),
+            reference_rows=int(self.reference_rows),
         )
 
     def augment(self, x: torch.Tensor, generator: torch.Generator) -> torch.Tensor:

@@ -344,10 +344,10 @@ def _train(
     gen = torch.Generator().manual_seed(seed)
     acc = 0.0
     history: list[dict[str, float]] = []
+    epochs = settings.epochs_for(len(Xt))  # a step budget where the modality sets one
     bar = progress_bar(
-        range(settings.epochs), desc=f"pre-train {modality.name}", disable=not progress,
-        leave=False,
-    )  # fmt: skip
+        range(epochs), desc=f"pre-train {modality.name}", disable=not progress, leave=False
+    )
     for epoch in bar:
         model.train()
         order = torch.randperm(len(Xt), generator=gen).to(device)
