@@ -259,8 +259,14 @@ def _held_rows(shared: Path, vendored: set[str]) -> dict[str, list[tuple[Path | 
     audio = []
     for f in sorted((shared / "fsdd" / "recordings").glob("*.wav")):
         digit, _, take = f.stem.split("_")
-        if f"audio/{f.name}" not in vendored and int(take) % 3 == 0:
+        # vendored as FLAC, kept under its own stem
+        if f"audio/{f.stem}.flac" not in vendored and int(take) % 3 == 0:
             audio.append((f, digit))
+    if not vision or not audio:  # av-digits vendors the whole MNIST-5k subset and FSDD
+        raise SystemExit(
+            f"--held-out: {shared} has no rows outside the vendored av-digits "
+            f"({len(vision)} images, {len(audio)} recordings): nothing to hold out"
+        )
     return {"vision": vision, "audio": audio}
 
 
