@@ -60,18 +60,38 @@ def fsdd_wav(digit: int, speaker: str, take: int) -> Path:
     return path
 
 
+#: images a digit the tests draw from: the 160 av-digits vendored before it held all 500
+TEST_IMAGES_PER_CLASS = 160
+
+
 @lru_cache(maxsize=1)
 def _vision_index() -> tuple[tuple[int, int, str], ...]:
-    """``(label, mnist_row, relative path)`` of every vendored image, ordered by row."""
+    """``(label, mnist_row, relative path)`` of the tests' images, ordered by row: per digit
+    the first :data:`TEST_IMAGES_PER_CLASS` of ``tools/vendor_av_digits.py``'s seeded draw
+    (numpy seed 0, one permutation of the digit's rows per digit in turn), the very images
+    av-digits vendored before it held every one, so the fixtures and their thresholds stay as
+    they were."""
     with open(AV_DIGITS / "manifest.csv", newline="") as fh:
         rows = [r for r in csv.DictReader(fh) if r["modality"] == "vision"]
-    out = [(int(r["label"]), int(Path(r["path"]).stem.split("_")[1]), r["path"]) for r in rows]
+    found = {int(Path(r["path"]).stem.split("_")[1]): (int(r["label"]), r["path"]) for r in rows}
+    index = np.array(sorted(found))
+    labels = np.array([found[i][0] for i in index])
+    rng = np.random.default_rng(0)
+    kept = []
+    for digit in range(10):
+        kept += rng.permutation(index[labels == digit])[:TEST_IMAGES_PER_CLASS].tolist()
+    out = [(found[i][0], int(i), found[i][1]) for i in kept]
     return tuple(sorted(out, key=lambda t: t[1]))
+
+
+def image_paths() -> frozenset[str]:
+    """The manifest paths of the tests' images (:func:`_vision_index`)."""
+    return frozenset(rel for _, _, rel in _vision_index())
 
 
 def mnist_images(per_class: int, labels=range(10)) -> dict[int, list[np.ndarray]]:
     """The first ``per_class`` vendored images of each label (in MNIST row order), as uint8
-    28x28 arrays; av-digits holds 500 a class."""
+    28x28 arrays; the tests draw from 160 a class (:data:`TEST_IMAGES_PER_CLASS`)."""
     import cv2
 
     found: dict[int, list[np.ndarray]] = {int(lab): [] for lab in labels}

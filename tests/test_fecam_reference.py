@@ -3,10 +3,10 @@
 The reference is Avalanche 0.6's ``FeCAMClassifier`` with its own statistics pipeline
 (``apply_transforms``, ``compute_means``, ``compute_covariance``, ``apply_cov_transforms``, as
 ``avalanche/training/plugins/update_fecam.py`` chains them), on fixed real features: the
-vendored av-digits images (``benchmarks/data/av_digits/vision``, the first 160 per digit in
-the manifest) as 7x7 mean-pooled pixels, 100 per class for training and 60 for testing,
-learned in two experiences (digits 0-4, then 5-9), so the official code's first-task rule is
-behind us.
+vendored av-digits images (``benchmarks/data/av_digits/vision``, the tests' 160 per digit,
+``realdata.image_paths``) as 7x7 mean-pooled pixels, 100 per class for training and 60 for
+testing, learned in two experiences (digits 0-4, then 5-9), so the official code's first-task
+rule is behind us.
 
 Where the two coincide, and where they differ:
 
@@ -37,6 +37,7 @@ from clfusion_strategies.common.prototypes import (
 )
 from clfusion_strategies.fecam import FeCAM
 from needs import installed
+from realdata import image_paths
 
 VISION = Path(__file__).resolve().parents[1] / "benchmarks" / "data" / "av_digits"
 
@@ -45,18 +46,13 @@ pytestmark = installed("avalanche")  # the reference is Avalanche's FeCAMClassif
 
 @pytest.fixture(scope="module")
 def digits() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """7x7 mean-pooled pixels of the first 160 vendored images of each digit: 100 train, 60
-    test per class."""
+    """7x7 mean-pooled pixels of the tests' 160 images of each digit (``realdata``), in
+    manifest order: 100 train, 60 test per class."""
     from PIL import Image
 
     with open(VISION / "manifest.csv", newline="") as fh:
         vision = [r for r in csv.DictReader(fh) if r["modality"] == "vision"]
-    rows: list[dict[str, str]] = []
-    seen: dict[str, int] = {}
-    for r in vision:
-        seen[r["label"]] = seen.get(r["label"], 0) + 1
-        if seen[r["label"]] <= 160:
-            rows.append(r)
+    rows = [r for r in vision if r["path"] in image_paths()]
     X = np.stack(
         [
             np.asarray(Image.open(VISION / r["path"]), dtype=np.float64)
