@@ -126,13 +126,20 @@ def run_seed(
     with ctx.hooks.registered(measure):
         ssl_rows = _replay(stream, len(plan), measure, ctx, batch_size, progress, resume)
         ctx.call("clfusion_after_stream")
-    result = measure.results()
-    _record_rows(result, measure)
-    result["rehearsal_buffer"] = _rehearsal(strategy)
-    result["extractors"] = provenance.digests(prepared)  # the weights this seed's features had
+    result = _seed_record(measure, strategy, prepared)
     if hidden:
         result["ssl"] = ssl_seed_record(ssl, [d.name for d in domains], ssl_rows)
     ctx.call("clfusion_after_run", results=result)
+    return result
+
+
+def _seed_record(measure: Any, strategy: Any, prepared: Prepared) -> dict[str, Any]:
+    """The seed's measurements, its per-row correctness, its rehearsal buffer and the digests
+    of the extractor weights its features came from (the seed's own draw by default)."""
+    result = measure.results()
+    _record_rows(result, measure)
+    result["rehearsal_buffer"] = _rehearsal(strategy)
+    result["extractors"] = provenance.digests(prepared)
     return result
 
 
