@@ -190,7 +190,8 @@ def test_bench_exfecam_on_a_tactile_manifest_folder(
     )
     assert code == 0, err
     assert "encoders: no pretrain rows: carved 16 of 80" in err
-    assert err.count("tactile extractor on 16 pretrain rows, pre-trained") == 2
+    # each of the 2 seeds pre-trains its own extractor of each of the 2 domains
+    assert err.count("tactile extractor on 16 pretrain rows, pre-trained") == 4
     result = json.loads((out / "results.json").read_text())
     assert result["domains"] == ["encoders", "taxels"]
     assert result["classes"] == sorted(objects)
