@@ -22,20 +22,17 @@ blocks over the stream's train rows of the six other digits, scored on their tes
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
-import platform
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from pretrain_cost import _inputs, _probe  # noqa: E402  (perf/ is no package)
+from pretrain_cost import _probe, begin  # noqa: E402  (perf/ is no package)
 
 OUT = Path(__file__).resolve().parent / "pretrain-budget.json"
 
@@ -82,18 +79,9 @@ def _run(name: str, data: dict[str, np.ndarray], rows: np.ndarray, budget: bool)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--out", type=Path, default=OUT)
-    args = parser.parse_args(argv)
     from clfusion.core import registry
-    from clfusion.core.threads import limit_threads
 
-    limit_threads(args.threads)
-    print(f"threads: {args.threads}", flush=True)
-    data = _inputs()
-    result: dict[str, Any] = {"threads": args.threads, "machine": platform.processor() or
-                              platform.machine(), "domains": {}}  # fmt: skip
+    args, data, result = begin(argv, __doc__, OUT)
     for name in ("vision", "audio"):
         d = data[name]
         old = registry.lookup("modalities", name).training().reference_rows

@@ -122,18 +122,24 @@ def _pretrain(name: str, data: dict[str, np.ndarray], objective: Any) -> dict[st
     }  # fmt: skip
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def begin(argv: list[str] | None, doc: str, out: Path) -> tuple[Any, dict, dict[str, Any]]:
+    """The command line (``--threads``, ``--out``), the thread limit, the inputs and the
+    result's header: what the pre-training measurements of perf/ share."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--out", type=Path, default=OUT)
+    parser.add_argument("--out", type=Path, default=out)
     args = parser.parse_args(argv)
     from clfusion.core.threads import limit_threads
 
     limit_threads(args.threads)
     print(f"threads: {args.threads}", flush=True)
-    data = _inputs()
     result: dict[str, Any] = {"threads": args.threads, "machine": platform.processor() or
                               platform.machine(), "domains": {}}  # fmt: skip
+    return args, _inputs(), result
+
+
+def main(argv: list[str] | None = None) -> int:
+    args, data, result = begin(argv, __doc__, OUT)
     for i, name in enumerate(("vision", "audio")):
         order = [("two_pass", TwoPass), ("one_pass", None)]
         runs = dict((key, _pretrain(name, data[name], obj)) for key, obj in order[:: 1 - 2 * i])
