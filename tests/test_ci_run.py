@@ -89,7 +89,7 @@ def test_every_step_runs_in_order_when_all_pass(stub_repo: Path) -> None:
         "ruff check .",
         "mkdocs build --strict --quiet",
         "python -m pytest -n 2",
-        "python -m pytest -n 2 -m slow or fuzz --durations=25",
+        "python -m pytest -n 2 --dist loadscope -m slow or fuzz --durations=25",
     ]
     assert any(line.startswith("pip install -q torch==2.13.0") for line in calls)
 
