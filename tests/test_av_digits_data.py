@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 import soundfile as sf
 from realdata import AV_DIGITS, FSDD_WAVS, ROOT
 
@@ -57,3 +58,27 @@ def test_the_manifest_names_every_recording_once_and_only_flac() -> None:
     assert all(name.endswith(".flac") for name in names)
     on_disk = {f"audio/{p.name}" for p in (AV_DIGITS / "audio").iterdir()}
     assert on_disk == set(names)
+
+
+def test_every_vendored_file_is_package_data_of_a_wheel():
+    """A non-editable install (the README's main job: ``pip install .``) ships only what
+    ``[tool.setuptools.package-data]`` names: every vendored file of the benchmarks must match
+    a pattern of its folder's package, or the default benchmark breaks on a fresh machine."""
+    import fnmatch
+
+    tomllib = pytest.importorskip("tomllib", reason="Python 3.11 or later reads pyproject.toml")
+
+    root = ROOT
+    setup = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+    patterns = setup["package-data"]
+    data = root / "benchmarks" / "data"
+    missing = []
+    for path in sorted(p for p in data.rglob("*") if p.is_file() and "__pycache__" not in p.parts):
+        if path.name == "__init__.py":
+            continue
+        package = ".".join(
+            ["clfusion_benchmarks", *path.parent.relative_to(root / "benchmarks").parts]
+        )
+        if not any(fnmatch.fnmatch(path.name, pat) for pat in patterns.get(package, [])):
+            missing.append(str(path.relative_to(root)))
+    assert not missing, f"{len(missing)} vendored files no wheel would ship, e.g. {missing[:3]}"
