@@ -71,6 +71,8 @@ def test_prepare_draws_decodes_once_and_shares_where_nothing_is_trained(tmp_path
                           cache=tmp_path)  # fmt: skip
     assert [draws.for_seed(s).pretrain_seed for s in range(3)] == [0, 1, 2]
     assert len(draws.distinct()) == 3 and draws.first is draws.for_seed(0)
+    made = [n for n in draws.notes if "tiny extractor on 10 pretrain rows" in n]
+    assert len(made) == 3 and made[1].endswith("(seed 1)") and made[2].endswith("(seed 2)")
     with pytest.raises(KeyError):
         draws.for_seed(3)
     plain = _pretraining_source()

@@ -210,8 +210,14 @@ class Draws:
 
     @property
     def notes(self) -> list[str]:
-        """Every draw's notes, each line once, in order."""
-        return list(dict.fromkeys(n for p in self.distinct() for n in p.notes))
+        """The first draw's notes, then each later draw's lines that it does not share (how its
+        extractors were made, marked with its seed): the protocol and splits are every draw's."""
+        first, *rest = self.distinct()
+        lines = list(first.notes)
+        for p in rest:
+            lines += [f"{n} (seed {p.pretrain_seed})" for n in p.notes if n not in first.notes
+                      or "extractor" in n]  # fmt: skip
+        return lines
 
     @property
     def seconds(self) -> float:
