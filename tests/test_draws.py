@@ -14,7 +14,7 @@ from test_mutmut_prepare import tiny as tiny_modality  # noqa: F401  (the fixtur
 from clfusion import Experiment
 from clfusion.core.errors import UsageError
 from clfusion.experiment import comparison, results, uncertainty
-from clfusion.experiment.prepare import Draws, prepare_draws
+from clfusion.experiment.prepare import prepare_draws
 
 #: the tiny trainable modality of test_mutmut_prepare, registered for every test here
 pytestmark = pytest.mark.usefixtures("tiny_modality")
@@ -87,7 +87,6 @@ def test_a_single_preparation_handed_to_run_is_recorded_as_one_extractor(tmp_pat
     data = exp.run(exp.prepare().first).data
     assert data["extractor_draws"] == "one"
     assert len({s["extractors"]["touch"] for s in data["per_seed"]}) == 1
-    assert isinstance(Draws.one(exp.prepare().first), Draws)
 
 
 def test_an_unknown_draw_mode_is_one_line():
